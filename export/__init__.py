@@ -1,0 +1,1 @@
+"""export: ONNX reader, quantizer, integer emulator and C generator (no torch needed)."""

@@ -1,0 +1,1 @@
+"""training: data collection, the policy model, training and the ONNX handoff."""

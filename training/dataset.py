@@ -1,0 +1,147 @@
+"""The dataset format of eq. 5: CSV rows `d1,...,d17,phi,label` plus a JSON sidecar.
+
+    X  float32 (N, 18)  raw units: d1..d17 in px [0, D_MAX], phi in degrees (-180, 180]
+    y  int64   (N,)     label per eq. 20: 0 ahead, 1 left, 2 right
+
+`read_csv` validates every cell and raises `DatasetError` naming the file,
+the line (1-based, the header is line 1) and the bad value. `write_csv`
+writes atomically (temporary file in the same folder, then rename), so a
+reader never sees a half-written file.
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from host_sim.config import CSV_COLUMNS, D_MAX, N_ACTIONS, N_BEAMS
+
+FORMAT_VERSION = 1
+
+
+class DatasetError(ValueError):
+    """A dataset file that does not follow the format; the message names file, line and value."""
+
+
+@dataclass(frozen=True)
+class Dataset:
+    X: np.ndarray  # float32 (N, 18)
+    y: np.ndarray  # int64 (N,)
+    path: Path | None = None
+
+    def __len__(self) -> int:
+        return int(self.y.shape[0])
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _fail(path: Path, line: int, msg: str) -> DatasetError:
+    return DatasetError(f"{path}:{line}: {msg}")
+
+
+def read_csv(path: str | os.PathLike, d_max: float = D_MAX) -> Dataset:
+    """Read and validate a dataset CSV. Raises DatasetError on the first bad cell."""
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: no such dataset file (make data writes build/data/expert.csv)")
+    rows_x: list[list[float]] = []
+    rows_y: list[int] = []
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        try:
+            header = next(reader)
+        except StopIteration:
+            raise DatasetError(f"{path}:1: empty file, expected the header {','.join(CSV_COLUMNS)}") from None
+        header = [h.strip() for h in header]
+        if tuple(header) != CSV_COLUMNS:
+            raise _fail(path, 1, f"header {','.join(header)!r} is not the expected {','.join(CSV_COLUMNS)!r}")
+        for lineno, row in enumerate(reader, start=2):
+            if not row:
+                continue  # tolerate a trailing blank line
+            if len(row) != len(CSV_COLUMNS):
+                raise _fail(path, lineno, f"{len(row)} columns, expected {len(CSV_COLUMNS)}")
+            vals: list[float] = []
+            for col, cell in zip(CSV_COLUMNS, row):
+                try:
+                    v = float(cell)
+                except ValueError:
+                    raise _fail(path, lineno, f"column {col}: {cell!r} is not a number") from None
+                if not math.isfinite(v):
+                    raise _fail(path, lineno, f"column {col}: {cell!r} is not finite")
+                vals.append(v)
+            d, phi, lab = vals[:N_BEAMS], vals[N_BEAMS], vals[N_BEAMS + 1]
+            for i, di in enumerate(d):
+                if not 0.0 <= di <= d_max:
+                    raise _fail(path, lineno, f"column d{i + 1}: range {row[i]!r} outside [0, {d_max:g}]")
+            if not -180.0 < phi <= 180.0:
+                raise _fail(path, lineno, f"column phi: {row[N_BEAMS]!r} outside (-180, 180]")
+            if lab != int(lab) or not 0 <= int(lab) < N_ACTIONS:
+                raise _fail(path, lineno, f"column label: {row[N_BEAMS + 1]!r} is not one of 0 (ahead), 1 (left), 2 (right)")
+            rows_x.append(d + [phi])
+            rows_y.append(int(lab))
+    if not rows_y:
+        raise DatasetError(f"{path}: header only, no rows")
+    return Dataset(np.asarray(rows_x, dtype=np.float32), np.asarray(rows_y, dtype=np.int64), path)
+
+
+def _format_row(x: np.ndarray, label: int) -> str:
+    # ranges and phi with 3 decimals (0.01 mm / 0.001 deg): more than the sensors resolve
+    return ",".join(f"{v:.3f}" for v in x) + f",{int(label)}\n"
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write text to path through a temporary file and a rename (never half-written)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def write_csv(path: str | os.PathLike, X: np.ndarray, y: np.ndarray, sidecar: dict[str, Any] | None = None) -> Path:
+    """Write X (N,18) and y (N,) as a dataset CSV, and `sidecar` as <path>.json if given.
+
+    The sidecar gets `format_version`, `n`, `counts_per_label` and the CSV's sha256 added.
+    Both files are written atomically; the CSV first, so a sidecar never describes a missing CSV.
+    """
+    X = np.asarray(X)
+    y = np.asarray(y)
+    if X.ndim != 2 or X.shape[1] != N_BEAMS + 1:
+        raise DatasetError(f"X has shape {X.shape}, expected (N, {N_BEAMS + 1})")
+    if y.shape != (X.shape[0],):
+        raise DatasetError(f"y has shape {y.shape}, expected ({X.shape[0]},)")
+    text = ",".join(CSV_COLUMNS) + "\n" + "".join(_format_row(x, l) for x, l in zip(X, y))
+    path = Path(path)
+    atomic_write_text(path, text)
+    if sidecar is not None:
+        meta = dict(sidecar)
+        meta["format_version"] = FORMAT_VERSION
+        meta["n"] = int(X.shape[0])
+        meta["counts_per_label"] = {name: int((y == i).sum()) for i, name in enumerate(("ahead", "left", "right"))}
+        meta["sha256"] = sha256_file(path)
+        atomic_write_text(path.with_suffix(".json"), json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    return path
