@@ -73,7 +73,9 @@ def read_csv(path: str | os.PathLike, d_max: float = D_MAX) -> Dataset:
             if not row:
                 continue  # tolerate a trailing blank line
             if len(row) != len(CSV_COLUMNS):
-                raise _fail(path, lineno, f"{len(row)} columns, expected {len(CSV_COLUMNS)}")
+                text = ",".join(row)
+                text = text if len(text) <= 100 else text[:40] + " ... " + text[-40:]
+                raise _fail(path, lineno, f"{len(row)} columns, expected {len(CSV_COLUMNS)}: {text!r}")
             vals: list[float] = []
             for col, cell in zip(CSV_COLUMNS, row):
                 try:
@@ -99,8 +101,12 @@ def read_csv(path: str | os.PathLike, d_max: float = D_MAX) -> Dataset:
 
 
 def _format_row(x: np.ndarray, label: int) -> str:
-    # ranges and phi with 3 decimals (0.01 mm / 0.001 deg): more than the sensors resolve
-    return ",".join(f"{v:.3f}" for v in x) + f",{int(label)}\n"
+    # ranges and phi with 3 decimals (0.01 mm / 0.001 deg): more than the sensors resolve.
+    # A phi that rounds to -180.000 is written as +180.000, the same direction inside (-180, 180].
+    cells = [f"{v:.3f}" for v in x]
+    if cells[N_BEAMS] == "-180.000":
+        cells[N_BEAMS] = "180.000"
+    return ",".join(cells) + f",{int(label)}\n"
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:

@@ -1,0 +1,250 @@
+"""Expert dataset collection (section 3.1): random maps, random poses, the expert's label.
+
+    python -m training.collect --n 20000 --seed 0 --out build/data/expert.csv [--workers 2]
+
+For each map (map j draws from SeedSequence(seed).spawn(n_maps)[j], so the bytes do not
+depend on --workers), one geodesic field is built for its goal and `--per-map` samples are
+drawn, each at an independent pose (the robot is re-placed at random after every decision,
+as in the paper), sensed (17 ranges + phi) and labeled by the stateless expert.
+
+Pose sampling (`--sampling`):
+  uniform  the paper's scheme only: position uniform over the free space reachable from
+           the goal (clearance > radius), heading uniform in (-180, 180].
+  mixed    (default) a share of each:
+           uniform   (UNIFORM share) as above;
+           path      (PATH share) poses along the geodesic paths the expert tracks from
+                     random starts to the goal: position jittered by N(0, 4 px), heading =
+                     the expert's desired heading + U(-dead band, dead band) (half of them,
+                     the expert's own closed-loop states) or + N(0, 25 deg) (the others,
+                     the states of a policy that drifts off the expert's line);
+           obstacle  (the rest) uniform over the free space within 40 px of an obstacle
+                     surface (clearance in (radius, radius + 40]), heading uniform.
+Every sampled pose is collision-free and connected to the goal.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from host_sim.config import BEAM_ANGLES_DEG, D_MAX, N_BEAMS
+from host_sim.expert import Expert
+from host_sim.planner import GeodesicField, PlannerConfig
+from host_sim.sensors import observe
+from host_sim.world import (RobotConfig, World, WorldConfig, clearance, config_dict, generate_world,
+                            sample_free_points, wrap_deg)
+from training.dataset import write_csv
+
+COLLECT_VERSION = 1
+SAMPLING_MODES = ("uniform", "mixed")
+
+
+@dataclass(frozen=True)
+class SamplingConfig:
+    mode: str = "mixed"  # one of SAMPLING_MODES
+    uniform: float = 0.5  # mixed: share of uniform poses
+    path: float = 0.3  # mixed: share of poses near the expert's own paths
+    near_band: float = 40.0  # px beyond the radius for the obstacle share
+    path_starts: int = 12  # random starts per map whose geodesic paths feed the path share
+    path_max_steps: int = 400  # cells traced per path
+    pos_jitter: float = 4.0  # px, std of the path share's position jitter
+    heading_jitter: float = 25.0  # deg, std of the path share's heading jitter (half of them)
+
+    def __post_init__(self) -> None:
+        if self.mode not in SAMPLING_MODES:
+            raise ValueError(f"sampling mode {self.mode!r} is not one of {SAMPLING_MODES}")
+        if not (0 <= self.uniform and 0 <= self.path and self.uniform + self.path <= 1):
+            raise ValueError(f"sampling shares uniform={self.uniform}, path={self.path}: need >= 0 and a sum <= 1")
+
+    def shares(self) -> tuple[float, float, float]:
+        if self.mode == "uniform":
+            return 1.0, 0.0, 0.0
+        return self.uniform, self.path, 1.0 - self.uniform - self.path
+
+
+def _reachable_free(world: World, field: GeodesicField, rng: np.random.Generator, n: int, lo: float,
+                    hi: float | None = None) -> np.ndarray:
+    """n positions uniform over {lo < clearance <= hi} and connected to the goal -> (n, 2)."""
+    if n <= 0:
+        return np.zeros((0, 2))
+    out: list[np.ndarray] = []
+    have = 0
+    for _ in range(200):
+        if have >= n:
+            break
+        m = max(256, 3 * (n - have))
+        p = rng.uniform([0.0, 0.0], [world.width, world.height], size=(m, 2))
+        c = clearance(world, p)
+        keep = c > lo
+        if hi is not None:
+            keep &= c <= hi
+        p = p[keep]
+        p = p[field.reachable(p)]
+        out.append(p)
+        have += p.shape[0]
+    if have < n:  # pathological map (tiny free space): fall back to plain free points
+        out.append(sample_free_points(world, rng, n - have, lo))
+    return np.concatenate(out)[:n]
+
+
+def _path_poses(world: World, expert: Expert, robot: RobotConfig, rng: np.random.Generator, n: int,
+                field: GeodesicField, sc: SamplingConfig) -> np.ndarray:
+    """n poses along the geodesic paths the expert tracks, from random starts -> (n, 3).
+
+    Position: a path cell centre jittered by N(0, pos_jitter); heading: the expert's desired
+    heading there plus U(-dead_band, dead_band) (the expert's own tracking error) for half of
+    the poses, plus N(0, heading_jitter) for the other half.
+    """
+    if n == 0:
+        return np.zeros((0, 3))
+    starts = _reachable_free(world, field, rng, sc.path_starts, robot.radius)
+    pool = field.trace_paths(np.concatenate([world.start[None, :2], starts]), sc.path_max_steps)
+    got: list[np.ndarray] = []
+    have = 0
+    for _ in range(100):
+        if have >= n:
+            break
+        m = max(64, 2 * (n - have))
+        xy = pool[rng.integers(0, pool.shape[0], m)] + rng.normal(0.0, sc.pos_jitter, (m, 2))
+        h = field.desired_heading(xy)
+        own = rng.random(m) < 0.5
+        dth = np.where(own, rng.uniform(-expert.dead_band, expert.dead_band, m), rng.normal(0.0, sc.heading_jitter, m))
+        ok = (clearance(world, xy) > robot.radius) & field.reachable(xy) & ~np.isnan(h)
+        p = np.concatenate([xy, wrap_deg(np.nan_to_num(h) + dth)[:, None]], axis=1)
+        got.append(p[ok])
+        have += int(ok.sum())
+    if have < n:
+        xy = _reachable_free(world, field, rng, n - have, robot.radius)
+        got.append(np.concatenate([xy, rng.uniform(-180.0, 180.0, (n - have, 1))], axis=1))
+    return np.concatenate(got)[:n]
+
+
+def collect_map(seed_seq: np.random.SeedSequence, n: int, wcfg: WorldConfig = WorldConfig(),
+                robot: RobotConfig = RobotConfig(), sc: SamplingConfig = SamplingConfig(),
+                pcfg: PlannerConfig = PlannerConfig(), return_poses: bool = False) -> tuple:
+    """n labeled samples on one random map -> X (n, 18) float64, y (n,) int64
+    (and the poses (n, 3) and the World when return_poses)."""
+    rng = np.random.default_rng(seed_seq)
+    world = generate_world(rng, wcfg, robot, pcfg)
+    expert = Expert(world, robot, pcfg)
+    field = expert.field
+    su, sp, _ = sc.shares()
+    nu = int(round(n * su))
+    npath = min(n - nu, int(round(n * sp)))
+    nobs = n - nu - npath
+    xy_u = _reachable_free(world, field, rng, nu, robot.radius)
+    xy_o = _reachable_free(world, field, rng, nobs, robot.radius, robot.radius + sc.near_band)
+    th = rng.uniform(-180.0, 180.0, nu + nobs)
+    poses = np.concatenate([np.concatenate([xy_u, xy_o]), wrap_deg(th)[:, None]], axis=1)
+    poses = np.concatenate([poses, _path_poses(world, expert, robot, rng, npath, field, sc)])
+    poses = poses[rng.permutation(poses.shape[0])]
+    X = observe(world, poses)
+    # the CSV keeps 3 decimals: a phi just above -180 would print as -180.000, outside (-180, 180]
+    X[:, N_BEAMS] = np.where(X[:, N_BEAMS] < -179.9995, X[:, N_BEAMS] + 360.0, X[:, N_BEAMS])
+    y = expert(poses)
+    return (X, y, poses, world) if return_poses else (X, y)
+
+
+def _job(args: tuple) -> tuple[np.ndarray, np.ndarray]:
+    return collect_map(*args)
+
+
+def collect(n: int, seed: int = 0, per_map: int = 800, workers: int = 1, wcfg: WorldConfig = WorldConfig(),
+            robot: RobotConfig = RobotConfig(), sc: SamplingConfig = SamplingConfig(),
+            pcfg: PlannerConfig = PlannerConfig(), progress: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """n samples from ceil(n / per_map) maps -> X (n, 18) float64, y (n,) int64; identical for any workers."""
+    if n < 1 or per_map < 1:
+        raise ValueError(f"n={n}, per_map={per_map}: both must be >= 1")
+    n_maps = -(-n // per_map)
+    seqs = np.random.SeedSequence(seed).spawn(n_maps)
+    jobs = [(s, min(per_map, n - j * per_map), wcfg, robot, sc, pcfg) for j, s in enumerate(seqs)]
+    from tqdm import tqdm
+
+    bar = tqdm(total=n, desc="collect", unit="sample", file=sys.stderr, disable=(None if progress is None else not progress))
+    parts = []
+    try:
+        if workers > 1:
+            import multiprocessing as mp
+
+            with mp.get_context("fork").Pool(min(workers, n_maps)) as pool:
+                for X, y in pool.imap(_job, jobs):  # imap keeps map order
+                    parts.append((X, y))
+                    bar.update(len(y))
+        else:
+            for job in jobs:
+                X, y = _job(job)
+                parts.append((X, y))
+                bar.update(len(y))
+    finally:
+        bar.close()
+    X = np.concatenate([p[0] for p in parts])
+    y = np.concatenate([p[1] for p in parts])
+    return X, y
+
+
+def _tool_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return f"navpolicy {version('navpolicy')}, collect v{COLLECT_VERSION}"
+    except Exception:
+        return f"navpolicy (not installed), collect v{COLLECT_VERSION}"
+
+
+def sidecar(seed: int, per_map: int, wcfg: WorldConfig, robot: RobotConfig, sc: SamplingConfig,
+            pcfg: PlannerConfig) -> dict[str, Any]:
+    return {
+        "tool": "training.collect", "tool_version": _tool_version(), "seed": seed, "samples_per_map": per_map,
+        "sampling": config_dict(sc), "world": config_dict(wcfg), "robot": config_dict(robot),
+        "planner": config_dict(pcfg),
+        "sensor": {"n_beams": N_BEAMS, "d_max": D_MAX, "beam_angles_deg": [float(a) for a in BEAM_ANGLES_DEG],
+                   "origin": "robot centre", "phi": "deg in (-180, 180], + = goal to the left"},
+        "labels": {"0": "ahead", "1": "left", "2": "right"},
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m training.collect",
+                                 description="Collect an expert-labeled dataset [d1..d17, phi, label] on random maps "
+                                             "and write it as CSV plus a JSON sidecar (<out>.json).")
+    ap.add_argument("--n", type=int, required=True, help="number of samples (rows)")
+    ap.add_argument("--seed", type=int, default=0, help="root seed (default 0); same seed -> identical bytes")
+    ap.add_argument("--out", type=Path, required=True, help="output CSV path, e.g. build/data/expert.csv")
+    ap.add_argument("--workers", type=int, default=1, help="worker processes (default 1); the output does not depend on it")
+    ap.add_argument("--per-map", type=int, default=800, help="samples per random map + goal (default 800)")
+    ap.add_argument("--sampling", choices=SAMPLING_MODES, default="mixed",
+                    help="pose sampling: 'uniform' (the paper's random re-placement only) or 'mixed' "
+                         "(default: uniform + near the expert's paths + near obstacles)")
+    ap.add_argument("--uniform-share", type=float, default=SamplingConfig.uniform,
+                    help=f"mixed: share of uniform poses (default {SamplingConfig.uniform})")
+    ap.add_argument("--path-share", type=float, default=SamplingConfig.path,
+                    help=f"mixed: share of poses near the expert's paths (default {SamplingConfig.path}); the rest is near obstacles")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar (it shows only on a terminal anyway)")
+    a = ap.parse_args(argv)
+    if a.n < 1:
+        ap.error(f"--n {a.n}: must be >= 1")
+    if a.per_map < 1:
+        ap.error(f"--per-map {a.per_map}: must be >= 1")
+    try:
+        sc = SamplingConfig(mode=a.sampling, uniform=a.uniform_share, path=a.path_share)
+    except ValueError as e:
+        ap.error(str(e))
+    wcfg, robot, pcfg = WorldConfig(), RobotConfig(), PlannerConfig()
+    t = time.perf_counter()
+    X, y = collect(a.n, a.seed, a.per_map, max(1, a.workers), wcfg, robot, sc, pcfg,
+                   progress=False if a.no_progress else None)
+    dt = time.perf_counter() - t
+    path = write_csv(a.out, X, y, sidecar(a.seed, a.per_map, wcfg, robot, sc, pcfg))
+    counts = np.bincount(y, minlength=3)
+    print(f"collect: wrote {path} ({len(y)} rows, ahead {counts[0]}, left {counts[1]}, right {counts[2]}) "
+          f"and {path.with_suffix('.json')} in {dt:.1f} s ({len(y) / dt:.0f} samples/s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
