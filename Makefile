@@ -42,10 +42,102 @@ test-slow: setup  ## the long tests too (marker `slow`)
 	$(PY) -m pytest -q -n 2 -m ''
 
 data: setup       ## expert dataset -> build/data/expert.csv (+ .json); N=, SEED= override
-	$(PY) -m training.collect --n $(N) --seed $(SEED) --out $(DATA)
+	$(PY) -m training.collect --n $(N) --seed $(SEED) --out $(DATA) --workers 2
 
 bench-sim: setup  ## simulator throughput: labeled samples/s and sensed robot-steps/s
 	$(PY) -m host_sim.bench_sim --seed $(SEED)
 
+# training (Algorithm 1) and the ONNX handoff; a non-default PRESET writes to build/model-<preset>/
+TRAIN_DIR  ?= $(BUILD)/model$(if $(filter default,$(PRESET)),,-$(PRESET))
+
+.PHONY: train
+train: setup      ## train the policy + export ONNX -> build/model/ (PRESET=paper: build/model-paper/); DATA=, SEED=
+	$(PY) -m training.train --preset $(PRESET) --data $(DATA) --seed $(SEED) --out-dir $(TRAIN_DIR)
+	$(PY) -m training.onnx_export --model $(TRAIN_DIR)/policy.pt --out $(TRAIN_DIR)/policy.onnx
+
+.PHONY: onnx
+onnx: setup       ## re-export build/model*/policy.pt (PRESET=) to policy.onnx with the ort-vs-torch check
+	$(PY) -m training.onnx_export --model $(TRAIN_DIR)/policy.pt --out $(TRAIN_DIR)/policy.onnx
+
+.PHONY: ceiling
+ceiling: setup    ## how learnable are the labels from local inputs: k-NN/duplicates/trees/big MLP -> ceiling.json
+	$(PY) -m training.ceiling --data $(DATA) --split $(TRAIN_DIR)/split.json --seed $(SEED) --out $(TRAIN_DIR)/ceiling.json
+
+.PHONY: tsne
+tsne: setup       ## Figure 7: t-SNE of the dataset coloured by label -> build/model/tsne.png
+	$(PY) -m training.tsne --data $(DATA) --seed $(SEED) --out $(TRAIN_DIR)/tsne.png
+
+.PHONY: sweep
+sweep: setup      ## Figure 5: widths/depths and learning rates under PRESET (EPOCHS=300) -> build/sweep/
+	$(PY) -m training.sweep --data $(DATA) --preset $(PRESET) --epochs $(or $(EPOCHS),300) --seed $(SEED) --out-dir $(BUILD)/sweep
+
+# firmware generator (export/ -> firmware_c/): ONNX -> bit-exact fixed-point C; see export/README.md
+FW_DIR      = $(BUILD)/firmware/$(if $(filter all,$(DTYPE)),int8,$(DTYPE))
+POLICY_SRCS = firmware_c/policy.c firmware_c/policy_fc_s8.c firmware_c/policy_fc_s16.c firmware_c/policy_fc_w16.c firmware_c/policy_fc_f32.c firmware_c/policy_f32.c
+POLICY_CFLAGS = -std=c99 -O3 -Wall -Wextra -Wpedantic -Wconversion -Wshadow -Wvla -Werror
+
+.PHONY: export policy_eval policy_bench
+export: setup     ## ONNX -> build/firmware/<DTYPE>/ (+ int8 in build/firmware/): header, json, libpolicy.so, policy_eval; MODEL= DTYPE=int8|int16|float32|all ROUNDING= CALIB=
+	$(PY) -m export --model $(MODEL) --dtype $(DTYPE) --rounding $(ROUNDING) --calib $(CALIB) --build $(BUILD) --cc "$(CC)"
+
+policy_eval: export ## ./policy_eval for DTYPE: CSV rows (d1..d17,phi) on stdin -> action,raw outputs per row
+	$(CC) $(POLICY_CFLAGS) -I$(FW_DIR) -Ifirmware_c -o $@ $(POLICY_SRCS) firmware_c/policy_eval.c -lm
+
+policy_bench: export ## ./policy_bench for DTYPE: ns per decision + checksum of actions (--help, --json)
+	$(CC) $(POLICY_CFLAGS) -I$(FW_DIR) -Ifirmware_c -o $@ $(POLICY_SRCS) firmware_c/policy_bench.c -lm
+
+# Cortex-M under qemu (firmware_c/target/): needs arm-none-eabi-gcc + qemu-system-arm (.ci/run installs them)
+.PHONY: target
+target: setup     ## Cortex-M4F/M3/M0 images under qemu: bit-exact vs host C, footprint, instructions -> build/target/
+	$(MAKE) --no-print-directory export DTYPE=all
+	$(PY) firmware_c/target/run_target.py --seed $(SEED)
+
 clean:            ## remove build/ (keeps .venv)
 	rm -rf $(BUILD) policy_bench policy_eval
+
+.PHONY: expert-eval
+expert-eval: setup ## expert closed-loop success/collision rates on 300 random maps (SEED= override)
+	$(PY) -m host_sim.expert --episodes 300 --seed $(SEED) --workers 2
+
+# parity (host_sim/parity.py, host_sim/binding.py): the host simulator proves the C decides what torch decides
+.PHONY: test-parity
+test-parity: setup ## parity tiers C vs emulator/torch/onnxruntime + closed loop -> build/parity.json; MODEL= DTYPE=int8|int16|float32|all N= EPISODES= SEED=
+	$(PY) -m host_sim.parity --model $(MODEL) --dtype $(DTYPE) --build $(BUILD) --seed $(SEED) --data $(DATA) --calib $(CALIB) \
+	  --n $(if $(filter command line environment,$(origin N)),$(N),100000) --episodes $(or $(EPISODES),200)
+
+# reliability (firmware_c/fuzz/README.md): libFuzzer + ASan/UBSan over the C API, sanitized parity vectors, cppcheck
+FUZZ_SECONDS ?= 60
+FUZZ_DTYPES  ?= int8 int16 float32
+
+.PHONY: fuzz
+fuzz: setup       ## libFuzzer+ASan+UBSan on the C API, FUZZ_SECONDS= per dtype (needs clang; headers of make export DTYPE=all)
+	@for d in $(FUZZ_DTYPES); do test -f $(BUILD)/firmware/$$d/policy_weights.h || { $(MAKE) --no-print-directory export DTYPE=all; break; }; done
+	$(PY) firmware_c/fuzz/run_fuzz.py --seconds $(FUZZ_SECONDS) --dtypes "$(FUZZ_DTYPES)" --fw-dir $(BUILD)/firmware --out $(BUILD)/fuzz
+
+.PHONY: asan
+asan: setup       ## C vs emulator (tier 1) on edge/hostile/random vectors under ASan+UBSan per dtype: OK / NOT OK, max diff
+	@for d in $(FUZZ_DTYPES); do test -f $(BUILD)/firmware/$$d/policy_model.json || { $(MAKE) --no-print-directory export DTYPE=all; break; }; done
+	$(PY) firmware_c/fuzz/asan_check.py --dtypes "$(FUZZ_DTYPES)" --fw-dir $(BUILD)/firmware --out $(BUILD)/asan --cc "$(if $(shell command -v clang),clang,$(CC))"
+
+.PHONY: cppcheck
+cppcheck: setup   ## cppcheck firmware_c/*.c with each generated header; accepted findings listed in firmware_c/fuzz/README.md
+	@for d in $(FUZZ_DTYPES); do test -f $(BUILD)/firmware/$$d/policy_weights.h || { $(MAKE) --no-print-directory export DTYPE=all; break; }; done
+	$(PY) firmware_c/fuzz/static_check.py --dtypes "$(FUZZ_DTYPES)" --fw-dir $(BUILD)/firmware
+
+# learning from mistakes: the human labeling tool (Figure 4), DAgger, the short-memory variant (training/README.md)
+.PHONY: label
+label: setup      ## label scenes by hand (Figure 4: arrow keys) -> appends to build/data/human.csv (+ .json); SEED=
+	$(PY) -m training.label --out $(BUILD)/data/human.csv --seed $(SEED)
+
+.PHONY: dagger
+dagger: setup     ## DAgger ITER= rounds (default 4) from build/model/policy.pt -> build/dagger/ (policy.pt/.onnx, dagger.json, success.png); POLICY=torch|c-int8
+	$(PY) -m training.dagger --iters $(or $(ITER),4) --policy $(or $(POLICY),torch) --data $(DATA) --seed $(SEED) --out-dir $(BUILD)/dagger
+
+.PHONY: memory
+memory: setup     ## short-memory variant (last 1-2 actions as inputs) vs memoryless: success, spinning -> build/memory/
+	$(PY) -m training.memory --data $(DATA) --seed $(SEED) --out-dir $(BUILD)/memory
+
+# evaluation suite (host_sim/evaluate.py): EVAL_N= maps (open/cluttered/traps), MAPS= glob or folder of map JSON, POLICIES=
+.PHONY: eval
+eval: setup       ## expert, torch, int8 C, APF, DWA on EVAL_N=300 seeded maps (+MAPS=, POLICIES=) -> build/eval/
+	$(PY) -m host_sim.evaluate --n $(or $(EVAL_N),300) --seed $(SEED) --model $(MODEL:.onnx=.pt) $(if $(filter %.onnx,$(MODEL)),--onnx $(MODEL)) --firmware $(BUILD)/firmware --out-dir $(BUILD)/eval $(if $(MAPS),--maps '$(MAPS)') $(if $(POLICIES),--policies $(POLICIES))

@@ -1,0 +1,66 @@
+"""python -m export: ONNX MLP -> fixed-point (or float32) C firmware in build/firmware/<dtype>/.
+
+    python -m export --model build/model/policy.onnx --dtype int8 --rounding double \\
+                     --calib build/data/expert.csv
+writes policy_weights.h, policy_model.json, libpolicy.so, policy_eval into
+build/firmware/<dtype>/ (the int8 build also into build/firmware/). On an error nothing is
+written for that dtype (exit 1; dtypes after it in a list are not attempted).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from export.build import REPO, BuildError, default_out_dir, export
+from export.onnx_reader import UnsupportedModelError
+from export.quantize import CALIB_METHODS, DTYPES, ROUNDINGS, QuantizationError
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m export", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model", default=str(REPO / "build/model/policy.onnx"), help="ONNX model (default %(default)s)")
+    ap.add_argument("--dtype", default="int8",
+                    help=f"one of {', '.join(DTYPES)}, a comma list, or 'all' (default %(default)s)")
+    ap.add_argument("--rounding", default="double", choices=ROUNDINGS,
+                    help="requantization rounding, written into the header (default %(default)s)")
+    ap.add_argument("--calib", default=None,
+                    help="calibration dataset CSV (d1..d17,phi[,label]); default build/data/expert.csv")
+    ap.add_argument("--calib-method", default="auto", choices=CALIB_METHODS,
+                    help="activation ranges from the calibration outputs; auto = percentile for int8, "
+                         "minmax for int16 (default %(default)s)")
+    ap.add_argument("--percentile", type=float, default=None,
+                    help="for the percentile method: keep [100-p, p] of each layer's outputs (default 99.9)")
+    ap.add_argument("--weights", default="gptq", choices=("gptq", "nearest"),
+                    help="int8 weight rounding: error-compensating (gptq) or round-to-nearest (default %(default)s)")
+    ap.add_argument("--first-weights", default="auto", choices=("auto", "int8", "int16"),
+                    help="first layer's weights; auto = int16 for the int16 build, int8 otherwise")
+    ap.add_argument("--output", default=None, help="graph output to compile (default: probs/logits/first)")
+    ap.add_argument("--out-dir", default=None, help="output folder (default build/firmware/<dtype>/)")
+    ap.add_argument("--build", default=str(REPO / "build"), help="build root (default %(default)s)")
+    ap.add_argument("--cc", default=None, help="host C compiler (default $CC or cc)")
+    a = ap.parse_args(argv)
+    dtypes = list(DTYPES) if a.dtype == "all" else [d.strip() for d in a.dtype.split(",")]
+    for d in dtypes:
+        if d not in DTYPES:
+            ap.error(f"--dtype {d!r} is not one of {', '.join(DTYPES)} or 'all'")
+    for d in dtypes:
+        out = Path(a.out_dir) if a.out_dir else default_out_dir(a.build, d)
+        mirror = (Path(a.build) / "firmware",) if (d == "int8" and not a.out_dir) else ()
+        try:
+            qm = export(a.model, d, a.rounding, a.calib, out, a.cc, a.calib_method, a.percentile, a.output, mirror,
+                        weights=a.weights, first_weights=a.first_weights)
+        except (UnsupportedModelError, QuantizationError, BuildError, FileNotFoundError, ValueError) as e:
+            print(f"export: error: {e}", file=sys.stderr)
+            print("export: nothing was written", file=sys.stderr)
+            return 1
+        from export.codegen import scratch_bytes, weight_bytes
+        print(f"export: {d} ({qm['rounding']}) -> {out}/  [{qm['n_in']} -> "
+              f"{' -> '.join(str(L['n_out']) for L in qm['layers'])}; {weight_bytes(qm)} B constants, "
+              f"{scratch_bytes(qm)} B scratch]" + (f" (+ mirrored to {mirror[0]}/)" if mirror else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,110 @@
+"""Generate and build one firmware dtype: ONNX -> policy_weights.h, policy_model.json, libpolicy.so, policy_eval.
+
+Everything is produced in a temporary folder next to the destination and moved into place only
+when every step (parse, quantize, generate, compile) succeeded: on error nothing is written.
+"""
+from __future__ import annotations
+
+import os
+import shlex
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from export.codegen import header_text, model_json_text
+from export.onnx_reader import load_model
+from export.quantize import quantize
+
+REPO = Path(__file__).resolve().parent.parent
+FIRMWARE_C = REPO / "firmware_c"
+CORE_SRCS = ("policy.c", "policy_fc_s8.c", "policy_fc_s16.c", "policy_fc_w16.c", "policy_fc_f32.c")
+FLOAT_API_SRCS = ("policy_f32.c",)
+WARN = "-std=c99 -Wall -Wextra -Wpedantic -Wconversion -Wshadow -Wvla -Werror".split()
+CSV_HEADER = tuple(f"d{i}" for i in range(1, 18)) + ("phi",)
+
+
+class BuildError(RuntimeError):
+    """A compile step failed; the message carries the command and the compiler's output."""
+
+
+def read_inputs_csv(path: str | os.PathLike) -> np.ndarray:
+    """Raw-unit inputs (N, 18) float64 from a dataset CSV (d1..d17,phi[,label]); no training import."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such calibration CSV (make data writes build/data/expert.csv; "
+                                "or pass CALIB=<dataset.csv>)")
+    with open(path) as f:
+        header = tuple(h.strip() for h in f.readline().strip().split(","))
+    if header[:18] != CSV_HEADER:
+        raise ValueError(f"{path}:1: header {','.join(header)!r} does not start with {','.join(CSV_HEADER)}")
+    X = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, dtype=np.float64)
+    if X.shape[0] == 0:
+        raise ValueError(f"{path}: no rows")
+    X = X[:, :18]
+    if not np.all(np.isfinite(X)):
+        r = int(np.argwhere(~np.isfinite(X))[0][0])
+        raise ValueError(f"{path}:{r + 2}: non-finite value")
+    return X
+
+
+def default_out_dir(build: str | os.PathLike, dtype: str) -> Path:
+    """build/firmware/<dtype>/ ; the int8 build is also mirrored to build/firmware/ (the default)."""
+    return Path(build) / "firmware" / dtype
+
+
+def compile_c(cc: str, header_dir: Path, out: Path, kind: str, extra: list[str] | None = None,
+              float_api: bool = True) -> None:
+    """kind "so": libpolicy.so; "eval": policy_eval; "bench": policy_bench."""
+    srcs = [str(FIRMWARE_C / s) for s in CORE_SRCS + (FLOAT_API_SRCS if float_api else ())]
+    if kind == "so":
+        cmd = shlex.split(cc) + WARN + ["-O3", "-fPIC", "-shared"]
+    else:
+        srcs.append(str(FIRMWARE_C / {"eval": "policy_eval.c", "bench": "policy_bench.c"}[kind]))
+        cmd = shlex.split(cc) + WARN + ["-O3"]
+    cmd += (extra or []) + ["-I", str(header_dir), "-I", str(FIRMWARE_C), "-o", str(out)] + srcs + ["-lm"]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise BuildError(f"compile failed ({r.returncode}): {' '.join(cmd)}\n{r.stdout}{r.stderr}")
+
+
+def export(model: str | os.PathLike, dtype: str = "int8", rounding: str = "double",
+           calib: str | os.PathLike | None = None, out_dir: str | os.PathLike | None = None,
+           cc: str | None = None, calib_method: str = "auto", percentile: float | None = None,
+           output: str | None = None, mirror_dirs: tuple = (), compile_c_too: bool = True,
+           calib_X: np.ndarray | None = None, weights: str = "gptq", first_weights: str = "auto",
+           eval_tool: bool = True) -> dict:
+    """Run the whole export for one dtype; returns the quantized model dict. Raises on any error."""
+    cc = cc or os.environ.get("CC", "cc")
+    fm = load_model(model, output=output)
+    if calib_X is None:
+        if dtype == "float32":  # no calibration in the float build
+            calib_X = np.zeros((1, 18))
+        else:
+            calib_X = read_inputs_csv(calib if calib is not None else REPO / "build/data/expert.csv")
+    qm = quantize(fm, calib_X, dtype=dtype, rounding=rounding, calib=calib_method, percentile=percentile,
+                  weights=weights, first_weights=first_weights)
+    out_dir = Path(out_dir) if out_dir is not None else default_out_dir(REPO / "build", dtype)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".export.", dir=out_dir))
+    try:
+        (tmp / "policy_weights.h").write_text(header_text(qm))
+        (tmp / "policy_model.json").write_text(model_json_text(qm))
+        names = ["policy_weights.h", "policy_model.json"]
+        if compile_c_too:
+            compile_c(cc, tmp, tmp / "libpolicy.so", "so")
+            names.append("libpolicy.so")
+            if eval_tool:
+                compile_c(cc, tmp, tmp / "policy_eval", "eval")
+                names.append("policy_eval")
+        for d in (out_dir, *[Path(m) for m in mirror_dirs]):
+            d.mkdir(parents=True, exist_ok=True)
+            for nm in names:
+                t = d / f".{nm}.tmp"
+                shutil.copy2(tmp / nm, t)
+                os.replace(t, d / nm)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return qm

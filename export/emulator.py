@@ -1,0 +1,266 @@
+"""The integer arithmetic of the firmware in numpy: the specification the C must equal bit for bit.
+
+Every function here has a C twin of the same name (policy_<name> in firmware_c/policy_rescale.h,
+policy_fc_s8.c, policy_fc_s16.c, policy.c, policy_f32.c). All integer work is done on int64
+arrays holding values the generator proved to fit the C types (int32 accumulators, int16/int8
+activations). Right shifts are arithmetic (numpy `>>` on signed ints), never `//`.
+
+    raw_from_f32(X float32 (N,18))            -> raw int16 (N,18), sanitized mask (N,)
+    sanitize_raw(raw int (N,18))              -> raw int16 (N,18), sanitized mask (N,)
+    forward(qm, raw (N,18), dump=False)       -> actions (N,), acc int32 (N,n_out) [, per-layer ints]
+    sample(qm, raw (N,18), rng_state (N,))    -> actions, probs_q16 (N,n_out), new state
+"""
+from __future__ import annotations
+
+import numpy as np
+
+INT32_MIN = -(1 << 31)
+INT32_MAX = (1 << 31) - 1
+D_MAX_PX = 500
+PHI_RAW_MAX = 18000  # centidegrees
+
+
+def _i64(x) -> np.ndarray:
+    return np.asarray(x, dtype=np.int64)
+
+
+# --- rounding primitives (C: policy_rescale.h) -------------------------------------------
+
+def round_half_away(x) -> np.ndarray:
+    """Round to nearest, ties away from zero (C lround); float -> float64."""
+    x = np.asarray(x, dtype=np.float64)
+    return np.sign(x) * np.floor(np.abs(x) + 0.5)
+
+
+def srdhm(a, b) -> np.ndarray:
+    """Saturating rounding doubling high multiply: (a*b + 2^30) >> 31, INT32_MIN*INT32_MIN -> INT32_MAX."""
+    a, b = _i64(a), _i64(b)
+    r = (a * b + (1 << 30)) >> 31
+    return np.where((a == INT32_MIN) & (b == INT32_MIN), INT32_MAX, r)
+
+
+def rdbpot(x, e) -> np.ndarray:
+    """Rounding divide by 2^e (0 <= e <= 31), ties away from zero."""
+    x, e = _i64(x), _i64(e)
+    mask = (np.int64(1) << e) - 1
+    rem = x & mask
+    thr = (mask >> 1) + (x < 0)
+    return (x >> e) + (rem > thr)
+
+
+def mbqm_double(x, m, e) -> np.ndarray:
+    """rdbpot(srdhm(x * 2^max(e,0), m), max(-e,0)): TFLite Micro / CMSIS-NN double rounding."""
+    x, m, e = _i64(x), _i64(m), _i64(e)
+    left = np.maximum(e, 0)
+    right = np.maximum(-e, 0)
+    return rdbpot(srdhm(x * (np.int64(1) << left), m), right)
+
+
+def mbqm_single(x, m, e) -> np.ndarray:
+    """(x*m + 2^(30-e)) >> (31-e): single rounding (e <= 30, proven at generation)."""
+    x, m, e = _i64(x), _i64(m), _i64(e)
+    return (x * m + (np.int64(1) << (30 - e))) >> (31 - e)
+
+
+def mbqm(x, m, e, rounding: str) -> np.ndarray:
+    """Multiply by quantized multiplier m * 2^(e-31) with the named rounding ("double" | "single")."""
+    return mbqm_double(x, m, e) if rounding == "double" else mbqm_single(x, m, e)
+
+
+def quantize_multiplier(r: float) -> tuple[int, int]:
+    """Real r -> (M, e) with r ~= M * 2^(e-31), 2^30 <= |M| < 2^31; r == 0 -> (0, 0); sign kept in M."""
+    import math
+
+    if r == 0.0:
+        return 0, 0
+    sign = -1 if r < 0 else 1
+    q, e = math.frexp(abs(r))
+    M = int(round_half_away(q * (1 << 31)))
+    if M == (1 << 31):
+        M //= 2
+        e += 1
+    if e < -31:
+        return 0, 0
+    return sign * M, e
+
+
+# --- input sanitization (C: policy.c policy_sanitize_raw, policy_f32.c policy_raw_from_f32) --
+
+def sanitize_raw(raw, d_max: int = D_MAX_PX) -> tuple[np.ndarray, np.ndarray]:
+    """Integer entry: ranges clamped to [0, d_max] px, phi wrapped once into (-18000, 18000]."""
+    r = _i64(raw).copy()
+    d = r[:, :-1]
+    dc = np.clip(d, 0, d_max)
+    p = r[:, -1]
+    pw = np.where(p > PHI_RAW_MAX, p - 2 * PHI_RAW_MAX, np.where(p <= -PHI_RAW_MAX, p + 2 * PHI_RAW_MAX, p))
+    bad = np.any(dc != d, axis=1) | (pw != p)
+    r[:, :-1] = dc
+    r[:, -1] = pw
+    return r, bad
+
+
+def raw_from_f32(X, d_max: int = D_MAX_PX) -> tuple[np.ndarray, np.ndarray]:
+    """Float entry (px, degrees) -> raw int (px, centidegrees), float32 arithmetic exactly as the C."""
+    X = np.asarray(X, dtype=np.float32)
+    d = X[:, :-1]
+    phi = X[:, -1]
+    f0, fh = np.float32(0.0), np.float32(0.5)
+    dm = np.float32(d_max)
+    with np.errstate(invalid="ignore"):
+        nan_d = np.isnan(d)
+        lo = d < f0
+        hi = d > dm
+        dd = np.where(nan_d | lo, f0, np.where(hi, dm, d)).astype(np.float32)
+        rd = np.floor((dd + fh).astype(np.float32)).astype(np.int64)
+        fin = np.isfinite(phi)
+        p = np.where(fin, phi, f0).astype(np.float32)
+        out = fin & ((p > np.float32(180)) | (p <= np.float32(-180)))
+        w = np.fmod(p, np.float32(360)).astype(np.float32)
+        w = np.where(w > np.float32(180), (w - np.float32(360)).astype(np.float32), w)
+        w = np.where(w <= np.float32(-180), (w + np.float32(360)).astype(np.float32), w).astype(np.float32)
+        p = np.where(out, w, p).astype(np.float32)
+        c = (p * np.float32(100)).astype(np.float32)
+        pos = np.floor((c + fh).astype(np.float32))
+        neg = -np.floor((-c + fh).astype(np.float32))
+        rp = np.where(c >= f0, pos, neg).astype(np.int64)
+    rp = np.where(rp <= -PHI_RAW_MAX, rp + 2 * PHI_RAW_MAX, rp)
+    bad = np.any(nan_d | lo | hi, axis=1) | ~fin | out
+    raw = np.concatenate([rd, rp[:, None]], axis=1)
+    return raw, bad
+
+
+# --- the network (C: policy_quantize_input, policy_fc_s8 / policy_fc_s16, policy_argmax) ----
+
+def quantize_input(qm: dict, raw: np.ndarray) -> np.ndarray:
+    """raw int (N, n_in) -> q int16 (N, n_in): clamp(z_in + mbqm(raw, m_in, e_in), -32768, 32767)."""
+    inp = qm["input"]
+    q = _i64(inp["z"]) + mbqm(raw, _i64(inp["m"]), _i64(inp["e"]), qm["rounding"])
+    return np.clip(q, inp["qmin"], inp["qmax"])
+
+
+def fc_acc(layer: dict, x: np.ndarray) -> np.ndarray:
+    """acc (N, n_out) = bias + x @ W.T in exact integers (int32 proven by the generator)."""
+    W = _i64(layer["w"])
+    return x @ W.T + _i64(layer["bias"])
+
+
+def requantize(layer: dict, acc: np.ndarray, rounding: str, qmin: int, qmax: int) -> np.ndarray:
+    """Fused activation: acc >= 0 -> mbqm(acc, m_pos, e_pos), else mbqm(acc, m_neg, e_neg); + z, clamp."""
+    pos = acc >= 0
+    m = np.where(pos, _i64(layer["m_pos"]), _i64(layer["m_neg"]))
+    e = np.where(pos, _i64(layer["e_pos"]), _i64(layer["e_neg"]))
+    return np.clip(int(layer["z_out"]) + mbqm(acc, m, e, rounding), qmin, qmax)
+
+
+def argmax_first(acc: np.ndarray) -> np.ndarray:
+    """Index of the maximum per row, ties -> lowest index (np.argmax returns the first)."""
+    return np.argmax(acc, axis=1).astype(np.int64)
+
+
+def forward(qm: dict, raw, dump: bool = False, sanitize: bool = True):
+    """Integer forward of a quantized model (dict as in policy_model.json) on raw int inputs (N, n_in).
+
+    Returns (actions (N,), acc (N, n_out) int64 holding int32) and with dump=True a list of every
+    stage's integers: [raw, q_in, (acc_0, q_0), ..., acc_last].
+    """
+    if qm["dtype"] == "float32":
+        raise ValueError("forward() is the integer emulator; use forward_f32 for the float32 build")
+    raw = _i64(np.atleast_2d(raw))
+    if sanitize:
+        raw, _ = sanitize_raw(raw, qm["d_max_px"])
+    x = quantize_input(qm, raw)
+    stages = [("raw", raw), ("q_in", x)]
+    n = len(qm["layers"])
+    for k, L in enumerate(qm["layers"]):
+        acc = fc_acc(L, x)
+        stages.append((f"acc_{k}", acc))
+        if k < n - 1:
+            x = requantize(L, acc, qm["rounding"], qm["qmin"], qm["qmax"])
+            stages.append((f"q_{k}", x))
+    act = argmax_first(acc)
+    return (act, acc, stages) if dump else (act, acc)
+
+
+def forward_f32(qm: dict, X) -> tuple[np.ndarray, np.ndarray]:
+    """float32 build reference (float32 numpy; the C matches within 1e-5, not bit for bit)."""
+    h = np.asarray(X, dtype=np.float32)
+    for L in qm["layers"]:
+        z = h @ np.asarray(L["w"], dtype=np.float32).T + np.asarray(L["bias"], dtype=np.float32)
+        h = np.where(z >= 0, z, np.asarray(L["alpha"], dtype=np.float32) * z).astype(np.float32)
+    return argmax_first(h), h
+
+
+# --- stochastic head (C: policy.c policy_softmax_q16, policy_xorshift32) -----------------
+
+def xorshift32(state) -> np.ndarray:
+    """One xorshift32 step (13, 17, 5) on uint32 states; returns the new state (also the draw)."""
+    x = np.asarray(state, dtype=np.uint64) & 0xFFFFFFFF
+    x ^= (x << np.uint64(13)) & 0xFFFFFFFF
+    x ^= x >> np.uint64(17)
+    x ^= (x << np.uint64(5)) & 0xFFFFFFFF
+    return x
+
+
+def softmax_q16(qm: dict, acc) -> np.ndarray:
+    """Integer softmax weights (N, n_out) in Q16 (max element exactly 65536) from int32 accumulators."""
+    sm = qm["softmax"]
+    acc = _i64(acc)
+    diff = acc.max(axis=1, keepdims=True) - acc  # >= 0, < 2^32 (int64 in C too)
+    small = diff < int(sm["dcap"])
+    x = mbqm(np.where(small, diff, 0), int(sm["m"]), int(sm["e"]), qm["rounding"])
+    x = np.clip(x, 0, 65535)
+    hi = np.asarray(sm["exp_hi"], dtype=np.uint64)[(x >> 8).astype(np.int64)]
+    lo = np.asarray(sm["exp_lo"], dtype=np.uint64)[(x & 255).astype(np.int64)]
+    w = (hi * lo + np.uint64(1 << 43)) >> np.uint64(44)
+    return np.where(small, w.astype(np.int64), 0)
+
+
+def sample_from_weights(w: np.ndarray, state) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Draw with one xorshift32 step: t = (u * sum) >> 32, action = first o with t < cumsum[o]."""
+    w = np.asarray(w, dtype=np.uint64)
+    s = w.sum(axis=1)
+    new = xorshift32(state)
+    t = (new * s) >> np.uint64(32)
+    cum = np.cumsum(w, axis=1)
+    act = np.argmax(t[:, None] < cum, axis=1).astype(np.int64)
+    probs = (w * np.uint64(65536) + (s // np.uint64(2))[:, None]) // s[:, None]
+    return act, probs.astype(np.int64), new.astype(np.uint32)
+
+
+def sample(qm: dict, raw, state) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Integer stochastic decision per row (state: uint32 (N,), nonzero)."""
+    _, acc = forward(qm, raw)
+    return sample_from_weights(softmax_q16(qm, acc), state)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """python -m export.emulator: dump every stage's integers for one observation (debugging)."""
+    import argparse
+    import json
+    from pathlib import Path
+
+    ap = argparse.ArgumentParser(prog="python -m export.emulator", description=main.__doc__)
+    ap.add_argument("--fw-dir", default="build/firmware", help="folder with policy_model.json (default %(default)s)")
+    g = ap.add_mutually_exclusive_group(required=True)
+    g.add_argument("--raw", help="18 comma-separated integers: d1..d17 px, phi centidegrees")
+    g.add_argument("--obs", help="18 comma-separated floats: d1..d17 px, phi degrees")
+    a = ap.parse_args(argv)
+    qm = json.loads((Path(a.fw_dir) / "policy_model.json").read_text())
+    if qm["dtype"] == "float32":
+        ap.error("the float32 build has no integers to dump")
+    if a.raw:
+        raw = np.array([[int(v) for v in a.raw.split(",")]])
+    else:
+        raw, bad = raw_from_f32(np.array([[float(v) for v in a.obs.split(",")]], dtype=np.float32), qm["d_max_px"])
+        print(f"raw_from_f32: {raw[0].tolist()} (sanitized: {bool(bad[0])})")
+    if raw.shape != (1, qm["n_in"]):
+        ap.error(f"expected {qm['n_in']} values, got {raw.shape[1]}")
+    act, acc, stages = forward(qm, raw, dump=True)
+    for name, v in stages:
+        print(f"{name:8s} ({v.shape[1]:3d}) {v[0].tolist()}")
+    print(f"action   {int(act[0])}   (real logits = acc * {qm['out_scale']:.6g})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

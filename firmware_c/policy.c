@@ -1,0 +1,324 @@
+/*
+ * policy.c - the navpolicy decision: sanitize -> quantize input -> layers -> argmax / sample.
+ *
+ * Includes the generated policy_weights.h (make export) for the network; see policy.h for the
+ * API and README.md for the arithmetic contract. Integer builds: integer arithmetic only (no
+ * float type appears in this file's integer code path). No heap, no stdio, no global mutable
+ * state: all scratch lives on the stack (POLICY_SCRATCH_BYTES).
+ */
+#include "policy_kernels.h"
+#include "policy_rescale.h"
+
+#define POLICY_WEIGHTS_DATA
+#include "policy_weights.h"
+
+#if POLICY_N_INPUTS != 18
+#error "the firmware contract has 18 inputs (d1..d17, phi)"
+#endif
+
+static const char *const policy_status_names[POLICY_STATUS_COUNT] = {
+    [POLICY_OK] = "POLICY_OK",
+    [POLICY_OK_SANITIZED] = "POLICY_OK_SANITIZED",
+    [POLICY_ERR_NULL] = "POLICY_ERR_NULL",
+    [POLICY_ERR_RNG_STATE] = "POLICY_ERR_RNG_STATE",
+};
+
+const char *policy_status_str(policy_status_t status)
+{
+    if ((unsigned)status >= (unsigned)POLICY_STATUS_COUNT || policy_status_names[status] == 0) {
+        return "POLICY_STATUS_UNKNOWN";
+    }
+    return policy_status_names[status];
+}
+
+uint8_t policy_argmax(const policy_out_t out[POLICY_N_OUTPUTS])
+{
+    uint8_t best = 0;
+    for (uint8_t o = 1; o < POLICY_N_OUTPUTS; o++) {
+        if (out[o] > out[best]) {
+            best = o;
+        }
+    }
+    return best;
+}
+
+/* One xorshift32 step (shifts 13, 17, 5); the state is also the draw. */
+static uint32_t policy_xorshift32(uint32_t *state)
+{
+    uint32_t x = *state;
+    x ^= x << 13;
+    x ^= x >> 17;
+    x ^= x << 5;
+    *state = x;
+    return x;
+}
+
+/* Integer entry sanitization: ranges clamped to [0, d_max] px, phi wrapped once into
+ * (-18000, 18000] cdeg (one wrap covers all of int16). Returns 1 if anything changed. */
+static int policy_sanitize_raw(const int16_t in[POLICY_N_INPUTS], int32_t out[POLICY_N_INPUTS])
+{
+    int changed = 0;
+    for (int i = 0; i < POLICY_N_RANGES; i++) {
+        const int32_t d = in[i];
+        out[i] = policy_clamp_i32(d, 0, POLICY_D_MAX_PX);
+        changed |= out[i] != d;
+    }
+    int32_t phi = in[POLICY_N_RANGES];
+    if (phi > POLICY_PHI_RAW_MAX) {
+        phi -= 2 * POLICY_PHI_RAW_MAX;
+        changed = 1;
+    } else if (phi <= -POLICY_PHI_RAW_MAX) {
+        phi += 2 * POLICY_PHI_RAW_MAX;
+        changed = 1;
+    }
+    out[POLICY_N_RANGES] = phi;
+    return changed;
+}
+
+/* ------------------------------------------------------------------------------------------ */
+#if defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32
+#include <math.h>
+
+void policy_net_f32(const float x[POLICY_N_INPUTS], float out[POLICY_N_OUTPUTS])
+{
+    float buf[2][POLICY_MAX_WIDTH];
+    const float *cur = x;
+    for (int k = 0; k < POLICY_N_LAYERS; k++) {
+        float *dst = k == POLICY_N_LAYERS - 1 ? out : buf[k & 1];
+        policy_fc_f32(&policy_layers[k], cur, dst);
+        cur = dst;
+    }
+}
+
+static int policy_forward_one(const int16_t obs[POLICY_N_INPUTS], policy_out_t out[POLICY_N_OUTPUTS])
+{
+    int32_t raw[POLICY_N_INPUTS];
+    float x[POLICY_N_INPUTS];
+    const int changed = policy_sanitize_raw(obs, raw);
+    for (int i = 0; i < POLICY_N_RANGES; i++) {
+        x[i] = (float)raw[i];
+    }
+    x[POLICY_N_RANGES] = (float)raw[POLICY_N_RANGES] / (float)POLICY_PHI_RAW_PER_DEG;
+    policy_net_f32(x, out);
+    return changed;
+}
+
+/* float softmax + one xorshift32 draw: t = u * sum with u = (draw >> 8) / 2^24. */
+static uint8_t policy_sample_out(const policy_out_t out[POLICY_N_OUTPUTS], uint32_t draw,
+                                 uint32_t probs_q16[POLICY_N_OUTPUTS])
+{
+    float e[POLICY_N_OUTPUTS];
+    float sum = 0.0f;
+    const policy_out_t mx = out[policy_argmax(out)];
+    for (int o = 0; o < POLICY_N_OUTPUTS; o++) {
+        e[o] = expf(out[o] - mx);
+        sum += e[o];
+    }
+    const float t = (float)(draw >> 8) * (1.0f / 16777216.0f) * sum;
+    uint8_t action = POLICY_N_OUTPUTS - 1;
+    float cum = 0.0f;
+    for (uint8_t o = 0; o < POLICY_N_OUTPUTS; o++) {
+        cum += e[o];
+        if (t < cum) {
+            action = o;
+            break;
+        }
+    }
+    if (probs_q16) {
+        for (int o = 0; o < POLICY_N_OUTPUTS; o++) {
+            probs_q16[o] = (uint32_t)(e[o] / sum * 65536.0f + 0.5f);
+        }
+    }
+    return action;
+}
+
+/* ------------------------------------------------------------------------------------------ */
+#else /* integer builds */
+
+#if defined(POLICY_DTYPE_INT8) && POLICY_DTYPE_INT8 && POLICY_FIRST_W16
+typedef int8_t policy_act_t;
+#define POLICY_FC_FIRST policy_fc_w16_s8
+#define POLICY_FC_ACC_FIRST policy_fc_acc_w16
+#define POLICY_FC policy_fc_s8
+#define POLICY_FC_ACC policy_fc_acc_s8
+#elif defined(POLICY_DTYPE_INT8) && POLICY_DTYPE_INT8
+typedef int8_t policy_act_t;
+#define POLICY_FC_FIRST policy_fc_s16_s8
+#define POLICY_FC_ACC_FIRST policy_fc_acc_s16
+#define POLICY_FC policy_fc_s8
+#define POLICY_FC_ACC policy_fc_acc_s8
+#elif defined(POLICY_DTYPE_INT16) && POLICY_DTYPE_INT16 && POLICY_FIRST_W16
+typedef int16_t policy_act_t;
+#define POLICY_FC_FIRST policy_fc_w16_s16
+#define POLICY_FC_ACC_FIRST policy_fc_acc_w16
+#define POLICY_FC policy_fc_s16
+#define POLICY_FC_ACC policy_fc_acc_s16
+#elif defined(POLICY_DTYPE_INT16) && POLICY_DTYPE_INT16
+typedef int16_t policy_act_t;
+#define POLICY_FC_FIRST policy_fc_s16
+#define POLICY_FC_ACC_FIRST policy_fc_acc_s16
+#define POLICY_FC policy_fc_s16
+#define POLICY_FC_ACC policy_fc_acc_s16
+#else
+#error "policy_weights.h selects no dtype"
+#endif
+
+/* raw (sanitized) -> q_in[i] = clamp(z_in[i] + mbqm(raw[i], m_in[i], e_in[i]), -32768, 32767):
+ * int16 in every integer build (generated m/e scale by an exact power of two). */
+static void policy_quantize_input(const int32_t raw[POLICY_N_INPUTS], int16_t q[POLICY_N_INPUTS])
+{
+    for (int i = 0; i < POLICY_N_INPUTS; i++) {
+        const int32_t v = policy_in_z[i] + policy_mbqm(raw[i], policy_in_m[i], policy_in_e[i]);
+        q[i] = (int16_t)policy_clamp_i32(v, -32768, 32767);
+    }
+}
+
+/* Layer 0: int16 in (POLICY_FC_FIRST); layers 1..L-2: POLICY_FC; last: int32 accumulators out. */
+static int policy_forward_one(const int16_t obs[POLICY_N_INPUTS], policy_out_t out[POLICY_N_OUTPUTS])
+{
+    int32_t raw[POLICY_N_INPUTS];
+    int16_t qin[POLICY_N_INPUTS];
+    const int changed = policy_sanitize_raw(obs, raw);
+    policy_quantize_input(raw, qin);
+#if POLICY_N_LAYERS == 1
+    POLICY_FC_ACC_FIRST(&policy_layers[0], qin, out);
+#else
+    policy_act_t buf[2][POLICY_MAX_WIDTH];
+    POLICY_FC_FIRST(&policy_layers[0], qin, buf[0]);
+    const policy_act_t *cur = buf[0];
+    for (int k = 1; k < POLICY_N_LAYERS - 1; k++) {
+        policy_act_t *dst = buf[k & 1];
+        POLICY_FC(&policy_layers[k], cur, dst);
+        cur = dst;
+    }
+    POLICY_FC_ACC(&policy_layers[POLICY_N_LAYERS - 1], cur, out);
+#endif
+    return changed;
+}
+
+/* Integer softmax weights in Q16 (the maximum gets exactly 65536):
+ *   diff = max - acc[o] (int64);  diff >= DCAP (16 nats) -> 0;
+ *   x = clamp(mbqm(diff, SM_M, SM_E), 0, 65535)  (Q12 nats);
+ *   w = (exp_hi[x >> 8] * exp_lo[x & 255] + 2^43) >> 44   (Q30 * Q30 -> Q16) */
+static void policy_softmax_q16(const int32_t acc[POLICY_N_OUTPUTS], uint32_t w[POLICY_N_OUTPUTS])
+{
+    const int32_t mx = acc[policy_argmax(acc)];
+    for (int o = 0; o < POLICY_N_OUTPUTS; o++) {
+        const int64_t diff = (int64_t)mx - acc[o];
+        if (diff >= POLICY_SM_DCAP) {
+            w[o] = 0;
+            continue;
+        }
+        const int32_t x = policy_clamp_i32(policy_mbqm((int32_t)diff, POLICY_SM_M, POLICY_SM_E), 0, 65535);
+        const uint64_t prod = (uint64_t)policy_exp_hi[x >> 8] * policy_exp_lo[x & 255];
+        w[o] = (uint32_t)((prod + ((uint64_t)1 << 43)) >> 44);
+    }
+}
+
+/* t = (draw * sum) >> 32 in [0, sum); action = first o with t < cumsum(w)[o]. */
+static uint8_t policy_sample_out(const policy_out_t out[POLICY_N_OUTPUTS], uint32_t draw,
+                                 uint32_t probs_q16[POLICY_N_OUTPUTS])
+{
+    uint32_t w[POLICY_N_OUTPUTS];
+    uint64_t sum = 0;
+    policy_softmax_q16(out, w);
+    for (int o = 0; o < POLICY_N_OUTPUTS; o++) {
+        sum += w[o];
+    }
+    const uint64_t t = ((uint64_t)draw * sum) >> 32;
+    uint8_t action = POLICY_N_OUTPUTS - 1;
+    uint64_t cum = 0;
+    for (uint8_t o = 0; o < POLICY_N_OUTPUTS; o++) {
+        cum += w[o];
+        if (t < cum) {
+            action = o;
+            break;
+        }
+    }
+    if (probs_q16) {
+        for (int o = 0; o < POLICY_N_OUTPUTS; o++) {
+            probs_q16[o] = (uint32_t)(((uint64_t)w[o] * 65536u + sum / 2u) / sum);
+        }
+    }
+    return action;
+}
+#endif /* dtype */
+
+/* ------------------------------------------------------------------------------------------ */
+
+policy_status_t policy_forward_raw(const int16_t obs[POLICY_N_INPUTS], uint8_t *action,
+                                   policy_out_t out[POLICY_N_OUTPUTS])
+{
+    policy_out_t tmp[POLICY_N_OUTPUTS];
+    if (!obs || (!action && !out)) {
+        return POLICY_ERR_NULL;
+    }
+    policy_out_t *dst = out ? out : tmp;
+    const int changed = policy_forward_one(obs, dst);
+    if (action) {
+        *action = policy_argmax(dst);
+    }
+    return changed ? POLICY_OK_SANITIZED : POLICY_OK;
+}
+
+policy_status_t policy_decide_raw(const int16_t obs[POLICY_N_INPUTS], uint8_t *action)
+{
+    if (!action) {
+        return POLICY_ERR_NULL;
+    }
+    return policy_forward_raw(obs, action, 0);
+}
+
+policy_status_t policy_forward_raw_batch(const int16_t *obs, size_t n, uint8_t *actions,
+                                         policy_out_t *out)
+{
+    policy_status_t st = POLICY_OK;
+    if (n == 0) {
+        return POLICY_OK;
+    }
+    if (!obs || (!actions && !out)) {
+        return POLICY_ERR_NULL;
+    }
+    for (size_t r = 0; r < n; r++) {
+        const policy_status_t s = policy_forward_raw(obs + r * POLICY_N_INPUTS, actions ? actions + r : 0,
+                                                     out ? out + r * POLICY_N_OUTPUTS : 0);
+        if (s != POLICY_OK) {
+            st = s;
+        }
+    }
+    return st;
+}
+
+policy_status_t policy_decide_raw_batch(const int16_t *obs, size_t n, uint8_t *actions)
+{
+    if (n > 0 && !actions) {
+        return POLICY_ERR_NULL;
+    }
+    return policy_forward_raw_batch(obs, n, actions, 0);
+}
+
+policy_status_t policy_sample_raw(const int16_t obs[POLICY_N_INPUTS], uint32_t *rng_state,
+                                  uint8_t *action, uint32_t probs_q16[POLICY_N_OUTPUTS])
+{
+    policy_out_t out[POLICY_N_OUTPUTS];
+    if (!obs || !rng_state || !action) {
+        return POLICY_ERR_NULL;
+    }
+    if (*rng_state == 0) {
+        return POLICY_ERR_RNG_STATE;
+    }
+    const int changed = policy_forward_one(obs, out);
+    *action = policy_sample_out(out, policy_xorshift32(rng_state), probs_q16);
+    return changed ? POLICY_OK_SANITIZED : POLICY_OK;
+}
+
+/* For policy_f32.c: the stochastic head on already computed outputs (float32 build). */
+#if defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32
+uint8_t policy_sample_logits_f32(const float out[POLICY_N_OUTPUTS], uint32_t *rng_state,
+                                 uint32_t probs_q16[POLICY_N_OUTPUTS]);
+uint8_t policy_sample_logits_f32(const float out[POLICY_N_OUTPUTS], uint32_t *rng_state,
+                                 uint32_t probs_q16[POLICY_N_OUTPUTS])
+{
+    return policy_sample_out(out, policy_xorshift32(rng_state), probs_q16);
+}
+#endif

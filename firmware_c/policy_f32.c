@@ -1,0 +1,171 @@
+/*
+ * policy_f32.c - the float entries (px and degrees in). Optional in integer-only firmware:
+ * leave this file out of the link and no floating point remains.
+ *
+ * Bad input (policy.h): range NaN or < 0 -> 0, > d_max (+inf) -> d_max; phi NaN/inf -> 0,
+ * phi outside (-180, 180] -> fmodf wrap. Integer builds then round half away from zero to
+ * px / centidegrees (float32 arithmetic, mirrored by export/emulator.py raw_from_f32) and
+ * decide on that raw vector; the float32 build decides on the sanitized floats directly.
+ * Needs IEEE float semantics: do not build with -ffast-math.
+ */
+#include <math.h>
+
+#include "policy_kernels.h"
+
+/* Sanitize one float observation in place (no rounding). Returns 1 if anything changed. */
+static int policy_sanitize_f32(const float in[POLICY_N_INPUTS], float out[POLICY_N_INPUTS])
+{
+    int changed = 0;
+    const float dmax = (float)POLICY_D_MAX_PX;
+    for (int i = 0; i < POLICY_N_RANGES; i++) {
+        const float d = in[i];
+        if (!(d >= 0.0f)) { /* negative, -inf or NaN */
+            out[i] = 0.0f;
+            changed = 1;
+        } else if (d > dmax) {
+            out[i] = dmax;
+            changed = 1;
+        } else {
+            out[i] = d;
+        }
+    }
+    float p = in[POLICY_N_RANGES];
+    if (!(p - p == 0.0f)) { /* NaN or +-inf */
+        p = 0.0f;
+        changed = 1;
+    } else if (p > 180.0f || p <= -180.0f) {
+        p = fmodf(p, 360.0f);
+        if (p > 180.0f) {
+            p -= 360.0f;
+        }
+        if (p <= -180.0f) {
+            p += 360.0f;
+        }
+        changed = 1;
+    }
+    out[POLICY_N_RANGES] = p;
+    return changed;
+}
+
+policy_status_t policy_raw_from_f32(const float obs[POLICY_N_INPUTS], int16_t raw[POLICY_N_INPUTS])
+{
+    float x[POLICY_N_INPUTS];
+    if (!obs || !raw) {
+        return POLICY_ERR_NULL;
+    }
+    const int changed = policy_sanitize_f32(obs, x);
+    for (int i = 0; i < POLICY_N_RANGES; i++) {
+        const float t = x[i] + 0.5f; /* in [0.5, d_max + 0.5]: truncation is round half up */
+        raw[i] = (int16_t)t;
+    }
+    const float c = x[POLICY_N_RANGES] * (float)POLICY_PHI_RAW_PER_DEG;
+    int32_t r;
+    if (c >= 0.0f) {
+        const float t = c + 0.5f;
+        r = (int32_t)t;
+    } else {
+        const float t = -c + 0.5f;
+        r = -(int32_t)t;
+    }
+    if (r <= -POLICY_PHI_RAW_MAX) {
+        r += 2 * POLICY_PHI_RAW_MAX; /* -180.00 deg after rounding is +180.00 */
+    }
+    raw[POLICY_N_RANGES] = (int16_t)r;
+    return changed ? POLICY_OK_SANITIZED : POLICY_OK;
+}
+
+#if defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32
+uint8_t policy_sample_logits_f32(const float out[POLICY_N_OUTPUTS], uint32_t *rng_state,
+                                 uint32_t probs_q16[POLICY_N_OUTPUTS]);
+
+policy_status_t policy_forward_f32(const float obs[POLICY_N_INPUTS], uint8_t *action,
+                                   policy_out_t out[POLICY_N_OUTPUTS])
+{
+    float x[POLICY_N_INPUTS];
+    float tmp[POLICY_N_OUTPUTS];
+    if (!obs || (!action && !out)) {
+        return POLICY_ERR_NULL;
+    }
+    float *dst = out ? out : tmp;
+    const int changed = policy_sanitize_f32(obs, x);
+    policy_net_f32(x, dst);
+    if (action) {
+        *action = policy_argmax(dst);
+    }
+    return changed ? POLICY_OK_SANITIZED : POLICY_OK;
+}
+
+policy_status_t policy_sample_f32(const float obs[POLICY_N_INPUTS], uint32_t *rng_state,
+                                  uint8_t *action, uint32_t probs_q16[POLICY_N_OUTPUTS])
+{
+    float out[POLICY_N_OUTPUTS];
+    if (!obs || !rng_state || !action) {
+        return POLICY_ERR_NULL;
+    }
+    if (*rng_state == 0) {
+        return POLICY_ERR_RNG_STATE;
+    }
+    const policy_status_t st = policy_forward_f32(obs, 0, out);
+    *action = policy_sample_logits_f32(out, rng_state, probs_q16);
+    return st;
+}
+#else
+policy_status_t policy_forward_f32(const float obs[POLICY_N_INPUTS], uint8_t *action,
+                                   policy_out_t out[POLICY_N_OUTPUTS])
+{
+    int16_t raw[POLICY_N_INPUTS];
+    if (!obs || (!action && !out)) {
+        return POLICY_ERR_NULL;
+    }
+    const policy_status_t s1 = policy_raw_from_f32(obs, raw);
+    const policy_status_t s2 = policy_forward_raw(raw, action, out);
+    return s2 != POLICY_OK ? s2 : s1;
+}
+
+policy_status_t policy_sample_f32(const float obs[POLICY_N_INPUTS], uint32_t *rng_state,
+                                  uint8_t *action, uint32_t probs_q16[POLICY_N_OUTPUTS])
+{
+    int16_t raw[POLICY_N_INPUTS];
+    if (!obs || !rng_state || !action) {
+        return POLICY_ERR_NULL;
+    }
+    const policy_status_t s1 = policy_raw_from_f32(obs, raw);
+    const policy_status_t s2 = policy_sample_raw(raw, rng_state, action, probs_q16);
+    return s2 != POLICY_OK ? s2 : s1;
+}
+#endif
+
+policy_status_t policy_decide_f32(const float obs[POLICY_N_INPUTS], uint8_t *action)
+{
+    if (!action) {
+        return POLICY_ERR_NULL;
+    }
+    return policy_forward_f32(obs, action, 0);
+}
+
+policy_status_t policy_forward_f32_batch(const float *obs, size_t n, uint8_t *actions, policy_out_t *out)
+{
+    policy_status_t st = POLICY_OK;
+    if (n == 0) {
+        return POLICY_OK;
+    }
+    if (!obs || (!actions && !out)) {
+        return POLICY_ERR_NULL;
+    }
+    for (size_t r = 0; r < n; r++) {
+        const policy_status_t s = policy_forward_f32(obs + r * POLICY_N_INPUTS, actions ? actions + r : 0,
+                                                     out ? out + r * POLICY_N_OUTPUTS : 0);
+        if (s != POLICY_OK) {
+            st = s;
+        }
+    }
+    return st;
+}
+
+policy_status_t policy_decide_f32_batch(const float *obs, size_t n, uint8_t *actions)
+{
+    if (n > 0 && !actions) {
+        return POLICY_ERR_NULL;
+    }
+    return policy_forward_f32_batch(obs, n, actions, 0);
+}

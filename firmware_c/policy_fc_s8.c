@@ -1,0 +1,42 @@
+/*
+ * policy_fc_s8.c - fully connected layer, int8 activations, int8 per-channel weights.
+ *
+ *   acc[o] = bias[o] + sum_i w[o,i] * x[i]            int32 (no overflow: bound proven by the generator)
+ *   y[o]   = clamp(z_out + mbqm(acc[o], acc[o] >= 0 ? m_pos[o], e_pos[o] : m_neg[o], e_neg[o]),
+ *                  -128, 127)                          fused ReLU / LeakyReLU / PReLU / linear
+ * Rounding: policy_mbqm (policy_rescale.h), the mode named in policy_weights.h.
+ * Layout: w (n_out, n_in) row-major; x (n_in,); y (n_out,). x and y must not alias.
+ */
+#include "policy_kernels.h"
+#include "policy_rescale.h"
+
+/* Unrolled by 4; every partial sum is bounded by |bias| + sum_i |w_i x_i| (the proven bound). */
+static int32_t policy_dot_s8(const int8_t *w, const int8_t *x, int32_t n, int32_t acc)
+{
+    int32_t i = 0;
+    for (; i + 4 <= n; i += 4) {
+        acc += (int32_t)w[i] * (int32_t)x[i] + (int32_t)w[i + 1] * (int32_t)x[i + 1] +
+               (int32_t)w[i + 2] * (int32_t)x[i + 2] + (int32_t)w[i + 3] * (int32_t)x[i + 3];
+    }
+    for (; i < n; i++) {
+        acc += (int32_t)w[i] * (int32_t)x[i];
+    }
+    return acc;
+}
+
+void policy_fc_s8(const policy_fc_q_params_t *p, const int8_t *x, int8_t *y)
+{
+    for (int32_t o = 0; o < p->n_out; o++) {
+        const int32_t acc = policy_dot_s8(p->w + o * p->n_in, x, p->n_in, p->bias[o]);
+        const int32_t v = acc >= 0 ? policy_mbqm(acc, p->m_pos[o], p->e_pos[o])
+                                   : policy_mbqm(acc, p->m_neg[o], p->e_neg[o]);
+        y[o] = (int8_t)policy_clamp_i32(p->z_out + v, -128, 127);
+    }
+}
+
+void policy_fc_acc_s8(const policy_fc_q_params_t *p, const int8_t *x, int32_t *acc)
+{
+    for (int32_t o = 0; o < p->n_out; o++) {
+        acc[o] = policy_dot_s8(p->w + o * p->n_in, x, p->n_in, p->bias[o]);
+    }
+}

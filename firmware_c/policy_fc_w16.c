@@ -1,0 +1,55 @@
+/*
+ * policy_fc_w16.c - fully connected layer with int16 weights and int16 inputs: the first layer
+ * of a build generated with int16 first-layer weights (POLICY_FIRST_W16, the int16 default).
+ *
+ *   acc[o] = bias[o] + sum_i w16[o,i] * x[i]          int32: the generator proves
+ *                                                     |bias| + sum_i |w16[o,i]| * max|x_i| < 2^31
+ *                                                     with the raw input domain (x = raw px / cdeg)
+ *   y[o]   = clamp(z_out + mbqm(acc[o], acc[o] >= 0 ? m_pos/e_pos : m_neg/e_neg), QMIN, QMAX)
+ * Rounding: policy_mbqm (policy_rescale.h). Layout: w16 (n_out, n_in) row-major.
+ */
+#include "policy_kernels.h"
+#include "policy_rescale.h"
+
+/* Unrolled by 4; every partial sum is bounded by |bias| + sum_i |w_i x_i| (the proven bound). */
+static int32_t policy_dot_w16(const int16_t *w, const int16_t *x, int32_t n, int32_t acc)
+{
+    int32_t i = 0;
+    for (; i + 4 <= n; i += 4) {
+        acc += (int32_t)w[i] * (int32_t)x[i] + (int32_t)w[i + 1] * (int32_t)x[i + 1] +
+               (int32_t)w[i + 2] * (int32_t)x[i + 2] + (int32_t)w[i + 3] * (int32_t)x[i + 3];
+    }
+    for (; i < n; i++) {
+        acc += (int32_t)w[i] * (int32_t)x[i];
+    }
+    return acc;
+}
+
+static int32_t policy_requant_one(const policy_fc_q_params_t *p, int32_t o, int32_t acc)
+{
+    return p->z_out + (acc >= 0 ? policy_mbqm(acc, p->m_pos[o], p->e_pos[o])
+                                : policy_mbqm(acc, p->m_neg[o], p->e_neg[o]));
+}
+
+void policy_fc_w16_s8(const policy_fc_q_params_t *p, const int16_t *x, int8_t *y)
+{
+    for (int32_t o = 0; o < p->n_out; o++) {
+        const int32_t acc = policy_dot_w16(p->w16 + o * p->n_in, x, p->n_in, p->bias[o]);
+        y[o] = (int8_t)policy_clamp_i32(policy_requant_one(p, o, acc), -128, 127);
+    }
+}
+
+void policy_fc_w16_s16(const policy_fc_q_params_t *p, const int16_t *x, int16_t *y)
+{
+    for (int32_t o = 0; o < p->n_out; o++) {
+        const int32_t acc = policy_dot_w16(p->w16 + o * p->n_in, x, p->n_in, p->bias[o]);
+        y[o] = (int16_t)policy_clamp_i32(policy_requant_one(p, o, acc), -32768, 32767);
+    }
+}
+
+void policy_fc_acc_w16(const policy_fc_q_params_t *p, const int16_t *x, int32_t *acc)
+{
+    for (int32_t o = 0; o < p->n_out; o++) {
+        acc[o] = policy_dot_w16(p->w16 + o * p->n_in, x, p->n_in, p->bias[o]);
+    }
+}

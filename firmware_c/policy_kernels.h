@@ -1,0 +1,70 @@
+/*
+ * policy_kernels.h - layer parameter structs and kernel prototypes (internal to the firmware).
+ * One kernel per file: policy_fc_s8.c, policy_fc_s16.c, policy_fc_f32.c.
+ */
+#ifndef POLICY_KERNELS_H
+#define POLICY_KERNELS_H
+
+#include <stdint.h>
+
+#include "policy.h"
+
+/* A quantized fully connected layer (integer builds).
+ *   w      (n_out, n_in) row-major int8, symmetric, [-127, 127]
+ *   w16    the same in int16, [-32767, 32767], for a first layer with int16 weights
+ *          (POLICY_FIRST_W16; then w is NULL, else w16 is NULL)
+ *   bias   (n_out,) int32, the input zero points folded in: acc = bias + sum_i w[o,i] x[i]
+ *   m_pos/e_pos, m_neg/e_neg  (n_out,) requantization multipliers for acc >= 0 / acc < 0
+ *          (the fused activation: ReLU m_neg = 0, LeakyReLU m_neg ~ alpha m_pos, linear equal);
+ *          NULL for the last layer, whose int32 accumulators are the output.
+ *   z_out  output zero point (int8 builds; 0 in int16 builds) */
+typedef struct policy_fc_q_params {
+    int32_t n_in;
+    int32_t n_out;
+    const int8_t *w;
+    const int16_t *w16;
+    const int32_t *bias;
+    const int32_t *m_pos;
+    const int8_t *e_pos;
+    const int32_t *m_neg;
+    const int8_t *e_neg;
+    int32_t z_out;
+} policy_fc_q_params_t;
+
+#if defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32
+/* A float fully connected layer: y = b + W x, then y < 0 ? alpha[o] y : y. */
+typedef struct policy_fc_f32_params {
+    int32_t n_in;
+    int32_t n_out;
+    const float *w;     /* (n_out, n_in) row-major */
+    const float *bias;  /* (n_out,) */
+    const float *alpha; /* (n_out,) slope for y < 0 (1 linear, 0 ReLU) */
+} policy_fc_f32_params_t;
+#endif
+
+/* int8 activations: x (n_in,) in [-128, 127] -> y (n_out,) in [-128, 127]. */
+void policy_fc_s8(const policy_fc_q_params_t *p, const int8_t *x, int8_t *y);
+/* int8 activations, last layer: x (n_in,) -> acc (n_out,) int32. */
+void policy_fc_acc_s8(const policy_fc_q_params_t *p, const int8_t *x, int32_t *acc);
+/* int16 activations (z = 0), int8 weights: x (n_in,) -> y (n_out,) in [-32768, 32767]. */
+void policy_fc_s16(const policy_fc_q_params_t *p, const int16_t *x, int16_t *y);
+void policy_fc_acc_s16(const policy_fc_q_params_t *p, const int16_t *x, int32_t *acc);
+/* int16 inputs (the first layer of the int8 build) -> int8 outputs in [-128, 127]. */
+void policy_fc_s16_s8(const policy_fc_q_params_t *p, const int16_t *x, int8_t *y);
+/* int16 weights and inputs (a first layer with POLICY_FIRST_W16) -> int8 / int16 outputs / int32 acc. */
+void policy_fc_w16_s8(const policy_fc_q_params_t *p, const int16_t *x, int8_t *y);
+void policy_fc_w16_s16(const policy_fc_q_params_t *p, const int16_t *x, int16_t *y);
+void policy_fc_acc_w16(const policy_fc_q_params_t *p, const int16_t *x, int32_t *acc);
+
+#if defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32
+/* float32: x (n_in,) -> y (n_out,). */
+void policy_fc_f32(const policy_fc_f32_params_t *p, const float *x, float *y);
+
+/* float32 build only: the network on sanitized float inputs (px, degrees) -> logits. */
+void policy_net_f32(const float x[POLICY_N_INPUTS], float out[POLICY_N_OUTPUTS]);
+#endif
+
+/* Argmax over the outputs, ties -> lowest index. */
+uint8_t policy_argmax(const policy_out_t out[POLICY_N_OUTPUTS]);
+
+#endif /* POLICY_KERNELS_H */

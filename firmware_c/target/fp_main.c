@@ -1,0 +1,29 @@
+/* Footprint image: the smallest program that makes one decision, so the linker map shows
+ * what the policy costs in a real link (policy objects + the library helpers they pull in),
+ * apart from this harness (startup, semihosting exit, this main). Run, it exits with
+ * status = the call's status * 16 + action; run_target.py only links and measures it.
+ * Built twice: as is (what a firmware that only decides links) and with -DFP_ALL_RAW
+ * (policy_decide_raw + policy_forward_raw + policy_sample_raw, the raw API in full). */
+#include <stdint.h>
+
+#include "policy.h"
+
+static volatile int16_t fp_obs[POLICY_N_INPUTS];
+
+int main(void)
+{
+    int16_t obs[POLICY_N_INPUTS];
+    uint8_t action = 0u;
+    for (uint32_t i = 0; i < POLICY_N_INPUTS; i++) {
+        obs[i] = fp_obs[i];
+    }
+    policy_status_t st = policy_decide_raw(obs, &action);
+#if defined(FP_ALL_RAW)
+    /* the whole raw API: forward (raw outputs) and the stochastic head too */
+    policy_out_t out[POLICY_N_OUTPUTS];
+    uint32_t rng = 1u, probs[POLICY_N_OUTPUTS];
+    st |= policy_forward_raw(obs, &action, out);
+    st |= policy_sample_raw(obs, &rng, &action, probs);
+#endif
+    return (int)st * 16 + (int)action;
+}

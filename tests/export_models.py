@@ -1,0 +1,191 @@
+"""Test ONNX models and calibration data for the export tests (torch / skl2onnx / onnx.helper)."""
+from __future__ import annotations
+
+import numpy as np
+import onnx
+from onnx import TensorProto, helper, numpy_helper
+
+N_IN, N_OUT = 18, 3
+
+
+def random_inputs(n: int, seed: int = 0) -> np.ndarray:
+    """Raw-unit inputs over the domain: ranges [0, 500] px (some clustered at d_max), phi (-180, 180]."""
+    rng = np.random.default_rng(seed)
+    d = rng.uniform(0, 500, size=(n, 17))
+    far = rng.random((n, 17)) < 0.3
+    d[far] = 500.0
+    phi = 180.0 - rng.uniform(0, 360, size=n)  # (-180, 180]
+    return np.concatenate([d, phi[:, None]], axis=1).astype(np.float32)
+
+
+def write_calib_csv(path, n: int = 2000, seed: int = 1) -> str:
+    X = random_inputs(n, seed)
+    y = np.zeros(n, dtype=int)
+    hdr = ",".join([f"d{i}" for i in range(1, 18)] + ["phi", "label"])
+    rows = "\n".join(",".join(f"{v:.3f}" for v in x) + ",0" for x, _ in zip(X, y))
+    with open(path, "w") as f:
+        f.write(hdr + "\n" + rows + "\n")
+    return str(path)
+
+
+def torch_paper_mlp(path, seed: int = 0, with_logits: bool = True) -> str:
+    """The paper MLP 18-64-128-64-32-8-3 with RReLU and the d/500, phi/360 rescale (legacy exporter)."""
+    import torch
+
+    torch.manual_seed(seed)
+
+    class Net(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            sizes = [18, 64, 128, 64, 32, 8, 3]
+            self.fc = torch.nn.ModuleList(torch.nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:]))
+            self.act = torch.nn.RReLU()
+            scale = torch.tensor([1 / 500.0] * 17 + [1 / 360.0])
+            self.register_buffer("scale", scale)
+
+        def forward(self, x):
+            h = x * self.scale
+            for f in self.fc[:-1]:
+                h = self.act(f(h))
+            logits = self.fc[-1](h)
+            return (torch.softmax(logits, dim=1), logits) if with_logits else torch.softmax(logits, dim=1)
+
+    net = Net().eval()
+    names = ["probs", "logits"] if with_logits else ["probs"]
+    torch.onnx.export(net, (torch.zeros(1, 18),), str(path), input_names=["obs"], output_names=names,
+                      dynamic_axes={"obs": {0: "batch"}}, opset_version=17, dynamo=False)
+    return str(path)
+
+
+def sklearn_mlp(path, seed: int = 0) -> str:
+    """scikit-learn MLPClassifier (ReLU) on raw-unit inputs via skl2onnx (zipmap off)."""
+    from sklearn.neural_network import MLPClassifier
+    from skl2onnx import to_onnx
+
+    X = random_inputs(2000, seed)
+    y = np.where(X[:, 17] > 20, 1, np.where(X[:, 17] < -20, 2, 0))
+    y[(X[:, 6:11].min(axis=1) < 60)] = 1
+    Xs = X / np.array([500.0] * 17 + [180.0], dtype=np.float32)
+    clf = MLPClassifier(hidden_layer_sizes=(32, 16), max_iter=120, random_state=seed).fit(Xs, y)
+    # put the input scaling into the first layer so the model takes raw units
+    clf.coefs_[0] = clf.coefs_[0] / np.array([500.0] * 17 + [180.0])[:, None]
+    onx = to_onnx(clf, X[:1], options={id(clf): {"zipmap": False}}, target_opset=13)
+    with open(path, "wb") as f:
+        f.write(onx.SerializeToString())
+    return str(path)
+
+
+def helper_mlp(path, opset: int = 9, variant: str = "gemm", seed: int = 0, sizes=(18, 24, 16, 3),
+               batch: int | None = None, head: str = "Softmax") -> str:
+    """A small MLP built with onnx.helper. variant: gemm (transB=1, alpha/beta), gemm_t (transB=0),
+    matmul (MatMul+Add), prelu, transA (Transpose + Gemm transA=1), sub (input Sub/Div affine)."""
+    rng = np.random.default_rng(seed)
+    nodes, inits = [], []
+    cur = "x"
+    x_shape = [batch, sizes[0]]
+    if variant == "sub":
+        inits += [numpy_helper.from_array(np.array([250.0] * 17 + [0.0], np.float32), "mu"),
+                  numpy_helper.from_array(np.array([250.0] * 17 + [180.0], np.float32), "sd")]
+        nodes += [helper.make_node("Sub", [cur, "mu"], ["xc"], name="center"),
+                  helper.make_node("Div", ["xc", "sd"], ["xs"], name="scale")]
+        cur = "xs"
+    else:
+        inits.append(numpy_helper.from_array(np.array([1 / 500.0] * 17 + [1 / 360.0], np.float32), "inscale"))
+        nodes.append(helper.make_node("Mul", [cur, "inscale"], ["xs"], name="rescale"))
+        cur = "xs"
+    for k, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        W = (rng.standard_normal((b, a)) * np.sqrt(2.0 / a)).astype(np.float32)
+        bias = (rng.standard_normal(b) * 0.1).astype(np.float32)
+        out = f"z{k}"
+        if variant in ("gemm", "prelu"):
+            inits += [numpy_helper.from_array(W / 2, f"W{k}"), numpy_helper.from_array(bias / 4, f"b{k}")]
+            extra = {"broadcast": 1} if opset < 7 else {}
+            nodes.append(helper.make_node("Gemm", [cur, f"W{k}", f"b{k}"], [out], name=f"gemm{k}",
+                                          alpha=2.0, beta=4.0, transB=1, **extra))
+        elif variant == "gemm_t":
+            inits += [numpy_helper.from_array(W.T.copy(), f"W{k}"), numpy_helper.from_array(bias[None, :], f"b{k}")]
+            nodes.append(helper.make_node("Gemm", [cur, f"W{k}", f"b{k}"], [out], name=f"gemm{k}"))
+        elif variant == "transA":
+            inits += [numpy_helper.from_array(W, f"W{k}"), numpy_helper.from_array(bias, f"b{k}")]
+            nodes.append(helper.make_node("Transpose", [cur], [f"t{k}"], name=f"tr{k}", perm=[1, 0]))
+            nodes.append(helper.make_node("Gemm", [f"t{k}", f"W{k}", f"b{k}"], [out], name=f"gemm{k}",
+                                          transA=1, transB=1))
+        else:  # matmul
+            inits += [numpy_helper.from_array(W.T.copy(), f"W{k}"), numpy_helper.from_array(bias, f"b{k}")]
+            nodes.append(helper.make_node("MatMul", [cur, f"W{k}"], [f"m{k}"], name=f"matmul{k}"))
+            nodes.append(helper.make_node("Add", [f"m{k}", f"b{k}"], [out], name=f"add{k}"))
+        cur = out
+        if k < len(sizes) - 2:
+            if variant == "prelu":
+                inits.append(numpy_helper.from_array(rng.uniform(0.05, 0.4, b).astype(np.float32), f"slope{k}"))
+                nodes.append(helper.make_node("PRelu", [cur, f"slope{k}"], [f"h{k}"], name=f"prelu{k}"))
+            elif k % 2 == 0:
+                nodes.append(helper.make_node("Relu", [cur], [f"h{k}"], name=f"relu{k}"))
+            else:
+                nodes.append(helper.make_node("LeakyRelu", [cur], [f"h{k}"], name=f"leaky{k}", alpha=0.2291667))
+            cur = f"h{k}"
+    nodes.append(helper.make_node(head, [cur], ["probs"], name="head", axis=1))
+    g_inputs = [helper.make_tensor_value_info("x", TensorProto.FLOAT, x_shape)]
+    if opset < 9:  # IR version 3: every initializer is also a graph input
+        g_inputs += [helper.make_tensor_value_info(t.name, t.data_type, list(t.dims)) for t in inits]
+    g = helper.make_graph(nodes, "mlp", g_inputs,
+                          [helper.make_tensor_value_info("probs", TensorProto.FLOAT, [batch, sizes[-1]])], inits)
+    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", opset)], producer_name="onnx.helper")
+    m.ir_version = 3 if opset < 9 else 7
+    onnx.checker.check_model(m)
+    onnx.save(m, str(path))
+    return str(path)
+
+
+def expert_rule(X: np.ndarray) -> np.ndarray:
+    """A stand-in labeling rule with real decision boundaries: steer toward the goal, avoid near obstacles."""
+    phi = X[:, 17]
+    y = np.where(phi > 12, 1, np.where(phi < -12, 2, 0))
+    front = X[:, 6:11].min(axis=1)
+    left_space = X[:, 9:17].mean(axis=1)
+    right_space = X[:, 0:8].mean(axis=1)
+    blocked = front < 90
+    y = np.where(blocked, np.where(left_space >= right_space, 1, 2), y)
+    return y
+
+
+def torch_trained_mlp(path, seed: int = 0, n: int = 12000, epochs: int = 60) -> str:
+    """The paper MLP (RReLU, d/500 phi/360 rescale) trained briefly on expert_rule: decision boundaries
+    like the real policy's, for agreement figures before the real model exists."""
+    import torch
+
+    torch.manual_seed(seed)
+    torch.set_num_threads(1)
+    X = random_inputs(n, seed + 7)
+    y = expert_rule(X)
+    sizes = [18, 64, 128, 64, 32, 8, 3]
+    layers: list = []
+    for a, b in zip(sizes[:-1], sizes[1:]):
+        layers += [torch.nn.Linear(a, b), torch.nn.RReLU()]
+    body = torch.nn.Sequential(*layers[:-1])
+
+    class Net(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.body = body
+            self.register_buffer("scale", torch.tensor([1 / 500.0] * 17 + [1 / 360.0]))
+
+        def forward(self, x):
+            logits = self.body(x * self.scale)
+            return torch.softmax(logits, dim=1), logits
+
+    net = Net()
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    Xt, yt = torch.tensor(X), torch.tensor(y)
+    for _ in range(epochs):
+        perm = torch.randperm(n)
+        for i in range(0, n, 256):
+            idx = perm[i:i + 256]
+            opt.zero_grad()
+            loss = torch.nn.functional.cross_entropy(net(Xt[idx])[1], yt[idx])
+            loss.backward()
+            opt.step()
+    net.eval()
+    torch.onnx.export(net, (torch.zeros(1, 18),), str(path), input_names=["obs"], output_names=["probs", "logits"],
+                      dynamic_axes={"obs": {0: "batch"}}, opset_version=17, dynamo=False)
+    return str(path)
