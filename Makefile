@@ -83,8 +83,17 @@ export: setup     ## ONNX -> build/firmware/<DTYPE>/ (+ int8 in build/firmware/)
 policy_eval: export ## ./policy_eval for DTYPE: CSV rows (d1..d17,phi) on stdin -> action,raw outputs per row
 	$(CC) $(POLICY_CFLAGS) -I$(FW_DIR) -Ifirmware_c -o $@ $(POLICY_SRCS) firmware_c/policy_eval.c -lm
 
-policy_bench: export ## ./policy_bench for DTYPE: ns per decision + checksum of actions (--help, --json)
+policy_bench: export ## ./policy_bench for DTYPE (+ build/bench/policy_bench_<dtype> per exported dtype): ns per decision + checksum (--help, --json)
 	$(CC) $(POLICY_CFLAGS) -I$(FW_DIR) -Ifirmware_c -o $@ $(POLICY_SRCS) firmware_c/policy_bench.c -lm
+	@mkdir -p $(BUILD)/bench
+	@for d in int8 int16 float32; do test -f $(BUILD)/firmware/$$d/policy_weights.h || continue; \
+	  echo "$(CC) ... -I$(BUILD)/firmware/$$d -o $(BUILD)/bench/policy_bench_$$d"; \
+	  $(CC) $(POLICY_CFLAGS) -I$(BUILD)/firmware/$$d -Ifirmware_c -o $(BUILD)/bench/policy_bench_$$d $(POLICY_SRCS) firmware_c/policy_bench.c -lm || exit 1; done
+
+# performance (host_sim/bench.py): the same fixed-seed inputs through torch, onnxruntime, the emulator, the C
+.PHONY: bench
+bench: policy_bench ## torch/onnxruntime/emulator/C (ctypes + native) ns per decision + agreement -> build/bench.json; N= SEED=
+	$(PY) -m host_sim.bench --build $(BUILD) --model $(MODEL) --seed $(SEED) --n $(if $(filter command line environment,$(origin N)),$(N),10000) --out $(BUILD)/bench.json
 
 # Cortex-M under qemu (firmware_c/target/): needs arm-none-eabi-gcc + qemu-system-arm (.ci/run installs them)
 .PHONY: target

@@ -1,0 +1,126 @@
+"""Algorithm 1 on small synthetic data: determinism, summed loss, learning, the CLI and its outputs."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from training.dataset import Dataset, read_csv, sha256_file, write_csv
+from training.model import load_checkpoint, weights_sha256
+from training.synthetic import make_synthetic
+from training.train import PRESETS, TrainConfig, TrainError, make_split, train
+
+TINY = TrainConfig(preset="tiny", n_samples=None, train_fraction=0.8, val_fraction=0.0, lr=3e-3,
+                   batch_size=16, epochs=4, reshuffle=True, hidden=(16, 8))
+
+
+def _data(n=600, seed=0):
+    X, y = make_synthetic(n, seed=seed)
+    return Dataset(X, y)
+
+
+def test_paper_preset_is_section_5_1():
+    p = PRESETS["paper"]
+    assert (p.n_samples, p.train_fraction, p.lr, p.batch_size, p.epochs) == (800, 0.8, 8e-4, 10, 1000)
+    assert p.hidden == (64, 128, 64, 32, 8) and p.activation == "rrelu" and p.val_fraction == 0.0
+    s = make_split(20000, p, seed=0)
+    assert (len(s.train), len(s.val), len(s.test)) == (640, 0, 160)
+    assert len(set(s.train) | set(s.test)) == 800 and not set(s.train) & set(s.test)
+    assert p.subset == "random" and max(s.test) >= 800  # a seeded draw over the whole file, not the first rows
+
+
+def test_split_is_seeded_and_disjoint():
+    cfg = PRESETS["default"]
+    a, b, c = make_split(1000, cfg, 1), make_split(1000, cfg, 1), make_split(1000, cfg, 2)
+    assert all(np.array_equal(getattr(a, k), getattr(b, k)) for k in ("train", "val", "test"))
+    assert not np.array_equal(a.test, c.test)
+    assert (len(a.train), len(a.val), len(a.test)) == (720, 80, 200)
+    assert len(set(a.train) | set(a.val) | set(a.test)) == 1000
+    with pytest.raises(TrainError, match="800"):
+        make_split(500, PRESETS["paper"], 0)
+
+
+def test_same_seed_same_weights_other_seed_other_weights():
+    d = _data()
+    r1 = train(TINY, d, seed=5, progress=False)
+    r2 = train(TINY, d, seed=5, progress=False)
+    r3 = train(TINY, d, seed=6, progress=False)
+    for (k, v1), v2 in zip(r1.model.state_dict().items(), r2.model.state_dict().values()):
+        assert v1.numpy().tobytes() == v2.numpy().tobytes(), k
+    assert r1.summary["weights_sha256"] == r2.summary["weights_sha256"] != r3.summary["weights_sha256"]
+    assert r1.history == r2.history
+
+
+def test_loss_is_summed_over_the_batch(monkeypatch):
+    import torch.nn.functional as F
+
+    seen = []
+    real = F.cross_entropy
+
+    def spy(*a, **k):
+        seen.append(k.get("reduction"))
+        return real(*a, **k)
+
+    monkeypatch.setattr("training.train.F.cross_entropy", spy)
+    cfg = replace(TINY, epochs=1)
+    r = train(cfg, _data(200), seed=0, progress=False)
+    n_batches = r.summary["n_train"] // cfg.batch_size
+    assert seen.count("sum") == n_batches  # one summed loss per batch (Algorithm 1 step 6)
+
+
+def test_learns_well_above_chance():
+    d = _data(1500, seed=1)
+    cfg = replace(TINY, epochs=25, hidden=(32, 16), lr=4e-3, batch_size=32)
+    r = train(cfg, d, seed=0, progress=False)
+    chance = np.bincount(d.y).max() / len(d.y)  # majority class share
+    assert r.summary["test_accuracy"] > chance + 0.15, (r.summary["test_accuracy"], chance)
+    assert r.summary["train_accuracy"] > chance + 0.15
+    assert len(r.history["test_accuracy"]) == 25  # accuracy on both sets after every epoch
+
+
+def test_early_stopping_restores_best_val_epoch():
+    cfg = replace(TINY, val_fraction=0.2, patience=2, epochs=30, lr=0.05)
+    r = train(cfg, _data(400), seed=0, progress=False)
+    s = r.summary
+    assert s["n_val"] > 0 and 1 <= s["selected_epoch"] <= s["epochs"]
+    assert s["val_accuracy"] == pytest.approx(max(r.history["val_accuracy"]))
+
+
+def test_cli_writes_outputs(tmp_path):
+    X, y = make_synthetic(300, seed=2)
+    data = write_csv(tmp_path / "syn.csv", X, y)
+    out = tmp_path / "model"
+    cmd = [sys.executable, "-m", "training.train", "--preset", "default", "--data", str(data), "--seed", "3",
+           "--out-dir", str(out), "--epochs", "2", "--hidden", "8,8", "--no-progress"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "test" in r.stdout
+    m = json.loads((out / "metrics.json").read_text())
+    for k in ("train_accuracy", "test_accuracy", "epochs", "seconds", "confusion_test", "seed", "data_sha256", "preset"):
+        assert k in m, k
+    assert m["seed"] == 3 and m["preset"] == "default" and m["data_sha256"] == sha256_file(data)
+    assert sum(map(sum, m["confusion_test"])) == m["n_test"]
+    split = json.loads((out / "split.json").read_text())
+    test = read_csv(out / "test.csv")
+    np.testing.assert_array_equal(test.X, X[split["test"]])
+    np.testing.assert_array_equal(test.y, y[split["test"]])
+    model, ckpt = load_checkpoint(out / "policy.pt")
+    assert ckpt["split"]["test"] == split["test"] and ckpt["model_config"]["hidden"] == [8, 8]
+    assert ckpt["train_config"]["epochs"] == 2 and weights_sha256(model) == m["weights_sha256"]
+    assert (out / "accuracy.png").stat().st_size > 1000
+
+
+def test_cli_help_and_bad_input(tmp_path, capsys):
+    from training.train import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    out = capsys.readouterr().out
+    assert e.value.code == 0 and "--preset" in out and "paper: n_samples=800" in out
+    assert main(["--data", str(tmp_path / "none.csv"), "--no-progress"]) == 2
+    assert "none.csv" in capsys.readouterr().err
