@@ -75,6 +75,8 @@ sweep: setup      ## Figure 5: widths/depths and learning rates under PRESET (EP
 FW_DIR      = $(BUILD)/firmware/$(if $(filter all,$(DTYPE)),int8,$(DTYPE))
 POLICY_SRCS = firmware_c/policy.c firmware_c/policy_fc_s8.c firmware_c/policy_fc_s16.c firmware_c/policy_fc_w16.c firmware_c/policy_fc_f32.c firmware_c/policy_f32.c
 POLICY_CFLAGS = -std=c99 -O3 -Wall -Wextra -Wpedantic -Wconversion -Wshadow -Wvla -Werror
+# host-only fast kernels of the bench builds (build/bench/*_fast): same integers, vectorizer-friendly dot
+BENCH_FAST_CFLAGS ?= -DPOLICY_FAST_DOT -march=native
 
 .PHONY: export policy_eval policy_bench
 export: setup     ## ONNX -> build/firmware/<DTYPE>/ (+ int8 in build/firmware/): header, json, libpolicy.so, policy_eval; MODEL= DTYPE=int8|int16|float32|all ROUNDING= CALIB=
@@ -83,12 +85,15 @@ export: setup     ## ONNX -> build/firmware/<DTYPE>/ (+ int8 in build/firmware/)
 policy_eval: export ## ./policy_eval for DTYPE: CSV rows (d1..d17,phi) on stdin -> action,raw outputs per row
 	$(CC) $(POLICY_CFLAGS) -I$(FW_DIR) -Ifirmware_c -o $@ $(POLICY_SRCS) firmware_c/policy_eval.c -lm
 
-policy_bench: export ## ./policy_bench for DTYPE (+ build/bench/policy_bench_<dtype> per exported dtype): ns per decision + checksum (--help, --json)
+policy_bench: export ## ./policy_bench for DTYPE (+ build/bench/policy_bench_<dtype>[_fast] per exported dtype): ns per decision + checksum (--help, --json)
 	$(CC) $(POLICY_CFLAGS) -I$(FW_DIR) -Ifirmware_c -o $@ $(POLICY_SRCS) firmware_c/policy_bench.c -lm
 	@mkdir -p $(BUILD)/bench
 	@for d in int8 int16 float32; do test -f $(BUILD)/firmware/$$d/policy_weights.h || continue; \
-	  echo "$(CC) ... -I$(BUILD)/firmware/$$d -o $(BUILD)/bench/policy_bench_$$d"; \
-	  $(CC) $(POLICY_CFLAGS) -I$(BUILD)/firmware/$$d -Ifirmware_c -o $(BUILD)/bench/policy_bench_$$d $(POLICY_SRCS) firmware_c/policy_bench.c -lm || exit 1; done
+	  echo "$(CC) ... -I$(BUILD)/firmware/$$d -> $(BUILD)/bench/policy_bench_$$d, policy_bench_$${d}_fast, fast_$$d/libpolicy.so"; \
+	  $(CC) $(POLICY_CFLAGS) -I$(BUILD)/firmware/$$d -Ifirmware_c -o $(BUILD)/bench/policy_bench_$$d $(POLICY_SRCS) firmware_c/policy_bench.c -lm || exit 1; \
+	  $(CC) $(POLICY_CFLAGS) $(BENCH_FAST_CFLAGS) -I$(BUILD)/firmware/$$d -Ifirmware_c -o $(BUILD)/bench/policy_bench_$${d}_fast $(POLICY_SRCS) firmware_c/policy_bench.c -lm || exit 1; \
+	  mkdir -p $(BUILD)/bench/fast_$$d && cp $(BUILD)/firmware/$$d/policy_weights.h $(BUILD)/firmware/$$d/policy_model.json $(BUILD)/bench/fast_$$d/ && \
+	  $(CC) $(POLICY_CFLAGS) $(BENCH_FAST_CFLAGS) -fPIC -shared -I$(BUILD)/bench/fast_$$d -Ifirmware_c -o $(BUILD)/bench/fast_$$d/libpolicy.so $(POLICY_SRCS) -lm || exit 1; done
 
 # performance (host_sim/bench.py): the same fixed-seed inputs through torch, onnxruntime, the emulator, the C
 .PHONY: bench

@@ -11,6 +11,21 @@
 #include "policy_kernels.h"
 #include "policy_rescale.h"
 
+#if defined(POLICY_FAST_DOT)
+/* Host builds only (make policy_bench: build/bench/policy_bench_<dtype>_fast): one plain reduction
+ * with restrict, which gcc/clang turn into a widening multiply-add (pmaddwd) at -O3. The same
+ * integer sum in another order:
+ * every partial sum is bounded by |bias| + sum_i |w_i x_i| (the proven int32 bound), so the result
+ * is identical to the reference loop below (tests/test_bench.py, make bench check it). */
+static int32_t policy_dot_s16(const int8_t *restrict w, const int16_t *restrict x, int32_t n, int32_t acc)
+{
+    int32_t s = 0;
+    for (int32_t i = 0; i < n; i++) {
+        s += (int32_t)w[i] * (int32_t)x[i];
+    }
+    return acc + s;
+}
+#else
 /* Unrolled by 4; every partial sum is bounded by |bias| + sum_i |w_i x_i| (the proven bound). */
 static int32_t policy_dot_s16(const int8_t *w, const int16_t *x, int32_t n, int32_t acc)
 {
@@ -24,6 +39,7 @@ static int32_t policy_dot_s16(const int8_t *w, const int16_t *x, int32_t n, int3
     }
     return acc;
 }
+#endif /* POLICY_FAST_DOT */
 
 void policy_fc_s16(const policy_fc_q_params_t *p, const int16_t *x, int16_t *y)
 {

@@ -1,0 +1,317 @@
+"""Decision latency of every inference path on the same inputs (`make bench`) -> build/bench.json.
+
+    python -m host_sim.bench [--n 10000] [--seed 0] [--model build/model/policy.onnx] [--build build]
+
+Inputs: N observations drawn with a fixed seed in the input domain (ranges in [0, d_max] px with 30%
+at d_max, phi in (-18000, 18000] centidegrees), as raw int16 for the integer entries and as float32
+px / degrees (the same values) for the float paths. Paths, each timed single-threaded:
+
+    torch_single   torch eager, one sample per call (the paper's setting), torch.set_num_threads(1)
+    torch_batch    torch eager, the whole batch in one call
+    ort_single     onnxruntime, intra/inter_op_num_threads=1, one sample per run
+    ort_batch      onnxruntime, the whole batch per run
+    emulator       export/emulator.py forward (numpy, batched), int8 build
+    c_ctypes_single  host_sim.binding Policy.decide_raw on one row per call (int8 libpolicy.so)
+    c_ctypes_batch   Policy.decide_raw on the whole batch (policy_decide_raw_batch)
+    c_ctypes_batch_fast  the same with build/bench/fast_int8/libpolicy.so (-DPOLICY_FAST_DOT -march=native)
+    c_native_<dtype>  build/bench/policy_bench_<dtype> --json --obs <the same rows> (single calls, C loop)
+    c_native_<dtype>_fast  the same built with the host-only fast kernels (make policy_bench builds both)
+
+Timing: single-call paths are timed per chunk of --chunk rows, batched paths per whole-batch call,
+--repeats times after a warm-up; each figure is the median (and p99) ns per decision over those
+samples. Every ratio is against torch_single / ort_single of the same run (the machine is shared).
+
+Agreement (the only reasons for exit 1, never speed):
+    C int8 (ctypes single, ctypes batch, native checksum, _fast too) == emulator int8, bit for bit; same
+    for int16; native float32_fast checksum == native float32 (reference kernels);
+    torch and C float32 vs onnxruntime argmax: equal except rows whose top-2 ort logits are within
+    FLOAT_TIE_TOL (near ties, printed); quantized builds vs onnxruntime: agreement printed, not checked.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from export import emulator
+
+FLOAT_TIE_TOL = 1e-4  # |top1 - top2| ort logit margin under which float paths may pick the other action
+DTYPES = ("int8", "int16", "float32")
+
+
+def make_inputs(n: int, seed: int, d_max: int = 500) -> tuple[np.ndarray, np.ndarray]:
+    """raw int16 (n, 18) px / centidegrees and the same as float32 px / degrees."""
+    rng = np.random.default_rng(seed)
+    r = rng.integers(0, d_max + 1, size=(n, 17))
+    r[rng.random((n, 17)) < 0.3] = d_max
+    phi = rng.integers(-17999, 18001, size=(n, 1))  # (-18000, 18000]
+    raw = np.concatenate([r, phi], axis=1).astype(np.int16)
+    obs = raw.astype(np.float32)
+    obs[:, 17] = (raw[:, 17].astype(np.float64) / 100.0).astype(np.float32)
+    return raw, obs
+
+
+def checksum(actions: np.ndarray) -> int:
+    """sum over rows of (index+1)*action: the policy_bench checksum."""
+    a = np.asarray(actions, dtype=np.uint64)
+    return int(((np.arange(1, a.size + 1, dtype=np.uint64)) * a).sum())
+
+
+def _stats(ns_per_decision: list[float]) -> dict:
+    v = np.asarray(ns_per_decision, dtype=np.float64)
+    return {"ns_median": float(np.median(v)), "ns_p99": float(np.quantile(v, 0.99, method="higher")),
+            "ns_best": float(v.min()), "samples": int(v.size)}
+
+
+def time_single(fn, rows: list, chunk: int, repeats: int) -> tuple[dict, np.ndarray]:
+    """fn(row) -> action, over all rows (warm-up on the first chunk), then `repeats` timed passes in chunks."""
+    n = len(rows)
+    for r in rows[: min(chunk, n)]:
+        fn(r)
+    acts = np.fromiter((fn(r) for r in rows), dtype=np.int64, count=n)
+    samples = []
+    for _ in range(repeats):
+        for c0 in range(0, n, chunk):
+            part = rows[c0:c0 + chunk]
+            t0 = time.perf_counter_ns()
+            for r in part:
+                fn(r)
+            samples.append((time.perf_counter_ns() - t0) / len(part))
+    return _stats(samples), acts
+
+
+def time_batch(fn, x, n: int, repeats: int) -> tuple[dict, np.ndarray]:
+    """fn(x) -> actions (n,), one warm-up call then `repeats` timed calls."""
+    acts = np.asarray(fn(x), dtype=np.int64)
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter_ns()
+        fn(x)
+        samples.append((time.perf_counter_ns() - t0) / n)
+    return _stats(samples), acts
+
+
+def float_agreement(ref_logits: np.ndarray, acts: np.ndarray) -> dict:
+    """Agreement of acts with argmax(ref_logits); disagreements outside near ties are 'unexplained'."""
+    ref = np.argmax(ref_logits, axis=1)
+    top2 = np.sort(ref_logits, axis=1)[:, -2:]
+    near_tie = (top2[:, 1] - top2[:, 0]) < FLOAT_TIE_TOL
+    diff = acts != ref
+    return {"agree": float(np.mean(~diff)), "n_diff": int(diff.sum()),
+            "n_unexplained": int((diff & ~near_tie).sum()),
+            "first_unexplained": int(np.argmax(diff & ~near_tie)) if (diff & ~near_tie).any() else None}
+
+
+def run_native(exe: Path, obs_file: Path, expect: int | None, passes: int) -> dict:
+    cmd = [str(exe), "--json", "--obs", str(obs_file), "--passes", str(passes)]
+    if expect is not None:
+        cmd += ["--expect-checksum", str(expect)]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode not in (0, 1) or not r.stdout.strip():
+        raise RuntimeError(f"{' '.join(cmd)} failed ({r.returncode}): {r.stderr.strip()} (run `make policy_bench`)")
+    j = json.loads(r.stdout)
+    j["returncode"], j["cmd"] = r.returncode, " ".join(cmd)
+    return j
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m host_sim.bench", description=__doc__.split("\n")[0])
+    ap.add_argument("--n", type=int, default=10000, help="observations (default 10000)")
+    ap.add_argument("--seed", type=int, default=0, help="input seed (default 0)")
+    ap.add_argument("--model", default="build/model/policy.onnx", help="ONNX model; torch loads the .pt beside it")
+    ap.add_argument("--build", default="build", help="build folder: firmware/<dtype>/, bench/policy_bench_<dtype>")
+    ap.add_argument("--repeats", type=int, default=5, help="timed passes per path (default 5)")
+    ap.add_argument("--chunk", type=int, default=250, help="rows per timed chunk of the single-call paths")
+    ap.add_argument("--native-passes", type=int, default=20, help="--passes of policy_bench (default 20)")
+    ap.add_argument("--out", default=None, help="JSON output (default <build>/bench.json)")
+    a = ap.parse_args(argv)
+    if a.n < 1 or a.repeats < 1 or a.chunk < 1:
+        raise SystemExit(f"--n {a.n}, --repeats {a.repeats}, --chunk {a.chunk}: all must be >= 1")
+    build = Path(a.build)
+    out_path = Path(a.out) if a.out else build / "bench.json"
+    onnx_path = Path(a.model)
+    pt_path = onnx_path.with_suffix(".pt")
+    for f in (onnx_path, pt_path, build / "firmware" / "int8" / "libpolicy.so"):
+        if not f.is_file():
+            raise SystemExit(f"{f}: missing (run `make train` and `make export DTYPE=all`)")
+
+    import onnxruntime as ort
+    import torch
+
+    from host_sim.binding import Policy
+    from training.model import load_checkpoint
+
+    torch.set_num_threads(1)
+    raw, obs = make_inputs(a.n, a.seed)
+    n = a.n
+    (build / "bench").mkdir(parents=True, exist_ok=True)
+    obs_file = build / "bench" / f"obs_seed{a.seed}_n{n}.i16"
+    obs_file.write_bytes(raw.astype("<i2").tobytes())
+
+    rows_f = [obs[i:i + 1] for i in range(n)]
+    paths: dict[str, dict] = {}
+
+    # torch eager
+    model, _ = load_checkpoint(pt_path)
+    model.eval()
+    xt = torch.from_numpy(obs)
+    rows_t = [xt[i:i + 1] for i in range(n)]
+    with torch.inference_mode():
+        paths["torch_single"], a_torch1 = time_single(lambda r: int(model(r).argmax(1)), rows_t, a.chunk, a.repeats)
+        paths["torch_batch"], a_torch = time_batch(lambda x: model(x).argmax(1).numpy(), xt, n, a.repeats)
+
+    # onnxruntime, one thread
+    so = ort.SessionOptions()
+    so.intra_op_num_threads, so.inter_op_num_threads = 1, 1
+    sess = ort.InferenceSession(str(onnx_path), sess_options=so, providers=["CPUExecutionProvider"])
+    iname = sess.get_inputs()[0].name
+    onames = [o.name for o in sess.get_outputs()]
+    lname = "logits" if "logits" in onames else onames[-1]
+    ort_logits = sess.run([lname], {iname: obs})[0]
+    paths["ort_single"], a_ort1 = time_single(lambda r: int(sess.run([lname], {iname: r})[0].argmax()), rows_f,
+                                              a.chunk, a.repeats)
+    paths["ort_batch"], a_ort = time_batch(lambda x: sess.run([lname], {iname: x})[0].argmax(1), obs, n, a.repeats)
+
+    # emulator + C per integer dtype available
+    pols, emu_acts = {}, {}
+    for dt in DTYPES:
+        d = build / "firmware" / dt
+        if (d / "libpolicy.so").is_file():
+            pols[dt] = Policy(d)
+    pol = pols["int8"]
+    paths["emulator"], emu_acts["int8"] = time_batch(lambda x: emulator.forward(pol.qm, x)[0], raw, n,
+                                                     max(1, min(a.repeats, 3)))
+    for dt in ("int16",):
+        if dt in pols:
+            emu_acts[dt] = emulator.forward(pols[dt].qm, raw)[0]
+    rows_r = [raw[i] for i in range(n)]
+    paths["c_ctypes_single"], a_c1 = time_single(lambda r: int(pol.decide_raw(r)[0]), rows_r, a.chunk, a.repeats)
+    paths["c_ctypes_batch"], a_cb = time_batch(pol.decide_raw, raw, n, a.repeats)
+    for k in ("emulator", "c_ctypes_single", "c_ctypes_batch"):
+        paths[k]["dtype"] = "int8"
+
+    checks: list[dict] = []
+
+    def check(name: str, ok: bool, detail: str) -> None:
+        checks.append({"check": name, "ok": bool(ok), "detail": detail})
+
+    def exact(name: str, got: np.ndarray, want: np.ndarray) -> None:
+        diff = np.flatnonzero(np.asarray(got) != np.asarray(want))
+        detail = "identical" if diff.size == 0 else (f"{diff.size} rows differ, first row {diff[0]}: "
+                                                     f"got {int(got[diff[0]])} expected {int(want[diff[0]])}")
+        check(name, diff.size == 0, detail)
+
+    exact("c_ctypes_single int8 == emulator int8", a_c1, emu_acts["int8"])
+    exact("c_ctypes_batch int8 == emulator int8", a_cb, emu_acts["int8"])
+    exact("torch_single == torch_batch", a_torch1, a_torch)
+    exact("ort_single == ort_batch", a_ort1, a_ort)
+
+    # C with the host-only fast kernels (-DPOLICY_FAST_DOT -march=native), ctypes: build/bench/fast_int8/
+    fast_dir = build / "bench" / "fast_int8"
+    if (fast_dir / "libpolicy.so").is_file():
+        polf = Policy(fast_dir)
+        paths["c_ctypes_batch_fast"], a_cbf = time_batch(polf.decide_raw, raw, n, a.repeats)
+        paths["c_ctypes_batch_fast"]["dtype"] = "int8"
+        exact("c_ctypes_batch_fast int8 == emulator int8", a_cbf, emu_acts["int8"])
+
+    # native C, one binary per dtype (make policy_bench), reference kernels and _fast
+    natives = {}
+    for dt, suffix in [(d, x) for d in DTYPES for x in ("", "_fast")]:
+        name = f"c_native_{dt}{suffix}"
+        exe = build / "bench" / f"policy_bench_{dt}{suffix}"
+        if not exe.is_file() and dt == "int8" and not suffix and Path("policy_bench").is_file():
+            exe = Path("policy_bench")
+        if not exe.is_file():
+            check(name, True, f"skipped: {exe} missing (make policy_bench after make export DTYPE=all)")
+            continue
+        expect = checksum(emu_acts[dt]) if dt in emu_acts else natives.get(dt, {}).get("checksum")
+        j = run_native(exe, obs_file, expect, a.native_passes)
+        natives[dt + suffix] = j
+        paths[name] = {"ns_median": j["ns_per_decision_median"], "ns_p99": j["ns_per_decision_p99"],
+                       "ns_best": j["ns_per_decision_best"], "samples": j["samples"], "dtype": dt,
+                       "checksum": j["checksum"], "batch_ns_median": j["batch_ns_per_decision_median"]}
+        if dt in emu_acts:
+            check(f"{name} checksum == emulator {dt}", j["checksum"] == expect and j["ok"],
+                  f"native {j['checksum']} emulator {expect} (reference check {j['match_reference']})")
+        elif expect is not None:
+            check(f"{name} checksum == c_native_{dt}", j["checksum"] == expect and j["ok"],
+                  f"native {j['checksum']} reference kernels {expect}")
+        else:
+            check(f"{name} own reference path", j["match_reference"], f"checksum {j['checksum']}")
+    if "int16" in pols:
+        exact("c_ctypes int16 == emulator int16", pols["int16"].decide_raw(raw), emu_acts["int16"])
+
+    agreement = {"torch vs ort": float_agreement(ort_logits, a_torch)}
+    if "float32" in pols:
+        a_f32, _ = pols["float32"].forward_f32(obs)
+        agreement["c float32 vs ort"] = float_agreement(ort_logits, a_f32)
+    for k, v in agreement.items():
+        check(f"{k} argmax (near ties < {FLOAT_TIE_TOL} excepted)", v["n_unexplained"] == 0,
+              f"agree {v['agree']:.4%}, {v['n_diff']} differ, {v['n_unexplained']} not near a tie"
+              + (f" (first row {v['first_unexplained']})" if v["first_unexplained"] is not None else ""))
+    quant_agree = {"c int8 vs ort": float(np.mean(a_cb == a_ort))}
+    if "int16" in emu_acts:
+        quant_agree["c int16 vs ort"] = float(np.mean(emu_acts["int16"] == a_ort))
+
+    base_t, base_o = paths["torch_single"]["ns_median"], paths["ort_single"]["ns_median"]
+    base_ob = paths["ort_batch"]["ns_median"]
+    for p in paths.values():
+        p["speedup_vs_torch_single"] = base_t / p["ns_median"]
+        p["speedup_vs_ort_single"] = base_o / p["ns_median"]
+        p["speedup_vs_ort_batch"] = base_ob / p["ns_median"]
+
+    ok = all(c["ok"] for c in checks)
+    nat8 = paths.get("c_native_int8", {})
+    acceptance = {
+        "native_int8_ns": nat8.get("ns_median"),
+        "native_int8_below_1us": bool(nat8) and nat8["ns_median"] < 1000.0,
+        "native_int8_vs_torch_single": nat8.get("speedup_vs_torch_single"),
+        "native_int8_vs_ort_single": nat8.get("speedup_vs_ort_single"),
+        "ctypes_batch_faster_than_ort_batch": paths["c_ctypes_batch"]["ns_median"] < base_ob,
+        "ctypes_batch_faster_than_ort_single": paths["c_ctypes_batch"]["ns_median"] < base_o,
+        "native_int8_fast_ns": paths.get("c_native_int8_fast", {}).get("ns_median"),
+        "ctypes_batch_fast_faster_than_ort_batch": ("c_ctypes_batch_fast" in paths
+                                                    and paths["c_ctypes_batch_fast"]["ns_median"] < base_ob),
+    }
+    report = {"bench": "host_sim.bench", "n": n, "seed": a.seed, "repeats": a.repeats, "chunk": a.chunk,
+              "model": str(onnx_path), "model_sha256": pol.model_sha256, "inputs_file": str(obs_file),
+              "host": {"machine": platform.machine(), "python": platform.python_version(),
+                       "torch": torch.__version__, "onnxruntime": ort.__version__, "cpus": os.cpu_count(),
+                       "loadavg": list(os.getloadavg())},
+              "checksum_emulator_int8": checksum(emu_acts["int8"]), "paths": paths, "checks": checks,
+              "float_agreement": agreement, "quantized_agreement_vs_ort": quant_agree,
+              "acceptance": acceptance, "native": natives, "ok": ok}
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_path.with_name(f".{out_path.name}.tmp{os.getpid()}")
+    tmp.write_text(json.dumps(report, indent=1) + "\n")
+    os.replace(tmp, out_path)
+
+    print(f"bench: n={n} seed={a.seed} repeats={a.repeats}, one thread per path, load {os.getloadavg()[0]:.1f} "
+          f"on {os.cpu_count()} cpus; median ns per decision (p99 over chunks/calls)")
+    print(f"  {'path':<22} {'dtype':<8} {'median ns':>11} {'p99 ns':>11} {'x torch1':>9} {'x ort1':>8} {'x ortB':>8}")
+    for k, p in paths.items():
+        print(f"  {k:<22} {p.get('dtype', 'float32'):<8} {p['ns_median']:>11.1f} {p['ns_p99']:>11.1f} "
+              f"{p['speedup_vs_torch_single']:>9.1f} {p['speedup_vs_ort_single']:>8.1f} {p['speedup_vs_ort_batch']:>8.2f}")
+    print("  (x torch1 / x ort1 / x ortB: how many times faster than torch_single / ort_single / ort_batch)")
+    for c in checks:
+        print(f"  {'OK    ' if c['ok'] else 'NOT OK'} {c['check']}: {c['detail']}")
+    print("  quantized vs ort argmax (not checked): " + ", ".join(f"{k} {v:.4%}" for k, v in quant_agree.items()))
+    print(f"BENCH n={n} seed={a.seed} native_int8_ns={acceptance['native_int8_ns']} "
+          f"ctypes_batch_ns={paths['c_ctypes_batch']['ns_median']:.1f} ort_batch_ns={base_ob:.1f} "
+          f"ort_single_ns={base_o:.1f} torch_single_ns={base_t:.1f} checksum={report['checksum_emulator_int8']} "
+          f"ok={int(ok)} json={out_path}")
+    if not ok:
+        print("bench: NOT OK: a path decided differently from its reference (above); run `make test-parity`",
+              file=sys.stderr)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
