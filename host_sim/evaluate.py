@@ -1,0 +1,768 @@
+"""The evaluation suite: several policies on the same seeded maps, metrics per policy and tier.
+
+    python -m host_sim.evaluate                              # 300 maps (open / cluttered / traps), default policies
+    python -m host_sim.evaluate --maps 'scenarios/*.json'    # + map files (tier "files")
+    python -m host_sim.evaluate --policies expert,apf,dwa,c-int16 --n 30
+    make eval [EVAL_N=300] [MAPS=glob] [POLICIES=expert,torch,c-int8,apf,dwa] [SEED=0]
+
+Policies (`--policies`, comma separated): expert (privileged planner), torch (build/model/policy.pt),
+c-int8 / c-int16 / c-float32 (the generated C through host_sim.binding, build/firmware/<dtype>/),
+apf, dwa (host_sim.baselines), or NAME=module:factory (factory() -> callable(poses, obs) -> actions, or a
+BatchPolicy for a policy with per-episode state).
+A policy whose artefact is missing is skipped with the reason printed. Every policy runs every
+episode (one per map, from the map's start pose); all the episodes of a policy advance together,
+one policy call per decision step on the running robots of every map (MultiSim).
+
+Metrics (per policy, per tier and over all maps; the definitions are in host_sim/README.md):
+success / collision / timeout rates, spinning share, SPL, path length and smoothness (means over
+the successful episodes), decisions per episode (mean over all), compute per decision (wall time
+of the policy calls / decisions, this run). Writes build/eval/metrics.json, success.png (success per
+tier) and paths.png (Figure 8/9 style: a few maps with every policy's path).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from host_sim.config import BEAM_ANGLES_DEG, D_MAX, N_BEAMS
+from host_sim.planner import GeodesicField, PlannerConfig
+from host_sim.sim import COLLISION, RUNNING, STATUS_NAMES, SUCCESS, TIMEOUT
+from host_sim.world import RobotConfig, World, apply_actions, clearance, wrap_deg
+
+DEFAULT_POLICIES = ("expert", "torch", "c-int8", "apf", "dwa")
+EVAL_FORMAT, EVAL_VERSION = "navpolicy-eval", 1
+_FAR = 1.0e6  # padding geometry lives here: never hit, never near
+
+
+# ----------------------------------------------------------------------------- multi-world simulator
+
+class MultiSim:
+    """B robots, robot i on worlds[i], sensed and stepped in one vectorized call (padded geometry).
+
+    Same model as host_sim.sim.BatchSim (the tests check equal observations and statuses):
+    eq. 18 motion, exact ray casting of walls, polygon edges and circles from the robot centre,
+    collision when the exact signed clearance <= radius, checked before success.
+    """
+
+    def __init__(self, worlds: list[World], starts: np.ndarray, robot: RobotConfig = RobotConfig(),
+                 d_max: float = D_MAX) -> None:
+        self.worlds, self.robot, self.d_max = list(worlds), robot, float(d_max)
+        B = len(self.worlds)
+        self.poses = np.array(starts, dtype=np.float64).reshape(B, 3)
+        E = max(w.segments.shape[0] for w in self.worlds)
+        Cn = max(1, max(w.circles.shape[0] for w in self.worlds))
+        P = max(1, max(len(w.polygons) for w in self.worlds))
+        self.seg = np.full((B, E, 4), _FAR)
+        self.owner = np.full((B, E), P, dtype=np.int64)  # P = the padding column (walls and padding)
+        self.circ = np.tile(np.array([_FAR, _FAR, 1.0]), (B, Cn, 1))
+        self.size = np.zeros((B, 2))
+        self.goal = np.zeros((B, 2))
+        for i, w in enumerate(self.worlds):
+            e = w.segments.shape[0]
+            self.seg[i, :e] = w.segments
+            self.owner[i, World.N_WALLS:e] = w.seg_owner[World.N_WALLS:]
+            self.circ[i, : w.circles.shape[0]] = w.circles
+            self.size[i] = (w.width, w.height)
+            self.goal[i] = w.goal
+        self.is_wall = np.zeros(E, dtype=bool)
+        self.is_wall[: World.N_WALLS] = True
+        self.P = P
+        self.steps = np.zeros(B, dtype=np.int64)
+        self.status = np.full(B, RUNNING, dtype=np.int64)
+        self._check(np.arange(B), count_steps=False)
+
+    @property
+    def running(self) -> np.ndarray:
+        return self.status == RUNNING
+
+    def clearance(self, idx: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        """Exact signed clearance (as host_sim.world.clearance) of points xy (b, 2) on worlds idx."""
+        px, py = xy[:, 0], xy[:, 1]
+        w, h = self.size[idx, 0], self.size[idx, 1]
+        d = np.minimum(np.minimum(px, w - px), np.minimum(py, h - py))
+        seg = self.seg[idx][:, World.N_WALLS:]  # (b, E', 4)
+        if seg.shape[1]:
+            x0, y0, x1, y1 = seg[..., 0], seg[..., 1], seg[..., 2], seg[..., 3]
+            ex, ey = x1 - x0, y1 - y0
+            ll = ex * ex + ey * ey
+            ll = np.where(ll > 0, ll, 1.0)
+            dx, dy = px[:, None] - x0, py[:, None] - y0
+            t = np.clip((dx * ex + dy * ey) / ll, 0.0, 1.0)
+            rx, ry = dx - t * ex, dy - t * ey
+            dp = np.sqrt(rx * rx + ry * ry).min(axis=1)
+            cond = (y0 > py[:, None]) != (y1 > py[:, None])
+            den = np.where(y1 != y0, y1 - y0, 1.0)
+            xc = x0 + (py[:, None] - y0) * ((x1 - x0) / den)
+            cross = (cond & (px[:, None] < xc)).astype(np.int64)  # (b, E')
+            own = self.owner[idx][:, World.N_WALLS:]
+            counts = np.zeros((idx.shape[0], self.P + 1), dtype=np.int64)
+            np.add.at(counts, (np.repeat(np.arange(idx.shape[0]), own.shape[1]), own.ravel()), cross.ravel())
+            inside = np.any(counts[:, : self.P] % 2 == 1, axis=1)
+            d = np.minimum(d, np.where(inside, -dp, dp))
+        c = self.circ[idx]
+        dc = np.hypot(px[:, None] - c[..., 0], py[:, None] - c[..., 1]) - c[..., 2]
+        return np.minimum(d, dc.min(axis=1))
+
+    def observe(self, idx: np.ndarray | None = None) -> np.ndarray:
+        """(b, 18) [d1..d17 px, phi deg] of robots idx (default all), as host_sim.sensors.observe."""
+        idx = np.arange(self.poses.shape[0]) if idx is None else np.asarray(idx)
+        out = np.empty((idx.shape[0], N_BEAMS + 1))
+        step = 64
+        for a in range(0, idx.shape[0], step):
+            ii = idx[a:a + step]
+            p = self.poses[ii]
+            o = p[:, :2]
+            th = np.deg2rad(p[:, 2:3] + BEAM_ANGLES_DEG[None, :])
+            ux, uy = np.cos(th)[:, :, None], np.sin(th)[:, :, None]  # (b, K, 1)
+            seg = self.seg[ii]
+            a0x, a0y = seg[:, :, 0], seg[:, :, 1]
+            ex, ey = seg[:, :, 2] - a0x, seg[:, :, 3] - a0y  # (b, E)
+            wx, wy = a0x - o[:, 0:1], a0y - o[:, 1:2]
+            denom = ux * ey[:, None, :] - uy * ex[:, None, :]
+            wxe = (wx * ey - wy * ex)[:, None, :]
+            wxu = wx[:, None, :] * uy - wy[:, None, :] * ux
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = wxe / denom
+                s = wxu / denom
+            ok = (denom != 0) & (t >= 0) & (s >= -1e-9) & (s <= 1 + 1e-9)
+            best = np.where(ok, t, np.inf).min(axis=2)
+            c = self.circ[ii]
+            dx = (o[:, 0:1] - c[:, :, 0])[:, None, :]
+            dy = (o[:, 1:2] - c[:, :, 1])[:, None, :]
+            bb = ux * dx + uy * dy
+            q = dx * dx + dy * dy - c[:, None, :, 2] ** 2
+            disc = bb * bb - q
+            sq = np.sqrt(np.maximum(disc, 0.0))
+            t1, t2 = -bb - sq, -bb + sq
+            tc = np.where(t1 >= 0, t1, np.where(t2 >= 0, t2, np.inf))
+            tc = np.where(disc >= 0, tc, np.inf)
+            best = np.minimum(best, tc.min(axis=2))
+            out[a:a + step, :N_BEAMS] = np.minimum(best, self.d_max)
+            g = self.goal[ii]
+            bearing = np.rad2deg(np.arctan2(g[:, 1] - p[:, 1], g[:, 0] - p[:, 0]))
+            out[a:a + step, N_BEAMS] = wrap_deg(bearing - p[:, 2])
+        return out
+
+    def _check(self, idx: np.ndarray, count_steps: bool = True) -> None:
+        if idx.size == 0:
+            return
+        p = self.poses[idx]
+        col = self.clearance(idx, p[:, :2]) <= self.robot.radius
+        g = self.goal[idx]
+        suc = np.hypot(p[:, 0] - g[:, 0], p[:, 1] - g[:, 1]) <= self.robot.epsilon
+        st = np.where(col, COLLISION, np.where(suc, SUCCESS, RUNNING))
+        if count_steps:
+            st = np.where((st == RUNNING) & (self.steps[idx] >= self.robot.max_steps), TIMEOUT, st)
+        self.status[idx] = st
+
+    def step(self, idx: np.ndarray, actions: np.ndarray) -> None:
+        """Apply eq. 18 to robots idx (all RUNNING) with actions (b,), then check them."""
+        self.poses[idx] = apply_actions(self.poses[idx], actions, self.robot)
+        self.steps[idx] += 1
+        self._check(idx)
+
+
+# ----------------------------------------------------------------------------- policies
+
+class BatchPolicy:
+    """The evaluation's policy interface: __call__(poses (b,3), obs (b,18), idx (b,)) -> actions (b,);
+    idx are the robots' slots (0..B-1) in the batch, so stateful policies keep per-episode state.
+    reset(worlds) is called once before a batch of episodes (robot i on worlds[i])."""
+
+    name = "policy"
+
+    def reset(self, worlds: list[World], robot: RobotConfig) -> None:
+        pass
+
+    def __call__(self, poses: np.ndarray, obs: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+
+class Stateless(BatchPolicy):
+    """Wrap a plain callable(poses (B,3), obs (B,18)) -> actions (B,) (torch, C binding, plugins)."""
+
+    def __init__(self, name: str, fn: Callable, info: dict | None = None) -> None:
+        self.name, self.fn, self.info = name, fn, info or {}
+
+    def __call__(self, poses, obs, idx):
+        return self.fn(poses, obs)
+
+
+class ExpertPolicy(BatchPolicy):
+    """The privileged expert: one Expert per world (their fields are cached on the worlds)."""
+
+    name = "expert"
+
+    def reset(self, worlds, robot):
+        self.worlds, self.robot = worlds, robot
+        self.experts: dict[int, Any] = {}
+        self.wid = np.array([id(w) for w in worlds])
+
+    def __call__(self, poses, obs, idx):
+        from host_sim.expert import Expert
+
+        out = np.empty(idx.shape[0], dtype=np.int64)
+        keys = self.wid[idx]
+        for k in np.unique(keys):
+            m = keys == k
+            e = self.experts.get(int(k))
+            if e is None:
+                e = self.experts[int(k)] = Expert(self.worlds[int(idx[m][0])], self.robot)
+            out[m] = e(poses[m])
+        return out
+
+
+class Baseline(BatchPolicy):
+    def __init__(self, name: str, make: Callable[[RobotConfig], Any]) -> None:
+        self.name, self.make = name, make
+        self.impl = None
+
+    def reset(self, worlds, robot):
+        self.impl = self.make(robot)
+        self.impl.reset(len(worlds))
+
+    def __call__(self, poses, obs, idx):
+        return self.impl(poses, obs, idx)
+
+
+def _torch_policy(model_path: Path) -> Stateless:
+    import torch
+
+    from training.model import load_checkpoint
+
+    torch.set_num_threads(1)
+    net, ckpt = load_checkpoint(model_path)
+    net.eval()
+
+    def act(poses, obs):
+        with torch.no_grad():
+            return net(torch.from_numpy(np.asarray(obs, dtype=np.float32))).argmax(1).numpy().astype(np.int64)
+
+    return Stateless("torch", act, {"model": str(model_path), "weights_sha256": ckpt.get("weights_sha256")})
+
+
+def _c_policy(dtype: str, fw_root: Path, onnx: Path | None) -> Stateless:
+    from host_sim.binding import Policy
+
+    pol = Policy(fw_root / dtype)
+    info = {"firmware": str(fw_root / dtype)}
+    if onnx is not None and onnx.is_file():
+        try:
+            pol.check_model(onnx)
+            info["model_check"] = f"built from {onnx}"
+        except Exception as e:  # reported, not fatal: the C is still evaluated as built
+            info["model_check"] = f"MISMATCH with {onnx}: {e}"
+            print(f"evaluate: warning: c-{dtype}: {e}", file=sys.stderr)
+    return Stateless(f"c-{dtype}", pol.sim_policy("f32"), info)
+
+
+@dataclass
+class PolicyArgs:
+    model: Path = Path("build/model/policy.pt")
+    firmware: Path = Path("build/firmware")
+    onnx: Path | None = None
+
+
+def build_policy(spec: str, args: PolicyArgs = PolicyArgs()) -> BatchPolicy:
+    """A BatchPolicy for a --policies entry; raises (FileNotFoundError, ImportError, ...) when unavailable."""
+    from host_sim.baselines import APF, DWA
+
+    if "=" in spec:
+        name, target = spec.split("=", 1)
+        mod, _, attr = target.partition(":")
+        if not attr:
+            raise ValueError(f"policy {spec!r}: expected NAME=module:factory")
+        fn = getattr(importlib.import_module(mod), attr)()
+        if isinstance(fn, BatchPolicy):  # stateful plugins: reset(worlds, robot) + __call__(poses, obs, idx)
+            fn.name = name
+            return fn
+        return Stateless(name, fn, {"factory": target})
+    if spec == "expert":
+        return ExpertPolicy()
+    if spec == "apf":
+        return Baseline("apf", lambda robot: APF(robot=robot))
+    if spec == "dwa":
+        return Baseline("dwa", lambda robot: DWA(robot=robot))
+    if spec == "torch":
+        if not args.model.is_file():
+            raise FileNotFoundError(f"{args.model} not found (run `make train`)")
+        return _torch_policy(args.model)
+    if spec.startswith("c-"):
+        dtype = spec[2:]
+        if dtype not in ("int8", "int16", "float32"):
+            raise ValueError(f"policy {spec!r}: C dtypes are int8, int16, float32")
+        if not (args.firmware / dtype / "libpolicy.so").is_file():
+            raise FileNotFoundError(f"{args.firmware / dtype}/libpolicy.so not found (run `make export DTYPE={dtype}`)")
+        return _c_policy(dtype, args.firmware, args.onnx)
+    raise ValueError(f"unknown policy {spec!r}; supported: expert, torch, c-int8, c-int16, c-float32, apf, dwa, "
+                     f"NAME=module:factory")
+
+
+# ----------------------------------------------------------------------------- metrics
+
+@dataclass(frozen=True)
+class MetricConfig:
+    spin_window: int = 72  # W decisions
+    spin_rotation: float = 360.0  # deg of accumulated |heading change| within the window
+    spin_progress: float = 20.0  # px: geodesic distance to the goal improved by less than this
+
+
+def path_length(path: np.ndarray) -> float:
+    """Sum of the Euclidean lengths of the path's steps (px); path (T+1, >=2)."""
+    p = np.asarray(path, dtype=np.float64)
+    return float(np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1])).sum()) if p.shape[0] > 1 else 0.0
+
+
+def smoothness(path: np.ndarray) -> float:
+    """Sum of the absolute heading changes along the path (deg); path (T+1, 3)."""
+    p = np.asarray(path, dtype=np.float64)
+    return float(np.abs(wrap_deg(np.diff(p[:, 2]))).sum()) if p.shape[0] > 1 else 0.0
+
+
+def spins(path: np.ndarray, geo: np.ndarray, cfg: MetricConfig = MetricConfig()) -> bool:
+    """True when, within some window of W = spin_window decisions (the whole episode if shorter),
+    the accumulated |heading change| is >= spin_rotation deg while the geodesic distance to the
+    goal (geo, (T+1,) px at each pose) decreases by less than spin_progress px."""
+    p = np.asarray(path, dtype=np.float64)
+    T = p.shape[0] - 1
+    if T < 1:
+        return False
+    W = min(cfg.spin_window, T)
+    cs = np.concatenate([[0.0], np.cumsum(np.abs(wrap_deg(np.diff(p[:, 2]))))])
+    rot = cs[W:] - cs[:-W]
+    g = np.nan_to_num(np.asarray(geo, dtype=np.float64), nan=1e9, posinf=1e9)
+    prog = g[:-W] - g[W:]
+    return bool(np.any((rot >= cfg.spin_rotation - 1e-9) & (prog < cfg.spin_progress)))
+
+
+def geodesic_field(world: World, robot: RobotConfig) -> GeodesicField:
+    """The planner's field with no clearance penalty (weight 0): its cost is the grid's geodesic
+    distance (px) to the goal in the map inflated by radius + margin."""
+    return GeodesicField.for_world(world, robot, PlannerConfig(weight=0.0))
+
+
+def shortest_path(world: World, robot: RobotConfig, start_xy: np.ndarray | None = None) -> np.ndarray:
+    """The geodesic shortest path (M, 2) from start to the goal: the unpenalized field's Dijkstra path
+    (cell centres), string-pulled (each vertex jumps to the farthest later vertex in straight view:
+    every sample of the segment, 2 px apart, in a cell with clearance > radius), with the exact start
+    and goal as its ends; the straight segment when that clears the obstacles by more than the radius."""
+    s = np.asarray(world.start[:2] if start_xy is None else start_xy, dtype=np.float64).reshape(2)
+    g = np.asarray(world.goal, dtype=np.float64)
+    L = float(np.hypot(*(g - s)))
+    n = max(2, int(np.ceil(L / 2.0)) + 1)
+    line = s[None, :] + np.linspace(0, 1, n)[:, None] * (g - s)[None, :]
+    if np.all(clearance(world, line) > robot.radius):
+        return np.stack([s, g])
+    f = geodesic_field(world, robot)
+    if not f.reachable(s[None, :])[0]:
+        return np.zeros((0, 2))
+    chain = f.trace_paths(s[None, :], max_len=100000)
+    pts = np.concatenate([s[None, :], chain, g[None, :]])
+    ok = f.clear > robot.radius
+    c = f.cfg.cell
+    out = [pts[0]]
+    i = 0
+    while i < len(pts) - 1:
+        j = np.arange(i + 1, len(pts))
+        seg = pts[j] - pts[i]
+        ln = np.hypot(seg[:, 0], seg[:, 1])
+        m = int(max(2, np.ceil(ln.max() / 2.0)))
+        t = np.linspace(0, 1, m)[None, :, None]
+        sp = pts[i][None, None, :] + t * seg[:, None, :]  # (J, m, 2)
+        ix = np.clip((sp[..., 0] // c).astype(np.int64), 0, f.nx - 1)
+        iy = np.clip((sp[..., 1] // c).astype(np.int64), 0, f.ny - 1)
+        vis = ok[iy, ix].all(axis=1)
+        vis[0] = True  # neighbouring vertices are always linked
+        i = int(j[np.nonzero(vis)[0].max()])
+        out.append(pts[i])
+    return np.array(out)
+
+
+def shortest_length(world: World, robot: RobotConfig, start_xy: np.ndarray | None = None) -> float:
+    """Length (px) of the shortest way to success: shortest_path length minus epsilon (success is
+    reached at epsilon from the goal), >= 0; inf when the start does not reach the goal."""
+    p = shortest_path(world, robot, start_xy)
+    if p.shape[0] == 0:
+        return float("inf")
+    return max(0.0, path_length(p) - robot.epsilon)
+
+
+def spl(success: bool, shortest: float, length: float) -> float:
+    """Success weighted by path length: S * l / max(p, l) (Anderson et al. 2018); 1 for a success along
+    a shortest path."""
+    if not success or not np.isfinite(shortest):
+        return 0.0
+    den = max(length, shortest)
+    return 1.0 if den <= 0 else float(shortest / den)
+
+
+def episode_metrics(world: World, robot: RobotConfig, path: np.ndarray, status: str, shortest: float,
+                    cfg: MetricConfig = MetricConfig()) -> dict[str, Any]:
+    """Per-episode metrics from the pose path (T+1, 3) and the final status name."""
+    geo = geodesic_field(world, robot).cost_to_go(path[:, :2])
+    ln = path_length(path)
+    return {"status": status, "decisions": int(path.shape[0] - 1), "path_length": ln,
+            "smoothness": smoothness(path), "spl": spl(status == "success", shortest, ln),
+            "spinning": spins(path, geo, cfg)}
+
+
+# ----------------------------------------------------------------------------- running
+
+@dataclass
+class Episode:
+    """One map of the suite: its world, tier, the robot / d_max it runs with, a label."""
+
+    world: World
+    tier: str
+    label: str
+    robot: RobotConfig = RobotConfig()
+    d_max: float = D_MAX
+    info: dict = field(default_factory=dict)
+
+
+def run_policy(policy: BatchPolicy, episodes: list[Episode]) -> dict[str, Any]:
+    """Every episode with the policy (grouped by robot / d_max); returns paths, status names, timing."""
+    paths: list[np.ndarray | None] = [None] * len(episodes)
+    status: list[str] = [""] * len(episodes)
+    t_pol, n_dec = 0.0, 0
+    groups: dict[tuple, list[int]] = {}
+    for i, e in enumerate(episodes):
+        groups.setdefault((e.robot, e.d_max), []).append(i)
+    for (robot, d_max), ids in groups.items():
+        worlds = [episodes[i].world for i in ids]
+        sim = MultiSim(worlds, np.stack([w.start for w in worlds]), robot, d_max)
+        policy.reset(worlds, robot)
+        hist = [sim.poses.copy()]
+        while sim.running.any():
+            idx = np.nonzero(sim.running)[0]
+            obs = sim.observe(idx)
+            t0 = time.perf_counter()
+            a = np.asarray(policy(sim.poses[idx].copy(), obs, idx)).reshape(-1).astype(np.int64)
+            t_pol += time.perf_counter() - t0
+            n_dec += idx.shape[0]
+            sim.step(idx, a)
+            hist.append(sim.poses.copy())
+        H = np.stack(hist)
+        for k, i in enumerate(ids):
+            paths[i] = H[: sim.steps[k] + 1, k].copy()
+            status[i] = STATUS_NAMES[int(sim.status[k])]
+    return {"paths": paths, "status": status, "policy_seconds": t_pol, "decisions": n_dec}
+
+
+def single_call_us(policy: BatchPolicy, episodes: list[Episode], k: int = 100, seed: int = 0) -> float:
+    """Mean wall time (us) of one policy call on one robot (B = 1), over k free poses drawn on the
+    first maps (after the batched run, so it does not disturb the episodes), after an untimed warm-up
+    pass over the same calls."""
+    from host_sim.sensors import observe
+    from host_sim.world import sample_free_points
+
+    rng = np.random.default_rng(seed)
+    eps = [episodes[i % len(episodes)] for i in range(k)]
+    worlds = [e.world for e in eps]
+    robot = eps[0].robot
+    poses = np.stack([np.r_[sample_free_points(w, rng, 1, robot.radius + 5)[0], rng.uniform(-180, 180)] for w in worlds])
+    obs = np.concatenate([observe(w, p[None, :], d_max=e.d_max) for w, p, e in zip(worlds, poses, eps)])
+    t = 0.0
+    for timed in (False, True):  # a warm-up pass first (lazy initialisation, per-map set-up of the expert)
+        if timed and isinstance(policy, Baseline):
+            policy.impl.reset(k)  # fresh per-robot state, keep the rest
+        elif not timed:
+            policy.reset(worlds, robot)
+        for i in range(k):
+            ii = np.array([i])
+            t0 = time.perf_counter()
+            policy(poses[ii].copy(), obs[ii], ii)
+            t += (time.perf_counter() - t0) if timed else 0.0
+    return 1e6 * t / k
+
+
+def _mean(v: list[float]) -> float | None:
+    return float(np.mean(v)) if v else None
+
+
+def aggregate(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Rates and means over a list of episode_metrics dicts."""
+    n = len(rows)
+    if n == 0:
+        return {"episodes": 0}
+    st = [r["status"] for r in rows]
+    ok = [r for r in rows if r["status"] == "success"]
+    return {
+        "episodes": n,
+        "success": st.count("success") / n, "collision": st.count("collision") / n, "timeout": st.count("timeout") / n,
+        "spinning": sum(r["spinning"] for r in rows) / n,
+        "spl": float(np.mean([r["spl"] for r in rows])),
+        "path_length": _mean([r["path_length"] for r in ok]),
+        "smoothness": _mean([r["smoothness"] for r in ok]),
+        "decisions": float(np.mean([r["decisions"] for r in rows])),
+    }
+
+
+def evaluate(policies: list[BatchPolicy], episodes: list[Episode], metric_cfg: MetricConfig = MetricConfig(),
+             progress: bool = True) -> dict[str, Any]:
+    """Run every policy on every episode; returns {"summary", "episodes", "paths", "timing"}."""
+    shortest = [shortest_length(e.world, e.robot) for e in episodes]
+    tiers = list(dict.fromkeys(e.tier for e in episodes))
+    summary: dict[str, Any] = {}
+    per_ep: dict[str, list[dict]] = {}
+    paths: dict[str, list[np.ndarray]] = {}
+    timing: dict[str, Any] = {}
+    for pol in policies:
+        t = time.perf_counter()
+        res = run_policy(pol, episodes)
+        rows = [episode_metrics(e.world, e.robot, p, s, sh, metric_cfg)
+                for e, p, s, sh in zip(episodes, res["paths"], res["status"], shortest)]
+        per_ep[pol.name] = rows
+        paths[pol.name] = res["paths"]
+        us = 1e6 * res["policy_seconds"] / max(1, res["decisions"])
+        us1 = single_call_us(pol, episodes)
+        timing[pol.name] = {"policy_seconds": res["policy_seconds"], "decisions": res["decisions"],
+                            "us_per_decision": us, "us_per_call_b1": us1, "wall_seconds": time.perf_counter() - t}
+        s = {tier: aggregate([r for r, e in zip(rows, episodes) if e.tier == tier]) for tier in tiers}
+        for kind in dict.fromkeys(e.info.get("trap") for e in episodes if e.info.get("trap")):
+            s[f"traps:{kind}"] = aggregate([r for r, e in zip(rows, episodes) if e.info.get("trap") == kind])
+        s["all"] = aggregate(rows)
+        for v in s.values():
+            v["us_per_decision"], v["us_per_call_b1"] = us, us1
+        summary[pol.name] = s
+        if progress:
+            a = s["all"]
+            print(f"evaluate: {pol.name}: {a['episodes']} episodes, success {100 * a['success']:.1f}%, "
+                  f"{res['decisions']} decisions, {us:.1f} us/decision, {timing[pol.name]['wall_seconds']:.1f} s",
+                  file=sys.stderr)
+    return {"summary": summary, "episodes": per_ep, "paths": paths, "timing": timing, "shortest": shortest,
+            "tiers": tiers}
+
+
+# ----------------------------------------------------------------------------- output
+
+def _fmt(v: Any, pct: bool = False, nd: int = 1) -> str:
+    if v is None:
+        return "-"
+    return f"{100 * v:.1f}" if pct else f"{v:.{nd}f}"
+
+
+def format_table(summary: dict[str, Any], tiers: list[str]) -> str:
+    """One table: a row per (tier, policy)."""
+    head = ("tier", "policy", "n", "succ%", "coll%", "tout%", "spin%", "SPL", "path px", "smooth deg", "decisions",
+            "us/dec", "us/call@1")
+    rows = [head]
+    for tier in tiers + ["all"]:
+        for name, s in summary.items():
+            a = s.get(tier)
+            if not a or not a.get("episodes"):
+                continue
+            rows.append((tier, name, str(a["episodes"]), _fmt(a["success"], True), _fmt(a["collision"], True),
+                         _fmt(a["timeout"], True), _fmt(a["spinning"], True), _fmt(a["spl"], nd=3),
+                         _fmt(a["path_length"]), _fmt(a["smoothness"], nd=0), _fmt(a["decisions"]),
+                         _fmt(a["us_per_decision"], nd=1), _fmt(a.get("us_per_call_b1"), nd=1)))
+    w = [max(len(r[i]) for r in rows) for i in range(len(head))]
+    lines = ["  ".join(c.ljust(w[i]) if i < 2 else c.rjust(w[i]) for i, c in enumerate(r)) for r in rows]
+    lines.insert(1, "  ".join("-" * x for x in w))
+    return "\n".join(lines)
+
+
+def plot_success(summary: dict[str, Any], tiers: list[str], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(summary)
+    groups = tiers + ["all"]
+    fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(groups) * max(1, len(names)) / 4, 4.0), dpi=100)
+    wbar = 0.8 / max(1, len(names))
+    for k, name in enumerate(names):
+        y = [100 * (summary[name].get(t) or {}).get("success", 0.0) for t in groups]
+        x = np.arange(len(groups)) + (k - (len(names) - 1) / 2) * wbar
+        ax.bar(x, y, wbar, label=name)
+    ax.set_xticks(np.arange(len(groups)))
+    ax.set_xticklabels([f"{t} (n={(summary[names[0]].get(t) or {}).get('episodes', 0)})" for t in groups])
+    ax.set_ylabel("success (%)")
+    ax.set_ylim(0, 105)
+    ax.set_title("success per tier")
+    ax.legend(fontsize=8, ncol=min(5, len(names)), loc="upper center", bbox_to_anchor=(0.5, -0.1))
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, metadata={"Software": None})
+    plt.close(fig)
+
+
+def pick_showcase(episodes: list[Episode], result: dict[str, Any], per_tier: int = 2) -> list[int]:
+    """Maps for the path figure: per tier, the first map where the policies' outcomes differ most
+    (then the first maps), per_tier maps each."""
+    names = list(result["episodes"])
+    pick: list[int] = []
+    for tier in result["tiers"]:
+        ids = [i for i, e in enumerate(episodes) if e.tier == tier]
+        diff = sorted(ids, key=lambda i: (-len({result["episodes"][n][i]["status"] for n in names}), i))
+        pick += diff[:per_tier]
+    return pick
+
+
+def plot_paths(episodes: list[Episode], result: dict[str, Any], ids: list[int], out: Path) -> list[str]:
+    """Each chosen map rendered by host_sim.render.render_map with every policy's path, then one grid PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from host_sim.render import render_map
+
+    single = out.parent / "paths"
+    single.mkdir(parents=True, exist_ok=True)
+    files = []
+    for i in ids:
+        e = episodes[i]
+        named = {f"{n} ({result['episodes'][n][i]['status']})": result["paths"][n][i] for n in result["paths"]}
+        f = single / f"{i:03d}_{e.tier}.png"
+        render_map(e.world, named, robot_pose=e.world.start, out=f, robot=e.robot, show_beams=False,
+                   title=f"{e.label} ({e.tier}{', ' + e.info['trap'] if 'trap' in e.info else ''})", dpi=60)
+        files.append(str(f))
+    cols = min(3, len(files))
+    rows = int(np.ceil(len(files) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(6.0 * cols, 5.2 * rows), dpi=100, squeeze=False)
+    for ax in axes.ravel():
+        ax.axis("off")
+    for ax, f in zip(axes.ravel(), files):
+        ax.imshow(plt.imread(f))
+    fig.tight_layout()
+    fig.savefig(out, metadata={"Software": None})
+    plt.close(fig)
+    return files
+
+
+def suite_episodes(n: int, seed: int, robot: RobotConfig = RobotConfig()) -> list[Episode]:
+    from host_sim.suite import make_suite
+
+    return [Episode(w, t, f"{t}-{info['index']}", robot, D_MAX, info) for t, w, info in make_suite(n, seed, robot)]
+
+
+def file_episodes(specs: list[str]) -> list[Episode]:
+    """Episodes from map files (files, folders, globs); MapFormatError on a bad file, FileNotFoundError on none."""
+    from host_sim.maps import find_map_files, load_map
+
+    out = []
+    for spec in specs:
+        files = find_map_files(spec)
+        if not files:
+            raise FileNotFoundError(f"--maps {spec!r}: no map file matches")
+        for f in files:
+            sc = load_map(f)
+            out.append(Episode(sc.world, "files", sc.name or f.stem, sc.robot, sc.d_max, {"file": str(f)}))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m host_sim.evaluate",
+        description="Evaluate policies on the same seeded maps (tiers open / cluttered / traps, plus map files): "
+                    "success, collision, timeout, spinning, SPL, path length, smoothness, decisions and compute per "
+                    "decision per policy and tier. Prints one table; writes metrics.json, success.png, paths.png.",
+        epilog="A policy whose artefact is missing is skipped with the reason printed. Metrics are defined in "
+               "host_sim/README.md (Evaluation and baselines). Exit status: 0 done; 2 a bad map file (the message "
+               "names the field), an unknown policy, or nothing to run.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--n", type=int, default=300, help="number of suite maps, split evenly over open/cluttered/traps "
+                                                      "(0: only the --maps files)")
+    ap.add_argument("--seed", type=int, default=0, help="suite seed (the maps depend only on it and the tier counts)")
+    ap.add_argument("--maps", action="append", default=[], metavar="GLOB",
+                    help="map files (navpolicy-map JSON): a file, a folder or a glob; repeatable; tier 'files'")
+    ap.add_argument("--policies", default=",".join(DEFAULT_POLICIES),
+                    help="comma-separated: expert, torch, c-int8, c-int16, c-float32, apf, dwa, NAME=module:factory")
+    ap.add_argument("--model", type=Path, default=Path("build/model/policy.pt"), help="torch checkpoint")
+    ap.add_argument("--onnx", type=Path, default=None,
+                    help="ONNX the C builds should come from (checked, mismatch warned); default: --model with .onnx")
+    ap.add_argument("--firmware", type=Path, default=Path("build/firmware"), help="folder of the <dtype>/ C builds")
+    ap.add_argument("--out-dir", type=Path, default=Path("build/eval"), help="metrics.json and the pictures go here")
+    ap.add_argument("--max-steps", type=int, default=None, help="override RobotConfig.max_steps (decisions per episode, default 1500) for every map")
+    ap.add_argument("--spin-window", type=int, default=MetricConfig.spin_window, help="spinning: window W (decisions)")
+    ap.add_argument("--spin-progress", type=float, default=MetricConfig.spin_progress,
+                    help="spinning: geodesic progress (px) below which a >= 360 deg window counts")
+    ap.add_argument("--save-maps", type=Path, default=None, metavar="DIR",
+                    help="also write every suite map as a map file DIR/<tier>-<i>.json (re-run them with --maps DIR)")
+    ap.add_argument("--no-figures", action="store_true", help="skip success.png and paths.png")
+    ap.add_argument("--show", type=int, default=2, help="maps per tier in paths.png")
+    a = ap.parse_args(argv)
+    if a.n < 0:
+        ap.error(f"--n {a.n}: must be >= 0")
+    from host_sim.maps import MapFormatError
+
+    robot = RobotConfig() if a.max_steps is None else RobotConfig(max_steps=a.max_steps)
+    try:
+        files = file_episodes(a.maps)
+    except (MapFormatError, FileNotFoundError) as e:
+        print(f"evaluate: error: {e}", file=sys.stderr)
+        return 2
+    if a.max_steps is not None:
+        for e in files:
+            e.robot = RobotConfig(**dict(asdict(e.robot), max_steps=a.max_steps))
+    t0 = time.perf_counter()
+    episodes = suite_episodes(a.n, a.seed, robot) + files
+    if not episodes:
+        print("evaluate: error: no maps (--n 0 and no --maps)", file=sys.stderr)
+        return 2
+    t_maps = time.perf_counter() - t0
+    if a.save_maps is not None:
+        from host_sim.maps import save_map
+
+        for e in episodes[: len(episodes) - len(files)]:
+            save_map(a.save_maps / f"{e.label}.json", e.world, e.robot, e.d_max, name=e.label, tier=e.tier,
+                     meta={k: v for k, v in e.info.items()} | {"suite_seed": a.seed, "suite_n": a.n})
+    pargs = PolicyArgs(a.model, a.firmware, a.onnx if a.onnx is not None else a.model.with_suffix(".onnx"))
+    policies, skipped = [], {}
+    for spec in [s.strip() for s in a.policies.split(",") if s.strip()]:
+        try:
+            policies.append(build_policy(spec, pargs))
+        except ValueError as e:
+            print(f"evaluate: error: {e}", file=sys.stderr)
+            return 2
+        except Exception as e:  # a missing artefact or binding: skip, say why
+            skipped[spec] = f"{type(e).__name__}: {e}"
+            print(f"evaluate: skipping {spec}: {skipped[spec]}", file=sys.stderr)
+    if not policies:
+        print("evaluate: error: no policy could be loaded", file=sys.stderr)
+        return 2
+    print(f"evaluate: {len(episodes)} maps ({', '.join(f'{t} {sum(e.tier == t for e in episodes)}' for t in dict.fromkeys(e.tier for e in episodes))}) "
+          f"built in {t_maps:.1f} s; policies {', '.join(p.name for p in policies)}", file=sys.stderr)
+    mcfg = MetricConfig(spin_window=a.spin_window, spin_progress=a.spin_progress)
+    res = evaluate(policies, episodes, mcfg)
+    table = format_table(res["summary"], res["tiers"])
+    print(table)
+    for spec, why in skipped.items():
+        print(f"skipped {spec}: {why}")
+    a.out_dir.mkdir(parents=True, exist_ok=True)
+    from host_sim.baselines import APFConfig, DWAConfig
+
+    doc = {
+        "format": EVAL_FORMAT, "version": EVAL_VERSION, "seed": a.seed, "n_suite": a.n, "map_files": a.maps,
+        "policies": [p.name for p in policies], "skipped": skipped,
+        "policy_info": {p.name: getattr(p, "info", {}) for p in policies},
+        "robot": asdict(robot), "metric_config": asdict(mcfg),
+        "baseline_config": {"apf": asdict(APFConfig()), "dwa": asdict(DWAConfig())},
+        "summary": res["summary"], "timing": res["timing"],
+        "episodes": [{"label": e.label, "tier": e.tier, "info": e.info, "shortest": (res["shortest"][i] if np.isfinite(res["shortest"][i]) else None),
+                      "results": {n: res["episodes"][n][i] for n in res["episodes"]}} for i, e in enumerate(episodes)],
+        "total_seconds": time.perf_counter() - t0,
+    }
+    mpath = a.out_dir / "metrics.json"
+    mpath.write_text(json.dumps(doc, indent=1, default=float) + "\n")
+    written = [str(mpath)]
+    if not a.no_figures:
+        plot_success(res["summary"], res["tiers"], a.out_dir / "success.png")
+        plot_paths(episodes, res, pick_showcase(episodes, res, a.show), a.out_dir / "paths.png")
+        written += [str(a.out_dir / "success.png"), str(a.out_dir / "paths.png")]
+    print(f"evaluate: wrote {', '.join(written)} in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

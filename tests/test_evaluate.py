@@ -1,0 +1,156 @@
+"""The evaluation metrics on hand-built cases with known values, MultiSim against BatchSim, and a tiny
+end-to-end run of `python -m host_sim.evaluate` writing metrics.json."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from host_sim.evaluate import (MetricConfig, MultiSim, main, path_length, shortest_length, shortest_path,
+                               smoothness, spins, spl)
+from host_sim.expert import Expert
+from host_sim.maps import map_to_dict, save_map
+from host_sim.sensors import observe
+from host_sim.sim import STATUS_NAMES, BatchSim, rollout
+from host_sim.suite import TIERS, make_suite
+from host_sim.world import RobotConfig, apply_actions, clearance, generate_world, make_world
+
+
+def _drive(start, actions, robot=RobotConfig()):
+    p = [np.asarray(start, dtype=np.float64)]
+    for a in actions:
+        p.append(apply_actions(p[-1][None, :], np.array([a]), robot)[0])
+    return np.stack(p)
+
+
+def test_path_length_and_smoothness_of_a_known_sequence():
+    # ahead, ahead, left, left, ahead, right, ahead: 4 x 10 px, 3 x 10 deg
+    p = _drive((100, 100, 0.0), [0, 0, 1, 1, 0, 2, 0])
+    assert path_length(p) == pytest.approx(40.0)
+    assert smoothness(p) == pytest.approx(30.0)
+    # across the +-180 seam the change is 10 deg, not 350
+    q = _drive((100, 100, 175.0), [1, 1])
+    assert smoothness(q) == pytest.approx(20.0)
+
+
+def test_spl_is_one_for_a_straight_shortest_path():
+    robot = RobotConfig()
+    w = make_world([], [], (100, 400, 0.0), (420, 400))
+    r = rollout(w, Expert(w, robot), robot, sense=False)
+    assert r["status"] == "success" and r["steps"] == 30  # 300 px then within epsilon = 20 px
+    sh = shortest_length(w, robot)
+    assert sh == pytest.approx(300.0)
+    assert spl(True, sh, path_length(r["path"])) == pytest.approx(1.0)
+    assert spl(True, sh, 600.0) == pytest.approx(0.5)
+    assert spl(False, sh, 300.0) == 0.0
+
+
+def test_shortest_path_goes_around_a_wall():
+    robot = RobotConfig()
+    wall = np.array([[490, 200], [510, 200], [510, 600], [490, 600]], dtype=np.float64)
+    w = make_world([], [wall], (300, 400, 0.0), (700, 400))
+    p = shortest_path(w, robot)
+    # around an end of the wall: at least via (500, 600 + radius) and at most a few % longer than that
+    ideal = 2 * np.hypot(200, 200 + robot.radius)
+    ln = path_length(p)
+    assert ideal - 1 <= ln <= ideal * 1.04
+    assert np.all(clearance(w, p) > robot.radius)
+
+
+def test_spinning_definition():
+    cfg = MetricConfig(spin_window=72, spin_rotation=360.0, spin_progress=20.0)
+    rot = _drive((100, 100, 0.0), [1] * 36)  # a full turn in place
+    assert spins(rot, np.full(37, 500.0), cfg)
+    straight = _drive((100, 100, 0.0), [0] * 80)
+    geo = 800.0 - 10.0 * np.arange(81)
+    assert not spins(straight, geo, cfg)
+    # a full turn, but the window also made 40 px of progress: not spinning
+    mixed = _drive((100, 100, 0.0), [1] * 36 + [0] * 4)
+    assert not spins(mixed, np.r_[np.full(37, 500.0), 490.0, 480.0, 470.0, 460.0], MetricConfig(spin_window=40))
+    # left-right dithering adds up too: 36 rotations of 10 deg = 360 deg
+    assert spins(_drive((100, 100, 0.0), [1, 2] * 18), np.full(37, 500.0), cfg)
+
+
+def test_multisim_matches_batchsim():
+    worlds = [generate_world(s) for s in range(4)]
+    rng = np.random.default_rng(0)
+    poses = np.stack([np.r_[rng.uniform([30, 30], [970, 770]), rng.uniform(-180, 180)] for _ in worlds])
+    ms = MultiSim(worlds, poses)
+    ref = np.concatenate([observe(w, p[None, :]) for w, p in zip(worlds, poses)])
+    assert np.allclose(ms.observe(), ref, rtol=0, atol=1e-9)
+    xy = rng.uniform([0, 0], [1000, 800], size=(4, 2))
+    for _ in range(50):
+        xy = rng.uniform([0, 0], [1000, 800], size=(4, 2))
+        want = np.array([clearance(w, x[None, :])[0] for w, x in zip(worlds, xy)])
+        assert np.allclose(ms.clearance(np.arange(4), xy), want, rtol=0, atol=1e-9)
+    # statuses after the same actions
+    acts = rng.integers(0, 3, size=(40, 4))
+    bs = [BatchSim(w, p[None, :]) for w, p in zip(worlds, poses)]
+    for a in acts:
+        run = np.nonzero(ms.running)[0]
+        ms.step(run, a[run])
+        for b, ai in zip(bs, a):
+            b.step(np.array([ai]), sense=False)
+    assert [STATUS_NAMES[s] for s in ms.status] == [STATUS_NAMES[b.status[0]] for b in bs]
+    assert np.allclose(ms.poses, np.concatenate([b.poses for b in bs]))
+
+
+def test_suite_tiers_are_seeded_and_solvable():
+    a = make_suite(6, seed=4)
+    b = make_suite(6, seed=4)
+    assert [t for t, _, _ in a] == ["open", "open", "cluttered", "cluttered", "traps", "traps"]
+    for (_, w1, i1), (_, w2, i2) in zip(a, b):
+        assert map_to_dict(w1) == map_to_dict(w2) and i1 == i2
+    for tier, w, info in a:
+        assert tier in TIERS
+        if tier == "traps":
+            assert info["trap"] in ("U", "L", "passage")
+        assert np.isfinite(shortest_length(w, RobotConfig()))
+
+
+def test_tiny_eval_end_to_end(tmp_path, capsys):
+    robot = RobotConfig(max_steps=400)
+    f = save_map(tmp_path / "maps" / "open.json", make_world([], [], (100, 400, 0.0), (420, 400)), robot, name="line")
+    out = tmp_path / "eval"
+    rc = main(["--n", "3", "--seed", "1", "--maps", str(f.parent), "--policies", "expert,apf,torch",
+               "--model", str(tmp_path / "none.pt"), "--max-steps", "400", "--out-dir", str(out), "--show", "1"])
+    text = capsys.readouterr()
+    assert rc == 0
+    assert "skipping torch" in text.err and "none.pt not found" in text.err
+    assert "expert" in text.out and "apf" in text.out and "succ%" in text.out
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["policies"] == ["expert", "apf"] and "torch" in m["skipped"]
+    s = m["summary"]
+    assert {"open", "cluttered", "traps", "files", "all"} <= set(s["expert"])
+    assert all(k.startswith("traps:") for k in set(s["expert"]) - {"open", "cluttered", "traps", "files", "all"})
+    assert s["expert"]["all"]["episodes"] == 4
+    line = [e for e in m["episodes"] if e["tier"] == "files"][0]
+    assert line["results"]["expert"]["status"] == "success"
+    assert line["results"]["expert"]["spl"] == pytest.approx(1.0)
+    assert line["results"]["apf"]["path_length"] == pytest.approx(300.0)
+    for k in ("success", "collision", "timeout", "spinning", "spl", "path_length", "smoothness", "decisions",
+              "us_per_decision", "us_per_call_b1"):
+        assert k in s["apf"]["all"]
+    assert (out / "success.png").stat().st_size > 0 and (out / "paths.png").stat().st_size > 0
+
+
+def test_eval_cli_rejects_a_malformed_map(tmp_path, capsys):
+    d = map_to_dict(make_world([], [np.array([[1, 1], [2, 1], [2, 2]])], (100, 400, 0.0), (420, 400)))
+    d["obstacles"][0]["vertices"] = [[1, 2]]
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(d))
+    assert main(["--n", "0", "--maps", str(bad), "--policies", "apf", "--out-dir", str(tmp_path / "e")]) == 2
+    assert "obstacles[0].vertices: a polygon needs >= 3 vertices, got 1" in capsys.readouterr().err
+    assert main(["--n", "0", "--maps", str(tmp_path / "nothing*.json"), "--policies", "apf"]) == 2
+
+
+def test_saved_suite_maps_replay_identically(tmp_path):
+    out1, out2, maps = tmp_path / "a", tmp_path / "b", tmp_path / "maps"
+    assert main(["--n", "3", "--seed", "2", "--policies", "apf", "--max-steps", "300", "--no-figures",
+                 "--save-maps", str(maps), "--out-dir", str(out1)]) == 0
+    assert main(["--n", "0", "--maps", str(maps), "--policies", "apf", "--max-steps", "300", "--no-figures",
+                 "--out-dir", str(out2)]) == 0
+    r1 = {e["label"]: e["results"]["apf"] for e in json.loads((out1 / "metrics.json").read_text())["episodes"]}
+    r2 = {e["label"]: e["results"]["apf"] for e in json.loads((out2 / "metrics.json").read_text())["episodes"]}
+    assert r1 == r2 and len(r1) == 3
