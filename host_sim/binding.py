@@ -1,0 +1,547 @@
+"""ctypes binding of the generated firmware library (build/firmware/<dtype>/libpolicy.so).
+
+The one binding used by the parity harness (host_sim/parity.py), the evaluation suite and the
+benchmarks. It mirrors firmware_c/policy.h function for function; every method takes numpy
+arrays of many observations: the deterministic entries make one C call per batch (the *_batch
+functions), the per-row C entries (policy_raw_from_f32, policy_sample_*: the library has no batch
+form) are looped through lean address-only prototypes. Every C error status becomes a Python
+exception that names the code (policy_status_str).
+
+    from host_sim.binding import Policy, PRNGState
+    pol = Policy("build/firmware/int8")          # folder with libpolicy.so + policy_weights.h + policy_model.json
+    pol.check_model("build/model/policy.onnx")   # the build was generated from this model (sha256, shapes)
+    a = pol.decide_f32(obs)                      # obs (B, 18) px / degrees (float32) -> actions (B,) int64
+    a, out = pol.forward_f32(obs)                # + last-layer outputs (B, 3): int32 (int builds) / float32
+    a, out = pol.forward_raw(raw)                # raw (B, 18) int16: px, centidegrees
+    raw, sanitized = pol.raw_from_f32(obs)       # the float entry's conversion (B, 18) int16, (B,) bool
+    rng = PRNGState(12345)                       # caller-held xorshift32 state (nonzero)
+    a, probs_q16 = pol.sample_raw(raw, rng)      # one PRNG step per row, rows in order; rng advanced
+    act = pol.sim_policy()                       # callable(poses (B,3), obs (B,18)) -> actions (B,), for
+                                                 # host_sim.sim.rollout / rollout_batch (float entry)
+
+Shape/version constants: the library exports no query function for them, so they are read from
+the generated policy_weights.h (#define POLICY_*) and policy_model.json next to the .so, checked
+against each other, against the contract version this binding implements, and (probe=True, the
+default) against the library itself: a few fixed vectors run through the C and the numpy
+emulator must agree bit for bit (int builds) / to 1e-4 (float32), which catches a .so that was
+built from another header than the one beside it.
+"""
+from __future__ import annotations
+
+import ctypes as C
+import hashlib
+import json
+import re
+import warnings
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+CONTRACT_VERSION = 1  # firmware_c/policy.h POLICY_API_CONTRACT_VERSION this binding implements
+DTYPES = ("int8", "int16", "float32")
+
+# policy_status_t (firmware_c/policy.h); checked against policy_status_str at load.
+POLICY_OK, POLICY_OK_SANITIZED, POLICY_ERR_NULL, POLICY_ERR_RNG_STATE = 0, 1, 2, 3
+STATUS_NAMES = ("POLICY_OK", "POLICY_OK_SANITIZED", "POLICY_ERR_NULL", "POLICY_ERR_RNG_STATE")
+STATUS_MEANING = {
+    POLICY_ERR_NULL: "a required pointer argument was NULL; nothing written",
+    POLICY_ERR_RNG_STATE: "*rng_state was 0 (a fixed point of xorshift32); seed the PRNGState with a nonzero value",
+}
+
+
+class BindingError(RuntimeError):
+    """The library, its generated files and/or the model do not fit together; the message says what to run."""
+
+
+class PolicyStatusError(RuntimeError):
+    """A C call returned an error status. Attributes: function, status (int), name (policy_status_str)."""
+
+    def __init__(self, function: str, status: int, name: str) -> None:
+        self.function, self.status, self.name = function, int(status), name
+        meaning = STATUS_MEANING.get(int(status), "not a documented status of policy.h")
+        super().__init__(f"{function} returned {status} ({name}): {meaning}")
+
+
+class PolicySanitizedWarning(UserWarning):
+    """A call returned POLICY_OK_SANITIZED (some input was clamped/wrapped); the decision was still made."""
+
+
+class PRNGState:
+    """Caller-held xorshift32 state for the stochastic entries (advanced by one step per sampled row)."""
+
+    def __init__(self, seed: int) -> None:
+        seed = int(seed)
+        if not 0 <= seed <= 0xFFFFFFFF:
+            raise ValueError(f"PRNG seed {seed} is not a uint32 (0 <= seed < 2^32; 0 itself is rejected by the C)")
+        self._c = C.c_uint32(seed)
+
+    @property
+    def value(self) -> int:
+        return int(self._c.value)
+
+    @value.setter
+    def value(self, v: int) -> None:
+        self._c.value = int(v) & 0xFFFFFFFF
+
+    def __repr__(self) -> str:
+        return f"PRNGState(0x{self.value:08x})"
+
+
+def parse_header(path: str | Path) -> dict[str, int | float | str]:
+    """The `#define POLICY_* value` constants of a generated policy_weights.h (declarations part only)."""
+    text = Path(path).read_text()
+    head = text.split("#endif /* POLICY_WEIGHTS_H */")[0]
+    out: dict[str, int | float | str] = {}
+    for m in re.finditer(r"^#define[ \t]+(POLICY_\w+)[ \t]+([^\n]+?)[ \t]*(?:/\*[^\n]*\*/)?[ \t]*$", head, flags=re.M):
+        name, v = m.group(1), m.group(2).strip()
+        if v.startswith('"') and v.endswith('"'):
+            out[name] = v[1:-1]
+            continue
+        v = v.strip("()")
+        try:
+            out[name] = int(v)
+        except ValueError:
+            try:
+                out[name] = float(v)
+            except ValueError:
+                out[name] = v
+    return out
+
+
+def sha256_file(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+# ctypes types
+_I16P, _F32P, _U8P = C.POINTER(C.c_int16), C.POINTER(C.c_float), C.POINTER(C.c_uint8)
+_I32P, _U32P = C.POINTER(C.c_int32), C.POINTER(C.c_uint32)
+
+
+KERNELS_H = Path(__file__).resolve().parent.parent / "firmware_c" / "policy_kernels.h"
+_CT = {"int8_t": C.c_int8, "int16_t": C.c_int16, "int32_t": C.c_int32, "uint8_t": C.c_uint8,
+       "uint32_t": C.c_uint32}
+
+
+def qparams_struct(kernels_h: Path = KERNELS_H) -> type:
+    """ctypes mirror of policy_fc_q_params_t, read from firmware_c/policy_kernels.h (internal, may change)."""
+    text = Path(kernels_h).read_text()
+    m = re.search(r"typedef struct policy_fc_q_params \{(.*?)\} policy_fc_q_params_t;", text, flags=re.S)
+    if not m:
+        raise BindingError(f"{kernels_h}: no policy_fc_q_params_t typedef: update host_sim/binding.py run_layers")
+    fields = []
+    for line in m.group(1).splitlines():
+        line = line.split("/*")[0].strip()
+        if not line:
+            continue
+        f = re.fullmatch(r"(?:const\s+)?(\w+)\s*(\*?)\s*(\w+);", line)
+        if not f or f.group(1) not in _CT:
+            raise BindingError(f"{kernels_h}: field {line!r} of policy_fc_q_params_t is not understood by "
+                               "host_sim/binding.py run_layers")
+        t = _CT[f.group(1)]
+        fields.append((f.group(3), C.POINTER(t) if f.group(2) else t))
+    return type("policy_fc_q_params_t", (C.Structure,), {"_fields_": fields})
+
+
+class Policy:
+    """One generated firmware build, loaded from its folder (or the path of its libpolicy.so).
+
+    on_sanitized: what a POLICY_OK_SANITIZED return does: "ignore" (default; the C's documented
+    bad-input result is used), "warn" (PolicySanitizedWarning) or "raise" (ValueError).
+    """
+
+    def __init__(self, fw_dir: str | Path, probe: bool = True, on_sanitized: str = "ignore") -> None:
+        p = Path(fw_dir)
+        self.fw_dir = p.parent if p.suffix == ".so" else p
+        self.so_path = self.fw_dir / "libpolicy.so"
+        hdr, js = self.fw_dir / "policy_weights.h", self.fw_dir / "policy_model.json"
+        for f in (self.so_path, hdr, js):
+            if not f.is_file():
+                raise BindingError(f"{f}: missing (run `make export DTYPE=<dtype>` to build {self.fw_dir}/)")
+        if on_sanitized not in ("ignore", "warn", "raise"):
+            raise ValueError(f"on_sanitized={on_sanitized!r}; use 'ignore', 'warn' or 'raise'")
+        self.on_sanitized = on_sanitized
+        self.header = parse_header(hdr)
+        self.qm = json.loads(js.read_text())
+        self._read_constants()
+        self.lib = C.CDLL(str(self.so_path.resolve()))
+        self._declare()
+        self.last_status = POLICY_OK
+        if probe:
+            self.probe()
+
+    # --- constants ------------------------------------------------------------------------
+    def _read_constants(self) -> None:
+        h, q = self.header, self.qm
+        need = ("POLICY_CONTRACT_VERSION", "POLICY_DTYPE_NAME", "POLICY_N_INPUTS", "POLICY_N_OUTPUTS",
+                "POLICY_MODEL_SHA256", "POLICY_ROUNDING_NAME", "POLICY_D_MAX_PX", "POLICY_N_LAYERS")
+        miss = [k for k in need if k not in h]
+        if miss:
+            raise BindingError(f"{self.fw_dir}/policy_weights.h lacks {', '.join(miss)}: regenerate it with `make export`")
+        self.contract_version = int(h["POLICY_CONTRACT_VERSION"])
+        self.dtype = str(h["POLICY_DTYPE_NAME"])
+        self.n_inputs = int(h["POLICY_N_INPUTS"])
+        self.n_outputs = int(h["POLICY_N_OUTPUTS"])
+        self.n_layers = int(h["POLICY_N_LAYERS"])
+        self.model_sha256 = str(h["POLICY_MODEL_SHA256"])
+        self.rounding = str(h["POLICY_ROUNDING_NAME"])
+        self.d_max_px = int(h["POLICY_D_MAX_PX"])
+        self.out_scale = float(h.get("POLICY_OUT_SCALE", 1.0))
+        if self.contract_version != CONTRACT_VERSION:
+            raise BindingError(f"{self.fw_dir}: contract version {self.contract_version}, this binding implements "
+                               f"{CONTRACT_VERSION}: regenerate with `make export` or update host_sim/binding.py")
+        if self.dtype not in DTYPES:
+            raise BindingError(f"{self.fw_dir}: dtype {self.dtype!r} is not one of {', '.join(DTYPES)}")
+        pairs = {"contract_version": self.contract_version, "dtype": self.dtype, "n_in": self.n_inputs,
+                 "n_out": self.n_outputs, "onnx_sha256": self.model_sha256, "rounding": self.rounding,
+                 "d_max_px": self.d_max_px}
+        bad = [f"{k}: header {v!r} vs json {q.get(k)!r}" for k, v in pairs.items() if q.get(k) != v]
+        if len(q.get("layers", ())) != self.n_layers:
+            bad.append(f"layers: header {self.n_layers} vs json {len(q.get('layers', ()))}")
+        if bad:
+            raise BindingError(f"{self.fw_dir}: policy_weights.h and policy_model.json disagree ({'; '.join(bad)}): "
+                               "they come from different exports; rerun `make export`")
+        self.is_float = self.dtype == "float32"
+        self._out_ct = C.c_float if self.is_float else C.c_int32
+        self._out_np = np.float32 if self.is_float else np.int32
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        return ("ahead", "left", "right")[: self.n_outputs]
+
+    def describe(self) -> dict:
+        return {"fw_dir": str(self.fw_dir), "dtype": self.dtype, "rounding": self.rounding,
+                "contract_version": self.contract_version, "n_inputs": self.n_inputs, "n_outputs": self.n_outputs,
+                "n_layers": self.n_layers, "model_sha256": self.model_sha256, "d_max_px": self.d_max_px,
+                "so_sha256": sha256_file(self.so_path)}
+
+    # --- prototypes -----------------------------------------------------------------------
+    def _declare(self) -> None:
+        L, st, sz = self.lib, C.c_int, C.c_size_t
+        outp = C.POINTER(self._out_ct)
+        protos = {  # name: (argtypes, restype), exactly as firmware_c/policy.h
+            "policy_status_str": ([C.c_int], C.c_char_p),
+            "policy_decide_raw": ([_I16P, _U8P], st),
+            "policy_forward_raw": ([_I16P, _U8P, outp], st),
+            "policy_forward_raw_batch": ([_I16P, sz, _U8P, outp], st),
+            "policy_decide_raw_batch": ([_I16P, sz, _U8P], st),
+            "policy_sample_raw": ([_I16P, _U32P, _U8P, _U32P], st),
+            "policy_raw_from_f32": ([_F32P, _I16P], st),
+            "policy_decide_f32": ([_F32P, _U8P], st),
+            "policy_forward_f32": ([_F32P, _U8P, outp], st),
+            "policy_forward_f32_batch": ([_F32P, sz, _U8P, outp], st),
+            "policy_decide_f32_batch": ([_F32P, sz, _U8P], st),
+            "policy_sample_f32": ([_F32P, _U32P, _U8P, _U32P], st),
+        }
+        for name, (args, res) in protos.items():
+            try:
+                fn = getattr(L, name)
+            except AttributeError:
+                raise BindingError(f"{self.so_path}: symbol {name} missing (built with POLICY_NO_FLOAT_API or "
+                                   "from other sources?): rebuild with `make export`") from None
+            fn.argtypes, fn.restype = args, res
+        # Hot-path prototypes of the same symbols taking addresses (c_void_p): no ctypes pointer objects
+        # are built per call. The typed prototypes above stay on self.lib for direct use.
+        V = C.c_void_p
+        self._sample_raw_v = C.CFUNCTYPE(C.c_int, V, V, V, V)(("policy_sample_raw", L))
+        self._sample_f32_v = C.CFUNCTYPE(C.c_int, V, V, V, V)(("policy_sample_f32", L))
+        self._raw_from_f32_v = C.CFUNCTYPE(C.c_int, V, V)(("policy_raw_from_f32", L))
+        Z = C.c_size_t
+        self._fwd_raw_v = C.CFUNCTYPE(C.c_int, V, Z, V, V)(("policy_forward_raw_batch", L))
+        self._dec_raw_v = C.CFUNCTYPE(C.c_int, V, Z, V)(("policy_decide_raw_batch", L))
+        self._fwd_f32_v = C.CFUNCTYPE(C.c_int, V, Z, V, V)(("policy_forward_f32_batch", L))
+        self._dec_f32_v = C.CFUNCTYPE(C.c_int, V, Z, V)(("policy_decide_f32_batch", L))
+        names = [L.policy_status_str(i).decode() for i in range(len(STATUS_NAMES) + 1)]
+        if tuple(names[:-1]) != STATUS_NAMES or names[-1] != "POLICY_STATUS_UNKNOWN":
+            raise BindingError(f"{self.so_path}: policy_status_str gives {names}, this binding expects "
+                               f"{list(STATUS_NAMES)} + POLICY_STATUS_UNKNOWN: update host_sim/binding.py")
+
+    def status_str(self, status: int) -> str:
+        return self.lib.policy_status_str(int(status)).decode()
+
+    def _check(self, fn: str, status: int) -> int:
+        if status not in (POLICY_OK, POLICY_OK_SANITIZED):
+            raise PolicyStatusError(fn, status, self.status_str(status))
+        self.last_status = status
+        if status == POLICY_OK_SANITIZED and self.on_sanitized != "ignore":
+            msg = f"{fn}: POLICY_OK_SANITIZED: some input was outside its domain and was clamped/wrapped"
+            if self.on_sanitized == "raise":
+                raise ValueError(msg)
+            warnings.warn(msg, PolicySanitizedWarning, stacklevel=3)
+        return status
+
+    # --- argument conversion --------------------------------------------------------------
+    def _rows(self, x: np.ndarray, what: str) -> np.ndarray:
+        x = np.asarray(x)
+        if x.ndim == 1:
+            x = x[None, :]
+        if x.ndim != 2 or x.shape[1] != self.n_inputs:
+            raise ValueError(f"{what}: shape {x.shape}, expected (B, {self.n_inputs}) or ({self.n_inputs},)")
+        return x
+
+    def _raw_arg(self, raw) -> np.ndarray:
+        raw = self._rows(raw, "raw obs")
+        if raw.dtype != np.int16:
+            if not np.issubdtype(raw.dtype, np.integer):
+                r = np.asarray(raw, dtype=np.float64)
+                if not np.all(np.isfinite(r)) or np.any(r != np.round(r)):
+                    i = np.argwhere(~np.isfinite(r) | (r != np.round(r)))[0]
+                    raise ValueError(f"raw obs[{i[0]}, {i[1]}] = {r[tuple(i)]!r}: the raw entry takes integers "
+                                     "(px, centidegrees); use the *_f32 entries for px / degrees")
+            r = raw.astype(np.int64)
+            out = (r < -32768) | (r > 32767)
+            if out.any():
+                i = np.argwhere(out)[0]
+                raise ValueError(f"raw obs[{i[0]}, {i[1]}] = {r[tuple(i)]}: outside int16 [-32768, 32767], "
+                                 "the raw entry's type (valid domain: ranges [0, d_max] px, phi (-18000, 18000] cdeg)")
+            raw = r.astype(np.int16)
+        return np.ascontiguousarray(raw)
+
+    def _f32_arg(self, obs) -> np.ndarray:
+        return np.ascontiguousarray(self._rows(obs, "obs"), dtype=np.float32)
+
+    # --- deterministic entries (batched) ---------------------------------------------------
+    def forward_raw(self, raw) -> tuple[np.ndarray, np.ndarray]:
+        """raw (B, 18) int16 (px, centidegrees) -> actions (B,) int64, outputs (B, n_out) int32 / float32."""
+        r = self._raw_arg(raw)
+        n = r.shape[0]
+        act = np.empty(n, np.uint8)
+        out = np.empty((n, self.n_outputs), self._out_np)
+        s = self._fwd_raw_v(r.ctypes.data, n, act.ctypes.data, out.ctypes.data)
+        self._check("policy_forward_raw_batch", s)
+        return act.astype(np.int64), out
+
+    def decide_raw(self, raw) -> np.ndarray:
+        """raw (B, 18) int16 -> actions (B,) int64 (policy_decide_raw_batch)."""
+        r = self._raw_arg(raw)
+        act = np.empty(r.shape[0], np.uint8)
+        s = self._dec_raw_v(r.ctypes.data, r.shape[0], act.ctypes.data)
+        self._check("policy_decide_raw_batch", s)
+        return act.astype(np.int64)
+
+    def forward_f32(self, obs) -> tuple[np.ndarray, np.ndarray]:
+        """obs (B, 18) px / degrees (cast to float32; sanitized by the C) -> actions (B,), outputs (B, n_out)."""
+        x = self._f32_arg(obs)
+        n = x.shape[0]
+        act = np.empty(n, np.uint8)
+        out = np.empty((n, self.n_outputs), self._out_np)
+        s = self._fwd_f32_v(x.ctypes.data, n, act.ctypes.data, out.ctypes.data)
+        self._check("policy_forward_f32_batch", s)
+        return act.astype(np.int64), out
+
+    def decide_f32(self, obs) -> np.ndarray:
+        """obs (B, 18) px / degrees -> actions (B,) int64 (policy_decide_f32_batch)."""
+        x = self._f32_arg(obs)
+        act = np.empty(x.shape[0], np.uint8)
+        s = self._dec_f32_v(x.ctypes.data, x.shape[0], act.ctypes.data)
+        self._check("policy_decide_f32_batch", s)
+        return act.astype(np.int64)
+
+    def raw_from_f32(self, obs) -> tuple[np.ndarray, np.ndarray]:
+        """The float entry's sanitizer + rounding: obs (B, 18) -> raw (B, 18) int16, sanitized (B,) bool."""
+        x = self._f32_arg(obs)
+        n = x.shape[0]
+        raw = np.empty((n, self.n_inputs), np.int16)
+        bad = np.empty(n, bool)
+        fn, xs, rs = self._raw_from_f32_v, x.strides[0], raw.strides[0]
+        xa, ra = x.ctypes.data, raw.ctypes.data
+        worst = POLICY_OK
+        for i in range(n):
+            s = fn(xa + i * xs, ra + i * rs)
+            if s > POLICY_OK_SANITIZED:
+                raise PolicyStatusError("policy_raw_from_f32", s, self.status_str(s))
+            bad[i] = s == POLICY_OK_SANITIZED
+            worst = max(worst, s)
+        self._check("policy_raw_from_f32", worst)
+        return raw, bad
+
+    # --- stochastic entries (one C call per row; the state threads through the rows) -------
+    def _sample(self, fn, name: str, x: np.ndarray, rng: PRNGState) -> tuple[np.ndarray, np.ndarray]:
+        if not isinstance(rng, PRNGState):
+            raise TypeError(f"rng must be a host_sim.binding.PRNGState, not {type(rng).__name__}")
+        n = x.shape[0]
+        act = np.empty(n, np.uint8)
+        probs = np.empty((n, self.n_outputs), np.uint32)
+        xa, xs, aa, pa, ps = x.ctypes.data, x.strides[0], act.ctypes.data, probs.ctypes.data, probs.strides[0]
+        sa = C.addressof(rng._c)
+        worst = POLICY_OK
+        for i in range(n):
+            s = fn(xa + i * xs, sa, aa + i, pa + i * ps)
+            if s > POLICY_OK_SANITIZED:
+                raise PolicyStatusError(name, s, self.status_str(s))
+            worst = max(worst, s)
+        self._check(name, worst)
+        return act.astype(np.int64), probs.astype(np.int64)
+
+    def sample_raw(self, raw, rng: PRNGState) -> tuple[np.ndarray, np.ndarray]:
+        """Sampled actions (B,) and Q16 probabilities (B, n_out); row i uses the i-th xorshift32 step of rng."""
+        return self._sample(self._sample_raw_v, "policy_sample_raw", self._raw_arg(raw), rng)
+
+    def sample_f32(self, obs, rng: PRNGState) -> tuple[np.ndarray, np.ndarray]:
+        """As sample_raw through the float entry (obs px / degrees)."""
+        return self._sample(self._sample_f32_v, "policy_sample_f32", self._f32_arg(obs), rng)
+
+    # --- helpers --------------------------------------------------------------------------
+    def probs(self, out: np.ndarray) -> np.ndarray:
+        """Float64 softmax of the raw outputs (int builds: logits = out * POLICY_OUT_SCALE)."""
+        z = np.asarray(out, dtype=np.float64) * (1.0 if self.is_float else self.out_scale)
+        e = np.exp(z - z.max(axis=1, keepdims=True))
+        return e / e.sum(axis=1, keepdims=True)
+
+    def sim_policy(self, entry: str = "f32") -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+        """A policy for host_sim.sim.rollout / rollout_batch: (poses (B,3), obs (B,18)) -> actions (B,).
+
+        entry "f32" (default): the obs (float64 from observe) are cast to float32 and passed to
+        policy_decide_f32_batch, as a robot would pass its readings. entry "raw": rounded to
+        px / centidegrees in numpy first (float64 round half away), then policy_decide_raw_batch.
+        """
+        if entry not in ("f32", "raw"):
+            raise ValueError(f"entry={entry!r}; use 'f32' or 'raw'")
+
+        def act(poses: np.ndarray, obs: np.ndarray | None) -> np.ndarray:
+            if obs is None:
+                raise ValueError("the C policy needs observations: run the simulator with sense=True")
+            if entry == "f32":
+                return self.decide_f32(obs)
+            o = np.asarray(obs, dtype=np.float64)
+            r = np.sign(o) * np.floor(np.abs(o) * np.r_[np.ones(self.n_inputs - 1), 100.0] + 0.5)
+            r[:, -1] = np.where(r[:, -1] <= -18000, r[:, -1] + 36000, r[:, -1])
+            return self.decide_raw(np.clip(r, -32768, 32767).astype(np.int16))
+
+        act.__name__ = f"c_{self.dtype}_{entry}"
+        return act
+
+    def check_model(self, model) -> None:
+        """Raise BindingError unless this build was generated from `model`.
+
+        model: an ONNX path (sha256 must equal POLICY_MODEL_SHA256, input/output widths equal), a
+        training.model.PolicyNet / anything with .config.n_inputs/.n_outputs (widths), or a
+        quantized-model dict (sha256 and widths).
+        """
+        if isinstance(model, (str, Path)):
+            p = Path(model)
+            if not p.is_file():
+                raise BindingError(f"{p}: no such model file")
+            sha = sha256_file(p)
+            if sha != self.model_sha256:
+                raise BindingError(f"{self.fw_dir} was generated from the model with sha256 {self.model_sha256[:12]}..., "
+                                   f"not {p} ({sha[:12]}...): run `make export MODEL={p} DTYPE={self.dtype}`")
+            import onnx
+
+            m = onnx.load(str(p), load_external_data=False)
+            dims_in = [d.dim_value for d in m.graph.input[0].type.tensor_type.shape.dim]
+            dims_out = [d.dim_value for d in m.graph.output[0].type.tensor_type.shape.dim]
+            if (dims_in[-1:] and dims_in[-1] not in (0, self.n_inputs)) or \
+                    (dims_out[-1:] and dims_out[-1] not in (0, self.n_outputs)):
+                raise BindingError(f"{p}: shapes in {dims_in} out {dims_out}, library {self.n_inputs} -> {self.n_outputs}")
+            return
+        if isinstance(model, dict):
+            if model.get("onnx_sha256") != self.model_sha256 or model.get("n_in") != self.n_inputs \
+                    or model.get("n_out") != self.n_outputs:
+                raise BindingError(f"quantized model {model.get('onnx_sha256', '?')[:12]} {model.get('n_in')}->"
+                                   f"{model.get('n_out')} is not this build ({self.model_sha256[:12]} "
+                                   f"{self.n_inputs}->{self.n_outputs})")
+            return
+        cfg = getattr(model, "config", None)
+        if cfg is None or (cfg.n_inputs, cfg.n_outputs) != (self.n_inputs, self.n_outputs):
+            got = None if cfg is None else (cfg.n_inputs, cfg.n_outputs)
+            raise BindingError(f"model widths {got} != library {self.n_inputs} -> {self.n_outputs}")
+
+    def probe(self) -> None:
+        """Validate once: fixed vectors through the C and the emulator of policy_model.json must agree."""
+        from export import emulator as emu
+
+        raw = np.array([[0] * 17 + [0], [self.d_max_px] * 17 + [18000], [250] * 17 + [-17999],
+                        list(range(0, 17 * 29, 29)) + [4500], [-5] * 17 + [32767]], dtype=np.int64)
+        mode, self.on_sanitized = self.on_sanitized, "ignore"
+        try:
+            a_c, o_c = self.forward_raw(raw)
+        finally:
+            self.on_sanitized = mode
+        if self.is_float:
+            x = raw.astype(np.float32)
+            x[:, :-1] = np.clip(x[:, :-1], 0, self.d_max_px)
+            p = raw[:, -1]
+            x[:, -1] = np.where(p > 18000, p - 36000, p) / np.float32(100)
+            _, o_e = emu.forward_f32(self.qm, x)
+            ok = np.allclose(o_c, o_e, rtol=1e-4, atol=1e-4)
+        else:
+            a_e, o_e = emu.forward(self.qm, raw)
+            ok = np.array_equal(a_c, a_e) and np.array_equal(o_c.astype(np.int64), o_e)
+        self.last_status = POLICY_OK
+        if not ok:
+            raise BindingError(f"{self.so_path} does not compute the model of {self.fw_dir}/policy_model.json "
+                               f"(probe: C {o_c.tolist()} vs emulator {np.asarray(o_e).tolist()}): a stale or foreign "
+                               "libpolicy.so? rerun `make export`; then `make test-parity` for the full check")
+
+    # --- diagnostics: the C kernels layer by layer -----------------------------------------
+    def run_layers(self, q_in: np.ndarray) -> list[tuple[str, np.ndarray]]:
+        """Chain the library's exported kernels (policy_fc_*) on one quantized input q_in (n_in,) int16,
+        with the layer parameters of policy_model.json; -> [(f"q_{k}", ints), ..., (f"acc_{L-1}", int32)],
+        named like export.emulator.forward(..., dump=True) stages. Integer builds only. A diagnostic:
+        the parameter struct is read from firmware_c/policy_kernels.h, which must be the header the
+        library was compiled with (it is, for builds made by `make export` from this checkout).
+        """
+        if self.is_float:
+            raise ValueError("run_layers: the float32 build has no integer layers")
+        S = qparams_struct()
+        s16 = self.dtype == "int16"
+        first_w16 = bool(self.header.get("POLICY_FIRST_W16", 0))
+        keep: list = []
+
+        def arr(v, t):
+            a = np.ascontiguousarray(np.asarray(v), dtype=t)
+            keep.append(a)
+            return a.ctypes.data_as(C.POINTER(np.ctypeslib.as_ctypes_type(t)))
+
+        cur = np.ascontiguousarray(np.asarray(q_in, dtype=np.int16).reshape(-1))
+        stages = []
+        layers = self.qm["layers"]
+        for k, Ld in enumerate(layers):
+            last = k == len(layers) - 1
+            w16 = int(Ld.get("w_bits", 8)) == 16
+            p = S()
+            for name, ftype in S._fields_:
+                if name in ("n_in", "n_out", "z_out"):
+                    setattr(p, name, int(Ld.get(name, 0)))
+                elif name == "w":
+                    if not w16:
+                        p.w = arr(Ld["w"], np.int8)
+                elif name == "w16":
+                    if w16:
+                        p.w16 = arr(Ld["w"], np.int16)
+                elif name in ("bias", "m_pos", "m_neg"):
+                    if name == "bias" or not last:
+                        setattr(p, name, arr(Ld[name], np.int32))
+                elif name in ("e_pos", "e_neg"):
+                    if not last:
+                        setattr(p, name, arr(Ld[name], np.int8))
+                else:
+                    raise BindingError(f"run_layers: field {name} of policy_fc_q_params_t is unknown to the binding")
+            in16 = cur.dtype == np.int16
+            if last:
+                name = "policy_fc_acc_w16" if (k == 0 and first_w16) else (
+                    "policy_fc_acc_s16" if in16 else "policy_fc_acc_s8")
+                out_t = np.int32
+            elif k == 0 and first_w16:
+                name, out_t = ("policy_fc_w16_s16", np.int16) if s16 else ("policy_fc_w16_s8", np.int8)
+            elif in16:
+                name, out_t = ("policy_fc_s16", np.int16) if s16 else ("policy_fc_s16_s8", np.int8)
+            else:
+                name, out_t = "policy_fc_s8", np.int8
+            fn = getattr(self.lib, name)
+            fn.restype = None
+            fn.argtypes = [C.c_void_p, C.c_void_p, C.c_void_p]
+            y = np.zeros(int(Ld["n_out"]), out_t)
+            fn(C.addressof(p), cur.ctypes.data, y.ctypes.data)
+            stages.append((f"acc_{k}" if last else f"q_{k}", y.astype(np.int64)))
+            cur = y
+        return stages
+
+
+def load_policy(fw_dir: str | Path, model: str | Path | None = None, **kw) -> Policy:
+    """Policy(fw_dir), then check_model(model) if given."""
+    pol = Policy(fw_dir, **kw)
+    if model is not None:
+        pol.check_model(model)
+    return pol

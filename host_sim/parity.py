@@ -1,0 +1,814 @@
+"""make test-parity: the host simulator proves the C decides what torch decides.
+
+    python -m host_sim.parity --model build/model/policy.onnx --dtype int8 --n 100000 --episodes 200
+
+Tiers (each printed with its tolerance; exit status 1 when any misses it):
+  1  C vs emulator, bit-exact: actions and last-layer int32 outputs identical (tolerance 0) on
+     edge cases, dataset rows, uniform random raw vectors and full-int16 raw vectors (raw entry),
+     the same plus NaN/inf/out-of-range floats through the float entry and its sanitizer, and
+     the float->raw conversion itself. On a mismatch: the first vector, expected and actual, the
+     first differing output, the emulator's layer dump and the C kernels rerun layer by layer
+     (host_sim.binding.Policy.run_layers) to name the first layer whose integers differ.
+  S  stochastic: with one PRNG seed, the C's sampled actions and Q16 probabilities equal the
+     emulator's over a long sequence (N rows, one xorshift32 step each), final state equal.
+  2  C vs float model, decisions: argmax agreement on the test split, random inputs and edge
+     cases; probability error (max abs, mean abs, RMSE, cosine); disagreements listed with the
+     float model's top-2 margin (they sit on decision boundaries).
+  3  C vs float model, closed loop: episodes on seeded worlds, each run twice from the same start
+     (torch deciding / the C deciding through the float entry, obs cast to float32, as a robot
+     passes them); share of identical trajectories, first divergence step, success / collision /
+     timeout rates of each side.
+  4  float32 C vs onnxruntime: max abs difference of probabilities and logits, argmax agreement.
+
+The float model is torch (policy.pt next to the ONNX, when its weights hash equals the ONNX
+metadata's) or else onnxruntime on the ONNX (models from other producers). Builds are reused
+from build/firmware/<dtype>/ when generated from the same model, else generated into
+build/parity/fw-<sha12>/<dtype>/ (never overwriting build/firmware/).
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from export import emulator as emu
+from host_sim.binding import BindingError, Policy, PRNGState
+
+REPO = Path(__file__).resolve().parent.parent
+D_MAX = 500
+
+# --- thresholds (README "Binding and parity"; printed next to each result) ---------------
+AGREE_TEST = {"int8": 0.99, "int16": 0.999, "float32": 0.9999}      # tier 2, test split
+AGREE_RANDOM = {"int8": 0.98, "int16": 0.998, "float32": 0.9999}    # tier 2, random in-domain inputs
+# tier 3, share of identical trajectories: int16 and float32 are targets; int8 is a regression floor set
+# below what the int8 arithmetic reaches on the default model (44.5% measured, README), not a target
+IDENTICAL = {"int8": 0.40, "int16": 0.95, "float32": 0.99}
+SUCCESS_DIFF_PTS = 2.0                                              # tier 3, |success torch - success C| in points
+F32_PROB_TOL, F32_LOGIT_TOL = 1e-5, 1e-4                            # tier 4
+PER_WORLD = 10                                                      # tier 3 episodes (starts) per world
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+# --- builds --------------------------------------------------------------------------------
+def ensure_build(model: Path, dtype: str, build: Path, calib: Path | None, log) -> Path:
+    """A firmware folder for (model, dtype): build/firmware/<dtype>/ if it matches, else generate one."""
+    from export.build import export
+
+    sha = sha256(model)
+    for d in (build / "firmware" / dtype, build / "parity" / f"fw-{sha[:12]}" / dtype):
+        j = d / "policy_model.json"
+        if (d / "libpolicy.so").is_file() and j.is_file():
+            if json.loads(j.read_text()).get("onnx_sha256") == sha:
+                return d
+    out = build / "parity" / f"fw-{sha[:12]}" / dtype
+    if dtype != "float32" and (calib is None or not Path(calib).is_file()):
+        raise SystemExit(f"parity: no {dtype} build of {model} and no calibration CSV ({calib}): "
+                         f"run `make export MODEL={model} DTYPE={dtype}` or pass --calib")
+    log(f"parity: generating {dtype} build of {model} -> {out}/ (calibration {calib})")
+    export(model, dtype, "double", calib, out)
+    return out
+
+
+# --- the float model -----------------------------------------------------------------------
+class FloatModel:
+    """probs(X float32 (N,18)) -> (probs (N,3) float64, logits (N,3) float64 or None); decide(X)."""
+
+    def __init__(self, model: Path, qm: dict, prefer_torch: bool = True) -> None:
+        self.onnx_path = Path(model)
+        self.kind, self.torch_model = "onnxruntime", None
+        pt = self.onnx_path.with_name("policy.pt")
+        if prefer_torch and pt.is_file():
+            self._try_torch(pt)
+        if self.torch_model is None:
+            self._ort = OrtModel(model, qm)
+        self.desc = f"torch {pt}" if self.torch_model is not None else f"onnxruntime {model}"
+
+    def _try_torch(self, pt: Path) -> None:
+        import onnx
+        import torch
+
+        from training.model import load_checkpoint, weights_sha256
+
+        meta = {p.key: p.value for p in onnx.load(str(self.onnx_path), load_external_data=False).metadata_props}
+        m, _ = load_checkpoint(pt)
+        if meta.get("weights_sha256") == weights_sha256(m):
+            torch.set_num_threads(1)
+            self.torch_model, self.kind = m.eval(), "torch"
+
+    def probs(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        X = np.ascontiguousarray(X, dtype=np.float32)
+        if self.torch_model is None:
+            return self._ort.run(X)
+        import torch
+
+        out = []
+        with torch.no_grad():
+            for i in range(0, len(X), 65536):
+                out.append(self.torch_model(torch.from_numpy(X[i:i + 65536])).numpy())
+        logits = np.concatenate(out).astype(np.float64) if out else np.zeros((0, 3))
+        return softmax(logits), logits
+
+    def decide(self, X: np.ndarray) -> np.ndarray:
+        """Actions as the float model decides them: argmax of its logits (torch) / probs (ort)."""
+        p, z = self.probs(X)
+        return np.argmax(z if z is not None else p, axis=1)
+
+    def sim_policy(self):
+        def act(poses, obs):
+            return self.decide(np.asarray(obs, dtype=np.float32))
+        act.__name__ = self.kind
+        return act
+
+
+class OrtModel:
+    def __init__(self, model: Path, qm: dict) -> None:
+        import onnxruntime as ort
+
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = so.inter_op_num_threads = 1
+        self.sess = ort.InferenceSession(str(model), so, providers=["CPUExecutionProvider"])
+        self.inp = qm.get("onnx_input") or self.sess.get_inputs()[0].name
+        self.main, self.head = qm["onnx_output"], qm.get("head", "softmax")
+        lg = qm.get("onnx_logits")
+        self.logits = lg if lg and lg != self.main else None
+
+    def run(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        names = [self.main] + ([self.logits] if self.logits else [])
+        res = [self.sess.run(names, {self.inp: np.ascontiguousarray(X[i:i + 8192], np.float32)})
+               for i in range(0, len(X), 8192)]
+        main = np.concatenate([r[0] for r in res]).astype(np.float64)
+        logits = np.concatenate([r[1] for r in res]).astype(np.float64) if self.logits else None
+        if self.head == "softmax":
+            probs = main
+        elif self.head == "logsoftmax":
+            probs = np.exp(main)
+        else:
+            logits, probs = main, softmax(main)
+        return probs, logits
+
+
+def softmax(z: np.ndarray) -> np.ndarray:
+    z = np.asarray(z, dtype=np.float64)
+    e = np.exp(z - z.max(axis=1, keepdims=True))
+    return e / e.sum(axis=1, keepdims=True)
+
+
+# --- vectors -------------------------------------------------------------------------------
+def edge_raw(d_max: int = D_MAX) -> np.ndarray:
+    """Raw int vectors at and beyond the domain edges (the raw entry's sanitizer)."""
+    rows = []
+    for d in (0, d_max, 1, d_max - 1, -1, d_max + 1, -32768, 32767):
+        for phi in (0, 1, -1, 18000, -17999, -18000, 17999, 9000, -9000, 18001, -18001, 32767, -32768):
+            rows.append([d] * 17 + [phi])
+    alt = np.where(np.arange(17) % 2 == 0, 0, d_max)
+    for phi in (0, 18000, -17999):
+        rows += [list(alt) + [phi], list(d_max - alt) + [phi]]
+    return np.array(rows, dtype=np.int64)
+
+
+def edge_f32(d_max: float = D_MAX) -> np.ndarray:
+    """Float vectors for the float entry: limits, rounding ties, out of range, NaN and inf."""
+    nan, inf = np.nan, np.inf
+    ds = [0.0, -0.0, d_max, 0.49999997, 0.5, 1.5, 499.5, 500.4999, 500.5, -1.0, -inf, inf, nan, 1e30, -1e-30, 250.25]
+    ps = [0.0, -0.0, 180.0, -180.0, 179.995, -179.995, -179.994, 179.99501, 0.005, -0.005, 540.0, -540.0, 1e30,
+          -1e30, inf, -inf, nan, 359.99, -359.99, 1e-40, 190.0, -190.0]
+    return np.array([[d] * 17 + [p] for d in ds for p in ps], dtype=np.float32)
+
+
+def edge_in_domain(d_max: float = D_MAX) -> np.ndarray:
+    """In-domain edge vectors for the decision tiers (the float model is defined there)."""
+    rows = []
+    alt = np.where(np.arange(17) % 2 == 0, 0.0, d_max)
+    for base in (np.zeros(17), np.full(17, d_max), alt, d_max - alt, np.full(17, 12.0)):
+        for phi in (0.0, 180.0, -179.99, 179.99, 90.0, -90.0, 5.0, -5.0, 0.01, -0.01):
+            rows.append(list(base) + [phi])
+    return np.array(rows, dtype=np.float32)
+
+
+def random_f32(n: int, rng: np.random.Generator, d_max: float = D_MAX) -> np.ndarray:
+    """Uniform over the domain, 30% of the ranges at d_max (as in the world: nothing hit)."""
+    d = rng.uniform(0, d_max, size=(n, 17))
+    d[rng.random((n, 17)) < 0.3] = d_max
+    phi = 180.0 - rng.uniform(0, 360, size=n)
+    return np.concatenate([d, phi[:, None]], axis=1).astype(np.float32)
+
+
+def random_raw(n: int, rng: np.random.Generator, d_max: int = D_MAX) -> dict[str, np.ndarray]:
+    n_full = n // 20
+    n_bin = n // 10
+    n_uni = max(n - n_full - n_bin, 0)
+    d = rng.integers(0, d_max + 1, size=(n_uni, 17))
+    d[rng.random((n_uni, 17)) < 0.3] = d_max
+    uni = np.concatenate([d, rng.integers(-17999, 18001, size=(n_uni, 1))], axis=1)
+    db = rng.integers(0, 2, size=(n_bin, 17)) * d_max
+    binary = np.concatenate([db, rng.integers(-17999, 18001, size=(n_bin, 1))], axis=1)
+    full = rng.integers(-32768, 32768, size=(n_full, 18))
+    return {"uniform": uni, "binary {0,d_max}": binary, "full int16": full}
+
+
+def read_csv_X(path: Path | None) -> np.ndarray | None:
+    if path is None or not Path(path).is_file():
+        return None
+    from export.build import read_inputs_csv
+
+    return read_inputs_csv(path).astype(np.float32)
+
+
+# --- tier 1 --------------------------------------------------------------------------------
+def _first_diff(a_c, o_c, a_e, o_e) -> np.ndarray:
+    return np.flatnonzero((a_c != a_e) | np.any(np.asarray(o_c, np.int64) != o_e, axis=1))
+
+
+def explain_mismatch(pol: Policy, raw_row: np.ndarray) -> dict:
+    """Emulator dump vs the C kernels rerun layer by layer for one raw vector."""
+    _, _, stages = emu.forward(pol.qm, raw_row[None, :].astype(np.int64), dump=True)
+    st = {k: v[0] for k, v in stages}
+    info = {"emulator_dump": {k: v.tolist() for k, v in st.items()}}
+    c_stages = pol.run_layers(st["q_in"])
+    info["first_differing_layer"] = None
+    for name, v in c_stages:
+        if not np.array_equal(v, st[name]):
+            j = int(np.flatnonzero(v != st[name])[0])
+            info["first_differing_layer"] = {"stage": name, "index": j, "expected": int(st[name][j]),
+                                             "actual": int(v[j])}
+            break
+    if info["first_differing_layer"] is None:
+        info["note"] = ("the C kernels rerun layer by layer on the emulator's q_in agree with the emulator at every "
+                        "layer: the difference is before the first layer (sanitizer / input quantization), in the "
+                        "compiled weights (policy_weights.h vs policy_model.json) or in the argmax")
+    return info
+
+
+def tier1(pol: Policy, raw_sets: dict[str, np.ndarray], f32_sets: dict[str, np.ndarray]) -> dict:
+    qm, res, ok = pol.qm, {"rows": []}, True
+    first = None
+    for name, raw in raw_sets.items():
+        a_c, o_c = pol.forward_raw(raw)
+        a_e, o_e = emu.forward(qm, raw)
+        bad = _first_diff(a_c, o_c, a_e, o_e)
+        row = {"check": f"raw entry, {name}", "n": int(len(raw)), "mismatches": int(len(bad))}
+        if len(bad) and first is None:
+            i = int(bad[0])
+            first = {"set": row["check"], "index": i, "input_raw": raw[i].tolist(),
+                     "expected": {"action": int(a_e[i]), "out": o_e[i].tolist()},
+                     "actual": {"action": int(a_c[i]), "out": np.asarray(o_c[i], np.int64).tolist()},
+                     "first_differing_output": int(np.flatnonzero(np.asarray(o_c[i], np.int64) != o_e[i])[0])
+                     if np.any(np.asarray(o_c[i], np.int64) != o_e[i]) else None,
+                     "max_abs_diff": int(np.abs(np.asarray(o_c[i], np.int64) - o_e[i]).max()),
+                     **explain_mismatch(pol, raw[i])}
+        res["rows"].append(row)
+    for name, X in f32_sets.items():
+        r_c, s_c = pol.raw_from_f32(X)
+        r_e, s_e = emu.raw_from_f32(X, qm["d_max_px"])
+        bad = np.flatnonzero(np.any(r_c.astype(np.int64) != r_e, axis=1) | (s_c != s_e))
+        row = {"check": f"float->raw conversion, {name}", "n": int(len(X)), "mismatches": int(len(bad)),
+               "sanitized": int(s_c.sum())}
+        if len(bad) and first is None:
+            i = int(bad[0])
+            first = {"set": row["check"], "index": i, "input_f32": [repr(float(v)) for v in X[i]],
+                     "expected": {"raw": r_e[i].tolist(), "sanitized": bool(s_e[i])},
+                     "actual": {"raw": r_c[i].astype(int).tolist(), "sanitized": bool(s_c[i])}}
+        res["rows"].append(row)
+        a_c, o_c = pol.forward_f32(X)
+        a_e, o_e = emu.forward(qm, r_e)
+        bad = _first_diff(a_c, o_c, a_e, o_e)
+        row = {"check": f"float entry, {name}", "n": int(len(X)), "mismatches": int(len(bad))}
+        if len(bad) and first is None:
+            i = int(bad[0])
+            first = {"set": row["check"], "index": i, "input_f32": [repr(float(v)) for v in X[i]],
+                     "expected": {"action": int(a_e[i]), "out": o_e[i].tolist()},
+                     "actual": {"action": int(a_c[i]), "out": np.asarray(o_c[i], np.int64).tolist()},
+                     **explain_mismatch(pol, r_e[i])}
+        res["rows"].append(row)
+    res["n"] = int(sum(r["n"] for r in res["rows"]))
+    res["mismatches"] = int(sum(r["mismatches"] for r in res["rows"]))
+    ok = res["mismatches"] == 0
+    res["first_mismatch"] = first
+    res["ok"] = bool(ok)
+    return res
+
+
+def xorshift_states(seed: int, n: int) -> np.ndarray:
+    """The state before each of n xorshift32 steps starting from seed -> uint32 (n,)."""
+    out = np.empty(n, np.uint32)
+    x = seed & 0xFFFFFFFF
+    for i in range(n):
+        out[i] = x
+        x ^= (x << 13) & 0xFFFFFFFF
+        x ^= x >> 17
+        x ^= (x << 5) & 0xFFFFFFFF
+    return out, x
+
+
+def tier_stochastic(pol: Policy, raw: np.ndarray, seed: int, X_f32: np.ndarray | None = None) -> dict:
+    """C sample_raw over all rows with one state vs the emulator's sample with the same state sequence."""
+    s0 = (seed * 2654435761 + 12345) & 0xFFFFFFFF or 1
+    rng = PRNGState(s0)
+    a_c, p_c = pol.sample_raw(raw, rng)
+    states, final = xorshift_states(s0, len(raw))
+    _, acc = emu.forward(pol.qm, raw)
+    a_e, p_e, _ = emu.sample_from_weights(emu.softmax_q16(pol.qm, acc), states)
+    bad = np.flatnonzero((a_c != a_e) | np.any(p_c != p_e, axis=1))
+    res = {"n": int(len(raw)), "seed": s0, "mismatches": int(len(bad)), "final_state_c": rng.value,
+           "final_state_emulator": int(final)}
+    if X_f32 is not None and len(X_f32):
+        rng2 = PRNGState(s0)
+        a_cf, p_cf = pol.sample_f32(X_f32, rng2)
+        r_e, _ = emu.raw_from_f32(X_f32, pol.qm["d_max_px"])
+        st2, fin2 = xorshift_states(s0, len(X_f32))
+        _, acc2 = emu.forward(pol.qm, r_e)
+        a_ef, p_ef, _ = emu.sample_from_weights(emu.softmax_q16(pol.qm, acc2), st2)
+        bad_f = np.flatnonzero((a_cf != a_ef) | np.any(p_cf != p_ef, axis=1))
+        res["f32_entry"] = {"n": int(len(X_f32)), "mismatches": int(len(bad_f)) + int(rng2.value != fin2)}
+        res["mismatches"] += res["f32_entry"]["mismatches"]
+    if len(bad):
+        i = int(bad[0])
+        res["first_mismatch"] = {"index": i, "input_raw": raw[i].tolist(), "state_before": int(states[i]),
+                                 "expected": {"action": int(a_e[i]), "probs_q16": p_e[i].tolist()},
+                                 "actual": {"action": int(a_c[i]), "probs_q16": p_c[i].tolist()}}
+    p_true = softmax(acc * pol.out_scale)
+    res["max_q16_prob_err_vs_softmax"] = float(np.abs(p_e / 65536.0 - p_true).max())
+    freq = np.bincount(a_c, minlength=pol.n_outputs) / max(1, len(a_c))
+    res["sampled_freq"] = freq.tolist()
+    res["mean_prob"] = (p_c.mean(axis=0) / 65536.0).tolist()
+    res["ok"] = bool(res["mismatches"] == 0 and rng.value == final)
+    return res
+
+
+# --- tier 2 --------------------------------------------------------------------------------
+def decision_figures(pol: Policy, fm: FloatModel, X: np.ndarray, n_list: int = 8) -> dict:
+    p_f, z_f = fm.probs(X)
+    a_f = np.argmax(z_f if z_f is not None else p_f, axis=1)
+    a_c, o_c = pol.forward_f32(X)
+    p_c = pol.probs(o_c)
+    d = p_c - p_f
+    srt = np.sort(p_f, axis=1)
+    margin = srt[:, -1] - srt[:, -2]
+    cos = np.sum(p_c * p_f, axis=1) / (np.linalg.norm(p_c, axis=1) * np.linalg.norm(p_f, axis=1))
+    dis = np.flatnonzero(a_c != a_f)
+    res = {"n": int(len(X)), "agree": int(len(X) - len(dis)), "agreement": float(1 - len(dis) / max(1, len(X))),
+           "prob_max_abs": float(np.abs(d).max()) if d.size else 0.0,
+           "prob_mean_abs": float(np.abs(d).mean()) if d.size else 0.0,
+           "prob_rmse": float(np.sqrt(np.mean(d ** 2))) if d.size else 0.0,
+           "cosine_mean": float(cos.mean()) if cos.size else 1.0, "cosine_min": float(cos.min()) if cos.size else 1.0,
+           "disagreements": int(len(dis))}
+    if len(dis):
+        mm = margin[dis]
+        res["disagree_margin_max"] = float(mm.max())
+        res["disagree_margin_median"] = float(np.median(mm))
+        res["share_of_all_with_margin_le_max"] = float(np.mean(margin <= mm.max()))
+        order = dis[np.argsort(-margin[dis])][:n_list]  # the widest margins first: the worst cases
+        res["listed"] = [{"index": int(i), "float_action": int(a_f[i]), "c_action": int(a_c[i]),
+                          "float_probs": [round(float(v), 4) for v in p_f[i]],
+                          "c_probs": [round(float(v), 4) for v in p_c[i]], "float_margin": round(float(margin[i]), 4)}
+                         for i in order]
+    res["median_margin_all"] = float(np.median(margin)) if len(margin) else 0.0
+    return res
+
+
+# --- tier 3 --------------------------------------------------------------------------------
+def episode_starts(world, rng: np.random.Generator, k: int, robot) -> np.ndarray:
+    """world.start plus k-1 more reachable starts >= 400 px from the goal, uniform headings."""
+    from host_sim.planner import GeodesicField
+    from host_sim.world import sample_free_points
+
+    starts = [np.asarray(world.start, dtype=np.float64)]
+    if k > 1:
+        field = GeodesicField.for_world(world, robot)
+        for _ in range(20):
+            pts = sample_free_points(world, rng, 4 * k, robot.radius + 10.0)
+            keep = pts[(np.hypot(*(pts - world.goal).T) >= 400.0) & field.reachable(pts)]
+            for p in keep:
+                if len(starts) < k:
+                    starts.append(np.array([p[0], p[1], 180.0 - rng.uniform(0.0, 360.0)]))
+            if len(starts) >= k:
+                break
+    return np.stack(starts)
+
+
+def tier3(pol: Policy, fm: FloatModel, episodes: int, seed: int, visited_out: Path | None = None,
+          log=print) -> dict:
+    from host_sim.sensors import observe
+    from host_sim.sim import STATUS_NAMES, BatchSim
+    from host_sim.world import RobotConfig, generate_world
+
+    robot = RobotConfig()
+    c_act = pol.sim_policy("f32")
+    n_worlds = max(1, math.ceil(episodes / PER_WORLD))
+    ident, first_div, status = [], [], {"float": [], "c": []}
+    steps_f, on_traj_agree, on_traj_n, div_margin, div_kind = [], 0, 0, [], []
+    visited: list[np.ndarray] = []
+    left = episodes
+    for w in range(n_worlds):
+        k = min(PER_WORLD, left)
+        left -= k
+        world = generate_world(np.random.SeedSequence([seed, 0x70A1, w]), robot=robot)
+        rng = np.random.default_rng([seed, 0x5747, w])
+        starts = episode_starts(world, rng, k, robot)
+        k = len(starts)
+
+        sim = BatchSim(world, np.concatenate([starts, starts]), robot)
+        obs = sim.observe()
+        hist = []
+        same = np.ones(k, dtype=bool)  # pair i identical so far
+        while sim.running.any():
+            run = sim.running
+            x = obs.astype(np.float32)  # what a robot passes to the float entry
+            a = np.zeros(2 * k, dtype=np.int64)
+            rf = np.flatnonzero(run[:k])
+            rc = k + np.flatnonzero(run[k:])
+            if rf.size:
+                a[rf] = fm.decide(x[rf])
+                # on-trajectory agreement: what the C would decide on the states the float model visits
+                on_traj_agree += int(np.sum(pol.decide_f32(x[rf]) == a[rf]))
+                on_traj_n += int(rf.size)
+                if visited_out is not None:
+                    visited.append(x[rf])
+            if rc.size:
+                a[rc] = c_act(sim.poses[rc], obs[rc])
+            hist.append(np.where(run, a, -1))
+            # the first divergence of a pair happens on one shared state: record the float model's margin there
+            both = same & run[:k] & run[k:]
+            split = np.flatnonzero(both & (a[:k] != a[k:]))
+            if split.size:
+                pf, _ = fm.probs(x[split])
+                srt = np.sort(pf, axis=1)
+                div_margin.extend((srt[:, -1] - srt[:, -2]).tolist())
+                for j in split:
+                    div_kind.append("left<->right" if {int(a[j]), int(a[k + j])} == {1, 2} else "ahead<->turn")
+            same &= ~(run[:k] ^ run[k:]) & ((a[:k] == a[k:]) | ~run[:k])
+            sim.step(a, sense=False)
+            still = sim.running
+            if still.any():  # sense only the robots still driving (BatchSim.observe would cast for all)
+                obs[still] = observe(world, sim.poses[still], sim.goal, sim.d_max)
+        H = np.stack(hist) if hist else np.zeros((0, 2 * k), dtype=np.int64)
+        for i in range(k):
+            af, ac = H[: sim.steps[i], i], H[: sim.steps[k + i], k + i]
+            same = len(af) == len(ac) and np.array_equal(af, ac)
+            ident.append(bool(same))
+            if not same:
+                m = min(len(af), len(ac))
+                dv = np.flatnonzero(af[:m] != ac[:m])
+                first_div.append(int(dv[0]) if len(dv) else m)
+            status["float"].append(STATUS_NAMES[sim.status[i]])
+            status["c"].append(STATUS_NAMES[sim.status[k + i]])
+            steps_f.append(int(sim.steps[i]))
+    n = len(ident)
+
+    def rates(st):
+        return {s: float(np.mean([x == s for x in st])) for s in ("success", "collision", "timeout")}
+
+    r_f, r_c = rates(status["float"]), rates(status["c"])
+    by_outcome = {}
+    for s_ in ("success", "collision", "timeout"):
+        sel = [i for i, x in enumerate(status["float"]) if x == s_]
+        if sel:
+            by_outcome[s_] = {"episodes": len(sel), "identical": int(sum(ident[i] for i in sel))}
+    res = {"episodes": n, "worlds": n_worlds, "identical": int(sum(ident)),
+           "identical_share": float(np.mean(ident)) if n else 1.0,
+           "first_divergence_step": {"median": float(np.median(first_div)) if first_div else None,
+                                     "min": int(min(first_div)) if first_div else None,
+                                     "all": first_div},
+           "float": r_f, "c": r_c, "success_diff_pts": 100.0 * abs(r_f["success"] - r_c["success"]),
+           "mean_steps_float": float(np.mean(steps_f)) if steps_f else 0.0,
+           "identical_by_float_outcome": by_outcome,
+           "float_margin_at_divergence": {"n": len(div_margin),
+                                          "median": float(np.median(div_margin)) if div_margin else None,
+                                          "max": float(np.max(div_margin)) if div_margin else None,
+                                          "kinds": {k_: div_kind.count(k_) for k_ in sorted(set(div_kind))}},
+           "on_trajectory_agreement": float(on_traj_agree / max(1, on_traj_n)), "on_trajectory_decisions": on_traj_n,
+           "entry": "float entry (policy_decide_f32_batch), obs float64 from observe cast to float32"}
+    if visited_out is not None and visited:
+        V = np.concatenate(visited).astype(np.float64)
+        hdr = ",".join([f"d{i}" for i in range(1, 18)] + ["phi", "label"])
+        lab = fm.decide(V.astype(np.float32))
+        visited_out.parent.mkdir(parents=True, exist_ok=True)
+        np.savetxt(visited_out, np.c_[V, lab], delimiter=",", header=hdr, comments="",
+                   fmt=["%.3f"] * 18 + ["%d"])
+        res["visited_csv"] = str(visited_out)
+    return res
+
+
+# --- tier 4 --------------------------------------------------------------------------------
+def tier4(pol32: Policy, ort: OrtModel, X: np.ndarray) -> dict:
+    p_o, z_o = ort.run(X)
+    a_c, o_c = pol32.forward_f32(X)
+    p_c = softmax(o_c)
+    a_o = np.argmax(z_o if z_o is not None else p_o, axis=1)
+    res = {"n": int(len(X)), "prob_max_abs": float(np.abs(p_c - p_o).max()),
+           "argmax_agree": int(np.sum(a_c == a_o)), "argmax_agreement": float(np.mean(a_c == a_o))}
+    if z_o is not None:
+        res["logit_max_abs"] = float(np.abs(o_c.astype(np.float64) - z_o).max())
+    res["ok"] = bool(res["prob_max_abs"] <= F32_PROB_TOL and res.get("logit_max_abs", 0.0) <= F32_LOGIT_TOL
+                     and res["argmax_agree"] == res["n"])
+    return res
+
+
+# --- driver --------------------------------------------------------------------------------
+def run_dtype(dtype: str, model: Path, build: Path, n: int, episodes: int, seed: int, data: Path | None,
+              calib: Path | None, test_csv: Path | None, visited_out: Path | None, fw_dir: Path | None,
+              log=print) -> dict:
+    t0 = time.time()
+    fw = fw_dir or ensure_build(model, dtype, build, calib, log)
+    pol = Policy(fw)
+    pol.check_model(model)
+    fm = FloatModel(model, pol.qm)
+    out: dict = {"dtype": dtype, "fw_dir": str(fw), "rounding": pol.rounding, "model": str(model),
+                 "model_sha256": pol.model_sha256, "float_model": fm.desc, "tiers": {}}
+    rng = np.random.default_rng([seed, 1])
+    data_X = read_csv_X(data)
+    test_X = read_csv_X(test_csv)
+    d_max = pol.d_max_px
+    # vector sets (tier 1 raw entry: edges, dataset, random; float entry: edges incl. NaN, dataset, random)
+    k_data = 0 if data_X is None else min(len(data_X), n // 4)
+    data_sel = None if data_X is None else data_X[rng.permutation(len(data_X))[:k_data]]
+    raw_sets = {"edge cases": edge_raw(d_max)}
+    if data_sel is not None:
+        raw_sets["dataset"] = emu.raw_from_f32(data_sel, d_max)[0]
+    raw_sets.update(random_raw(max(n - sum(len(v) for v in raw_sets.values()), 0), rng, d_max))
+    f32_sets = {"edge cases (NaN/inf/out of range)": edge_f32(d_max)}
+    if data_sel is not None:
+        f32_sets["dataset"] = data_sel
+    f32_sets["random"] = random_f32(max(n - sum(len(v) for v in f32_sets.values()), 0), rng, d_max)
+    T = out["tiers"]
+    if dtype != "float32":
+        t = time.time()
+        T["1"] = tier1(pol, raw_sets, f32_sets)
+        T["1"]["seconds"] = round(time.time() - t, 2)
+        t = time.time()
+        all_raw = np.concatenate(list(raw_sets.values()))
+        T["S"] = tier_stochastic(pol, all_raw[:n], seed, np.concatenate(list(f32_sets.values()))[: max(1, n // 10)])
+        T["S"]["seconds"] = round(time.time() - t, 2)
+    else:
+        T["1"] = {"skipped": "float32 build: no integer contract (tier 4 checks it against onnxruntime)", "ok": True}
+        T["S"] = {"skipped": "float32 build: float softmax (expf) has no bit-exact specification", "ok": True}
+    # tier 2
+    t = time.time()
+    sets2 = {}
+    if test_X is not None:
+        sets2["test split"] = test_X
+    elif data_X is not None:
+        sets2["dataset (no test split found)"] = data_X[: max(1, n // 4)]
+    sets2["random"] = f32_sets["random"]
+    sets2["edge cases"] = edge_in_domain(d_max)
+    T["2"] = {"sets": {k: decision_figures(pol, fm, v) for k, v in sets2.items()}}
+    first = next(iter(T["2"]["sets"]))
+    T["2"]["threshold_test"] = AGREE_TEST[dtype]
+    T["2"]["threshold_random"] = AGREE_RANDOM[dtype]
+    T["2"]["ok"] = bool(T["2"]["sets"][first]["agreement"] >= AGREE_TEST[dtype]
+                        and T["2"]["sets"]["random"]["agreement"] >= AGREE_RANDOM[dtype])
+    T["2"]["seconds"] = round(time.time() - t, 2)
+    # tier 3
+    if episodes > 0:
+        t = time.time()
+        T["3"] = tier3(pol, fm, episodes, seed, visited_out, log)
+        T["3"]["threshold_identical"] = IDENTICAL[dtype]
+        T["3"]["threshold_success_diff_pts"] = SUCCESS_DIFF_PTS
+        T["3"]["ok"] = bool(T["3"]["identical_share"] >= IDENTICAL[dtype]
+                            and T["3"]["success_diff_pts"] <= SUCCESS_DIFF_PTS)
+        T["3"]["seconds"] = round(time.time() - t, 2)
+    else:
+        T["3"] = {"skipped": "EPISODES=0", "ok": True}
+    # tier 4
+    t = time.time()
+    fw32 = fw if dtype == "float32" else ensure_build(model, "float32", build, calib, log)
+    pol32 = Policy(fw32)
+    pol32.check_model(model)
+    X4 = np.concatenate([v for v in (test_X, f32_sets["random"], edge_in_domain(d_max)) if v is not None])
+    T["4"] = tier4(pol32, OrtModel(model, pol32.qm), X4)
+    T["4"]["fw_dir"] = str(fw32)
+    T["4"]["seconds"] = round(time.time() - t, 2)
+    out["ok"] = bool(all(v.get("ok", True) for v in T.values()))
+    out["seconds"] = round(time.time() - t0, 2)
+    return out
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.3f}%"
+
+
+def print_table(r: dict, file=sys.stdout) -> None:
+    def p(*a):
+        print(*a, file=file)
+
+    T = r["tiers"]
+    p(f"\n== parity {r['dtype']} (rounding {r['rounding']})  C: {r['fw_dir']}/libpolicy.so  "
+      f"model: {r['model']} ({r['model_sha256'][:12]})  float model: {r['float_model']}")
+    p(f"{'tier':<5}{'check':<52}{'vectors':>9}  {'result':<58}{'tolerance':<22}status")
+    line = "-" * 154
+
+    def row(tier, check, n, result, tol, ok):
+        p(f"{tier:<5}{check:<52}{n:>9}  {result:<58}{tol:<22}{'OK' if ok else 'NOT OK'}")
+
+    p(line)
+    t1 = T["1"]
+    if "skipped" in t1:
+        row("1", "C vs emulator, bit-exact", "-", "n/a: " + t1["skipped"][:44], "-", True)
+    else:
+        for x in t1["rows"]:
+            row("1", x["check"][:51], x["n"], f"{x['mismatches']} mismatches"
+                + (f" ({x['sanitized']} sanitized)" if "sanitized" in x else ""), "0 (bit-exact)", x["mismatches"] == 0)
+    ts = T["S"]
+    if "skipped" in ts:
+        row("S", "stochastic: C vs emulator, same seed", "-", "n/a", "-", True)
+    else:
+        row("S", f"stochastic: sample_raw, one seed (0x{ts['seed']:08x})", ts["n"],
+            f"{ts['mismatches'] - ts.get('f32_entry', {}).get('mismatches', 0)} mismatches, final state "
+            + ("equal" if ts["final_state_c"] == ts["final_state_emulator"] else "DIFFERS"), "0 (bit-exact)",
+            ts["ok"])
+        if "f32_entry" in ts:
+            row("S", "stochastic: sample_f32, same seed", ts["f32_entry"]["n"],
+                f"{ts['f32_entry']['mismatches']} mismatches", "0 (bit-exact)", ts["f32_entry"]["mismatches"] == 0)
+    p(line)
+    t2 = T["2"]
+    for i, (name, x) in enumerate(t2["sets"].items()):
+        thr = t2["threshold_test"] if i == 0 else (t2["threshold_random"] if name == "random" else None)
+        ok = True if thr is None else x["agreement"] >= thr
+        row("2", f"decisions vs float model, {name}"[:51], x["n"],
+            f"agree {_pct(x['agreement'])} ({x['disagreements']} differ)",
+            f">= {_pct(thr)}" if thr is not None else "(reported)", ok)
+        row("", "  probabilities", "", f"max {x['prob_max_abs']:.4f} mean {x['prob_mean_abs']:.1e} "
+            f"rmse {x['prob_rmse']:.1e} cos {x['cosine_mean']:.5f}", "(reported)", True)
+        if x["disagreements"]:
+            row("", "  disagreements: float top-2 margin", "",
+                f"max {x['disagree_margin_max']:.4f} median {x['disagree_margin_median']:.4f}",
+                f"({_pct(x['share_of_all_with_margin_le_max'])} <= max)", True)
+            for d in x.get("listed", [])[:3]:  # the widest float margins: the worst disagreements
+                p(f"{'':5}{'':52}{'':9}    #{d['index']}: float {d['float_probs']} -> {d['float_action']}, "
+                  f"C {d['c_probs']} -> {d['c_action']}, margin {d['float_margin']:.4f}")
+    p(line)
+    t3 = T["3"]
+    if "skipped" in t3:
+        row("3", "closed loop", "-", "n/a: " + t3["skipped"], "-", True)
+    else:
+        row("3", "closed loop: identical trajectories", t3["episodes"],
+            f"{t3['identical']}/{t3['episodes']} = {_pct(t3['identical_share'])}",
+            f">= {_pct(t3['threshold_identical'])}" + (" (floor)" if r["dtype"] == "int8" else ""),
+            t3["identical_share"] >= t3["threshold_identical"])
+        fd = t3["first_divergence_step"]
+        row("", "  first divergence step (diverging episodes)", len(fd["all"]),
+            "-" if fd["median"] is None else f"median {fd['median']:.0f}, min {fd['min']}", "(reported)", True)
+        bo = t3.get("identical_by_float_outcome", {})
+        if bo:
+            row("", "  identical, by the float model's outcome", "",
+                ", ".join(f"{k} {v['identical']}/{v['episodes']}" for k, v in bo.items()), "(reported)", True)
+        dm = t3.get("float_margin_at_divergence", {})
+        if dm.get("n"):
+            row("", "  float top-2 margin at the divergence state", dm["n"],
+                f"median {dm['median']:.4f}, max {dm['max']:.4f}; "
+                + ", ".join(f"{k} {v}" for k, v in dm.get("kinds", {}).items()), "(reported)", True)
+        row("", "  on-trajectory decision agreement", t3["on_trajectory_decisions"],
+            _pct(t3["on_trajectory_agreement"]), "(reported)", True)
+        f, c = t3["float"], t3["c"]
+        row("", "  success / collision / timeout, float model", t3["episodes"],
+            f"{_pct(f['success'])} / {_pct(f['collision'])} / {_pct(f['timeout'])}", "", True)
+        row("", "  success / collision / timeout, C", t3["episodes"],
+            f"{_pct(c['success'])} / {_pct(c['collision'])} / {_pct(c['timeout'])}", "", True)
+        row("3", "closed loop: |success float - success C|", t3["episodes"], f"{t3['success_diff_pts']:.2f} points",
+            f"<= {t3['threshold_success_diff_pts']:g} points", t3["success_diff_pts"] <= t3["threshold_success_diff_pts"])
+    p(line)
+    t4 = T["4"]
+    row("4", "float32 C vs onnxruntime, probabilities", t4["n"], f"max |dp| {t4['prob_max_abs']:.2e}",
+        f"<= {F32_PROB_TOL:g}", t4["prob_max_abs"] <= F32_PROB_TOL)
+    if "logit_max_abs" in t4:
+        row("4", "float32 C vs onnxruntime, logits", t4["n"], f"max |dz| {t4['logit_max_abs']:.2e}",
+            f"<= {F32_LOGIT_TOL:g}", t4["logit_max_abs"] <= F32_LOGIT_TOL)
+    row("4", "float32 C vs onnxruntime, argmax", t4["n"], f"agree {_pct(t4['argmax_agreement'])}", "100%",
+        t4["argmax_agree"] == t4["n"])
+    p(line)
+    p(f"{r['dtype']}: {'OK' if r['ok'] else 'NOT OK'} ({r['seconds']:.1f} s)")
+    _print_failures(r, p)
+
+
+def _print_failures(r: dict, p) -> None:
+    T = r["tiers"]
+    fm = T["1"].get("first_mismatch")
+    if fm:
+        p(f"tier 1 FAILED: first mismatch in [{fm['set']}] vector {fm['index']}")
+        p(f"  input    {fm.get('input_raw', fm.get('input_f32'))}")
+        p(f"  expected {fm['expected']}  (emulator)")
+        p(f"  actual   {fm['actual']}  (C)")
+        if fm.get("max_abs_diff") is not None:
+            p(f"  max |diff| {fm['max_abs_diff']}, first differing output {fm.get('first_differing_output')}")
+        if fm.get("first_differing_layer"):
+            L = fm["first_differing_layer"]
+            p(f"  C kernels rerun layer by layer: first difference at stage {L['stage']} index {L['index']}: "
+              f"expected {L['expected']}, actual {L['actual']}")
+        elif "note" in fm:
+            p(f"  {fm['note']}")
+        if "emulator_dump" in fm:
+            p("  emulator dump: " + "; ".join(f"{k} {v[:8]}{'...' if len(v) > 8 else ''}"
+                                              for k, v in fm["emulator_dump"].items()))
+        raw = fm.get("input_raw") or (fm.get("emulator_dump", {}).get("raw"))
+        if raw:
+            p(f"  next: python -m host_sim.parity --explain {r['fw_dir']} --raw {','.join(str(v) for v in raw)}")
+    if T["S"].get("first_mismatch"):
+        x = T["S"]["first_mismatch"]
+        p(f"stochastic FAILED: row {x['index']} (state before 0x{x['state_before']:08x}) input {x['input_raw']}: "
+          f"expected {x['expected']}, actual {x['actual']}")
+    if not T["2"].get("ok", True):
+        p(f"tier 2 below threshold: decisions differ on near-ties or worse; listed disagreements (widest float margin first):")
+        for name, x in T["2"]["sets"].items():
+            for d in x.get("listed", [])[:5]:
+                p(f"  [{name}] {d}")
+        p("  next: recalibrate (make export CALIB=<visited states CSV>), try DTYPE=int16, or QAT (training/qat.py)")
+    if not T["3"].get("ok", True):
+        p("tier 3 below threshold: trajectories split on near-ties (see the float margin at the divergence state; "
+          "every figure is in the JSON). Levers: DTYPE=int16; quantization-aware fine-tuning (python -m training.qat "
+          "--visited <csv>, host_sim/README.md); calibration on visited states (--visited-csv build/parity/visited.csv, "
+          "then python -m export ... --calib build/parity/visited.csv --out-dir <dir>, and --fw-dir <dir>)")
+    if not T["4"].get("ok", True):
+        p(f"tier 4 FAILED: float32 C vs onnxruntime beyond tolerance: {T['4']}; "
+          f"next: python -m export.check --dtype float32")
+
+
+def explain(fw_dir: str, raw: str) -> int:
+    pol = Policy(fw_dir)
+    v = np.array([int(s) for s in raw.split(",")], dtype=np.int64)
+    a_c, o_c = pol.forward_raw(v[None, :])
+    a_e, o_e = emu.forward(pol.qm, v[None, :])
+    print(f"C        action {a_c[0]} out {o_c[0].tolist()}")
+    print(f"emulator action {a_e[0]} out {o_e[0].tolist()}")
+    info = explain_mismatch(pol, v)
+    c_st = dict(pol.run_layers(np.array(info["emulator_dump"]["q_in"])))
+    for k, e in info["emulator_dump"].items():
+        c = c_st.get(k)
+        mark = "" if c is None else ("  C kernels: equal" if np.array_equal(c, e) else f"  C kernels: {c.tolist()}")
+        print(f"  {k:6s} {e}{mark}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m host_sim.parity", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model", default=str(REPO / "build/model/policy.onnx"))
+    ap.add_argument("--dtype", default="int8", help="int8 | int16 | float32 | a comma list | all (default int8)")
+    ap.add_argument("--build", default=str(REPO / "build"), help="build root (default %(default)s)")
+    ap.add_argument("--fw-dir", default=None, help="check this firmware folder instead of finding/building one")
+    ap.add_argument("--n", type=int, default=100000, help="tier 1/2/S vectors (default %(default)s)")
+    ap.add_argument("--episodes", type=int, default=200, help="tier 3 episodes (default %(default)s)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--data", default=str(REPO / "build/data/expert.csv"), help="dataset CSV (vectors)")
+    ap.add_argument("--calib", default=None, help="calibration CSV when a build is generated (default --data)")
+    ap.add_argument("--test-csv", default=None, help="test split CSV (default test.csv next to --model)")
+    ap.add_argument("--json", default=None, help="report (default <build>/parity.json)")
+    ap.add_argument("--visited-csv", default=None, help="write the states the float model visits in tier 3 (CSV)")
+    ap.add_argument("--explain", default=None, metavar="FW_DIR", help="with --raw: one vector layer by layer")
+    ap.add_argument("--raw", default=None, help="18 comma-separated raw ints for --explain")
+    a = ap.parse_args(argv)
+    if a.explain:
+        return explain(a.explain, a.raw)
+    model = Path(a.model)
+    if not model.is_file():
+        print(f"parity: {model}: no such model (make train writes build/model/policy.onnx; or pass MODEL=)",
+              file=sys.stderr)
+        return 2
+    dtypes = ["int8", "int16", "float32"] if a.dtype == "all" else [d.strip() for d in a.dtype.split(",")]
+    for d in dtypes:
+        if d not in AGREE_TEST:
+            ap.error(f"--dtype {d!r} is not int8, int16, float32 or all")
+    build = Path(a.build)
+    data = Path(a.data) if a.data else None
+    calib = Path(a.calib) if a.calib else data
+    test_csv = Path(a.test_csv) if a.test_csv else model.with_name("test.csv")
+    if not test_csv.is_file():
+        test_csv = None
+    t0 = time.time()
+    report = {"model": str(model), "seed": a.seed, "n": a.n, "episodes": a.episodes,
+              "thresholds": {"tier1": 0, "stochastic": 0, "tier2_test": AGREE_TEST, "tier2_random": AGREE_RANDOM,
+                             "tier3_identical": IDENTICAL, "tier3_success_diff_pts": SUCCESS_DIFF_PTS,
+                             "tier4_prob": F32_PROB_TOL, "tier4_logit": F32_LOGIT_TOL},
+              "dtypes": {}}
+    ok = True
+    for d in dtypes:
+        try:
+            r = run_dtype(d, model, build, a.n, a.episodes, a.seed, data, calib, test_csv,
+                          Path(a.visited_csv) if a.visited_csv else None, Path(a.fw_dir) if a.fw_dir else None)
+        except BindingError as e:
+            print(f"parity: {e}", file=sys.stderr)
+            return 2
+        print_table(r)
+        report["dtypes"][d] = r
+        ok &= r["ok"]
+    report["ok"] = bool(ok)
+    report["seconds"] = round(time.time() - t0, 2)
+    out = Path(a.json) if a.json else build / "parity.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=1, sort_keys=True, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)) + "\n")
+    print(f"parity: {'OK' if ok else 'NOT OK'} in {report['seconds']:.1f} s; wrote {out}")
+    print("PARITY_JSON " + json.dumps({d: {"ok": r["ok"], **{f"tier{k}": v.get("ok") for k, v in r["tiers"].items()}}
+                                       for d, r in report["dtypes"].items()}, sort_keys=True))
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
