@@ -10,26 +10,23 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-BUILD = ROOT / "build"
-NEED = [BUILD / "model" / "policy.pt", BUILD / "model" / "policy.onnx", BUILD / "firmware" / "int8" / "libpolicy.so"]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_binding import art  # noqa: E402,F401  (session fixture: a small model + int8/int16/float32 builds)
 
 
 @pytest.fixture(scope="module")
-def bench_build(tmp_path_factory):
-    """A build folder: firmware/ -> the real build/firmware, bench/policy_bench_<dtype> compiled here."""
-    miss = [str(p) for p in NEED if not p.is_file()]
-    if miss:
-        pytest.skip(f"missing {', '.join(miss)} (make train && make export DTYPE=all)")
+def bench_build(art, tmp_path_factory):
+    """A build folder: firmware/ -> the session's builds, bench/policy_bench_<dtype> compiled here."""
     from export.build import compile_c
 
+    fw = art["build"] / "firmware"
     d = tmp_path_factory.mktemp("benchbuild")
-    (d / "firmware").symlink_to(BUILD / "firmware")
+    (d / "firmware").symlink_to(fw)
     (d / "bench").mkdir()
     for dt in ("int8", "int16", "float32"):
-        if (BUILD / "firmware" / dt / "policy_weights.h").is_file():
-            compile_c("cc", BUILD / "firmware" / dt, d / "bench" / f"policy_bench_{dt}", "bench")
+        compile_c("cc", fw / dt, d / "bench" / f"policy_bench_{dt}", "bench")
     # the host-only fast kernels (Makefile BENCH_FAST_CFLAGS), checked bit for bit by the bench
-    compile_c("cc", BUILD / "firmware" / "int8", d / "bench" / "policy_bench_int8_fast", "bench",
+    compile_c("cc", fw / "int8", d / "bench" / "policy_bench_int8_fast", "bench",
               extra=["-DPOLICY_FAST_DOT", "-march=native"])
     return d
 
@@ -50,7 +47,7 @@ def test_policy_bench_obs_file_and_checksum(bench_build, tmp_path):
     for k in ("ns_per_decision_median", "ns_per_decision_p99", "decisions_per_s", "batch_ns_per_decision_median"):
         assert j[k] > 0
     from export import emulator
-    qm = json.loads((BUILD / "firmware" / "int8" / "policy_model.json").read_text())
+    qm = json.loads((bench_build / "firmware" / "int8" / "policy_model.json").read_text())
     assert j["checksum"] == checksum(emulator.forward(qm, raw)[0])
     r = subprocess.run([str(exe), "--json", "--obs", str(f), "--passes", "1", "--expect-checksum",
                         str(j["checksum"] + 1)], capture_output=True, text=True)
@@ -59,11 +56,11 @@ def test_policy_bench_obs_file_and_checksum(bench_build, tmp_path):
     assert r.returncode == 2
 
 
-def test_bench_tiny(bench_build, tmp_path):
+def test_bench_tiny(art, bench_build, tmp_path):
     out = tmp_path / "bench.json"
     r = subprocess.run([sys.executable, "-m", "host_sim.bench", "--n", "60", "--repeats", "1", "--chunk", "20",
                         "--native-passes", "1", "--build", str(bench_build), "--model",
-                        str(BUILD / "model" / "policy.onnx"), "--out", str(out)],
+                        str(art["model"]), "--out", str(out)],
                        capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
     j = json.loads(out.read_text())
