@@ -30,10 +30,15 @@ $(VENV)/.stamp: requirements.txt pyproject.toml
 	$(VENV)/bin/pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
 	@touch $@
 
-demo: setup       ## the main job end to end on built-in defaults
-	$(PY) -m training.collect --n 2000 --seed $(SEED) --out $(BUILD)/demo/expert.csv
+demo: setup       ## the main job end to end: data -> train -> ONNX -> firmware -> parity -> paths picture (minutes)
+	$(MAKE) --no-print-directory data
+	$(MAKE) --no-print-directory train
+	$(MAKE) --no-print-directory export DTYPE=all
+	$(MAKE) --no-print-directory test-parity N=20000 EPISODES=60
+	$(PY) -m host_sim.evaluate --n 30 --seed $(SEED) --policies expert,torch,c-int8,apf,dwa --out-dir $(BUILD)/demo
 	$(PY) -m host_sim.render --seed $(SEED) --out $(BUILD)/demo/map.png
-	@echo "demo: wrote $(BUILD)/demo/expert.csv and $(BUILD)/demo/map.png"
+	@echo "demo: dataset build/data/expert.csv, model build/model/policy.onnx, firmware build/firmware/,"
+	@echo "      parity build/parity.json, paths $(BUILD)/demo/paths.png, success $(BUILD)/demo/success.png"
 
 test: setup       ## the fast test suite (under ten minutes on two cores)
 	$(PY) -m pytest -q -n 2
