@@ -34,7 +34,7 @@ demo: setup       ## the main job end to end: data -> train -> ONNX -> firmware 
 	$(MAKE) --no-print-directory data
 	$(MAKE) --no-print-directory train
 	$(MAKE) --no-print-directory export DTYPE=all
-	$(MAKE) --no-print-directory test-parity N=20000 EPISODES=60
+	$(MAKE) --no-print-directory test-parity N=20000
 	$(PY) -m host_sim.evaluate --n 30 --seed $(SEED) --policies expert,torch,c-int8,apf,dwa --out-dir $(BUILD)/demo
 	$(PY) -m host_sim.render --seed $(SEED) --out $(BUILD)/demo/map.png
 	@echo "demo: dataset build/data/expert.csv, model build/model/policy.onnx, firmware build/firmware/,"
