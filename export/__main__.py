@@ -51,8 +51,11 @@ def main(argv: list[str] | None = None) -> int:
         try:
             qm = export(a.model, d, a.rounding, a.calib, out, a.cc, a.calib_method, a.percentile, a.output, mirror,
                         weights=a.weights, first_weights=a.first_weights)
-        except (UnsupportedModelError, QuantizationError, BuildError, FileNotFoundError, ValueError) as e:
-            print(f"export: error: {e}", file=sys.stderr)
+        except (UnsupportedModelError, QuantizationError, BuildError, OSError, ValueError) as e:
+            msg = str(e)
+            if not isinstance(e, OSError) and str(a.model) not in msg and not (a.calib and str(a.calib) in msg):
+                msg = f"{a.model}: {msg}"  # reader/quantizer errors name the node, not the file
+            print(f"export: error: {msg}", file=sys.stderr)
             print("export: nothing was written", file=sys.stderr)
             return 1
         from export.codegen import scratch_bytes, weight_bytes

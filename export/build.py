@@ -36,18 +36,59 @@ def read_inputs_csv(path: str | os.PathLike) -> np.ndarray:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such calibration CSV (make data writes build/data/expert.csv; "
                                 "or pass CALIB=<dataset.csv>)")
-    with open(path) as f:
-        header = tuple(h.strip() for h in f.readline().strip().split(","))
+    try:
+        with open(path) as f:
+            first = f.readline()
+            header = tuple(h.strip() for h in first.strip().split(","))
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not a text (UTF-8) file ({e.reason} at byte {e.start})") from None
+    if not first:
+        raise ValueError(f"{path}:1: empty file, expected the header {','.join(CSV_HEADER)},label")
     if header[:18] != CSV_HEADER:
         raise ValueError(f"{path}:1: header {','.join(header)!r} does not start with {','.join(CSV_HEADER)}")
-    X = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, dtype=np.float64)
+    try:
+        X = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, dtype=np.float64)
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not a text (UTF-8) file ({e.reason} at byte {e.start})") from None
+    except ValueError as e:  # numpy's row numbers are not file lines: find the line and say it
+        raise ValueError(_first_bad_line(path, e)) from None
     if X.shape[0] == 0:
         raise ValueError(f"{path}: no rows")
+    if X.shape[1] < 18:
+        raise ValueError(f"{path}:2: {X.shape[1]} columns, expected 18 (d1..d17,phi) or 19 (+label)")
     X = X[:, :18]
     if not np.all(np.isfinite(X)):
         r = int(np.argwhere(~np.isfinite(X))[0][0])
         raise ValueError(f"{path}:{r + 2}: non-finite value")
+    bad_d = np.argwhere((X[:, :17] < 0) | (X[:, :17] > 500))
+    if len(bad_d):
+        r, c = (int(v) for v in bad_d[0])
+        raise ValueError(f"{path}:{r + 2}: column d{c + 1}: range {X[r, c]:g} outside [0, 500]")
+    bad_p = np.argwhere(~((X[:, 17] > -180) & (X[:, 17] <= 180)))
+    if len(bad_p):
+        r = int(bad_p[0][0])
+        raise ValueError(f"{path}:{r + 2}: column phi: {X[r, 17]:g} outside (-180, 180]")
     return X
+
+
+def _first_bad_line(path: Path, err: Exception) -> str:
+    """The first data line np.loadtxt cannot read, as 'path:line: what'."""
+    n_first = None
+    with open(path) as f:
+        next(f, None)
+        for lineno, line in enumerate(f, start=2):
+            if not line.strip():
+                continue
+            cells = line.rstrip("\r\n").split(",")
+            n_first = n_first or len(cells)
+            if len(cells) != n_first or len(cells) < 18:
+                return f"{path}:{lineno}: {len(cells)} columns, expected {max(n_first, 18)}"
+            for i, c in enumerate(cells):
+                try:
+                    float(c)
+                except ValueError:
+                    return f"{path}:{lineno}: column {i + 1}: {c.strip()!r} is not a number"
+    return f"{path}: {err}"
 
 
 def default_out_dir(build: str | os.PathLike, dtype: str) -> Path:
@@ -87,8 +128,10 @@ def export(model: str | os.PathLike, dtype: str = "int8", rounding: str = "doubl
     qm = quantize(fm, calib_X, dtype=dtype, rounding=rounding, calib=calib_method, percentile=percentile,
                   weights=weights, first_weights=first_weights)
     out_dir = Path(out_dir) if out_dir is not None else default_out_dir(REPO / "build", dtype)
+    created = [p for p in (out_dir, *out_dir.parents) if not p.exists()]  # removed again if the export fails
     out_dir.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".export.", dir=out_dir))
+    ok = False
     try:
         (tmp / "policy_weights.h").write_text(header_text(qm))
         (tmp / "policy_model.json").write_text(model_json_text(qm))
@@ -103,8 +146,18 @@ def export(model: str | os.PathLike, dtype: str = "int8", rounding: str = "doubl
             d.mkdir(parents=True, exist_ok=True)
             for nm in names:
                 t = d / f".{nm}.tmp"
-                shutil.copy2(tmp / nm, t)
-                os.replace(t, d / nm)
+                try:
+                    shutil.copy2(tmp / nm, t)
+                    os.replace(t, d / nm)
+                finally:
+                    t.unlink(missing_ok=True)
+        ok = True
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+        if not ok:
+            for p in created:  # innermost first; only folders this call created and left empty
+                try:
+                    p.rmdir()
+                except OSError:
+                    break
     return qm

@@ -160,11 +160,24 @@ def load_model(path: str | Path, output: str | None = None) -> FloatModel:
     except Exception as e:  # noqa: BLE001 - onnx raises several types
         raise UnsupportedModelError(f"{path}: not a readable ONNX model ({e})") from None
     g = m.graph
+    if not g.node and not g.input and not g.output:
+        raise UnsupportedModelError(f"{path}: empty model (no graph: {len(data)} bytes); expected an ONNX MLP")
     opset = max([o.version for o in m.opset_import if o.domain in ("", "ai.onnx")] or [0])
     if opset < 6:
         raise UnsupportedModelError(f"{path}: opset {opset} is older than the supported 6+")
 
-    consts: dict[str, np.ndarray] = {i.name: numpy_helper.to_array(i).astype(np.float64) for i in g.initializer}
+    consts: dict[str, np.ndarray] = {}
+    for i in g.initializer:
+        if i.data_location == onnx.TensorProto.EXTERNAL:
+            loc = {e.key: e.value for e in i.external_data}.get("location", "?")
+            raise UnsupportedModelError(
+                f"{path}: initializer {i.name!r} stores its data in the external file {loc!r}, which the exporter "
+                f"does not read ({'missing' if not (path.parent / loc).is_file() else 'present'}); save the model "
+                "with its weights inside (onnx.save(model, path, save_as_external_data=False))")
+        try:
+            consts[i.name] = numpy_helper.to_array(i).astype(np.float64)
+        except Exception as e:  # noqa: BLE001 - onnx/numpy raise several types
+            raise UnsupportedModelError(f"{path}: initializer {i.name!r} (dims {list(i.dims)}) cannot be read: {e}") from None
     data_inputs = [i for i in g.input if i.name not in consts]
     if len(data_inputs) != 1:
         raise UnsupportedModelError(
@@ -393,5 +406,12 @@ def load_model(path: str | Path, output: str | None = None) -> FloatModel:
         logits_name = output
     elif pre_head_name in outputs:
         logits_name = pre_head_name
+    for k, L in enumerate(layers):
+        for what, a in (("weight", L.W), ("bias", L.b), ("activation slope", L.alpha)):
+            bad = np.argwhere(~np.isfinite(a))
+            if len(bad):
+                raise UnsupportedModelError(
+                    f"{path}: layer {k} ({'/'.join(L.source)}): {len(bad)} non-finite {what} value(s), first "
+                    f"{a[tuple(bad[0])]} at index {bad[0].tolist()}; the model is broken (NaN/inf weights)")
     return FloatModel(in_scale, in_offset, layers, head, inp.name, output, logits_name, sha, opset,
                       f"{m.producer_name} {m.producer_version}".strip())

@@ -108,8 +108,9 @@ def save_map(path: str | os.PathLike, world: World, robot: RobotConfig = RobotCo
     """Write the scenario as JSON (creates parent folders); returns the path."""
     path = Path(path)
     d = map_to_dict(world, robot, d_max, name, tier, meta)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(d, indent=1, allow_nan=False) + "\n")
+    from training.dataset import atomic_write_text  # temporary file + rename: never a half-written map
+
+    atomic_write_text(path, json.dumps(d, indent=1, allow_nan=False) + "\n")
     return path
 
 
@@ -260,6 +261,8 @@ def load_map(path: str | os.PathLike) -> Scenario:
         text = path.read_text()
     except OSError as e:
         raise MapFormatError(f"{path}: cannot read ({e.strerror or e})") from None
+    except UnicodeDecodeError as e:
+        raise MapFormatError(f"{path}: not a text (UTF-8) file ({e.reason} at byte {e.start})") from None
     try:
         d = json.loads(text)
     except json.JSONDecodeError as e:

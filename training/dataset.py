@@ -60,6 +60,13 @@ def read_csv(path: str | os.PathLike, d_max: float = D_MAX) -> Dataset:
         raise DatasetError(f"{path}: no such dataset file (make data writes build/data/expert.csv)")
     rows_x: list[list[float]] = []
     rows_y: list[int] = []
+    try:
+        return _read_rows(path, d_max, rows_x, rows_y)
+    except UnicodeDecodeError as e:
+        raise DatasetError(f"{path}: not a text (UTF-8) file ({e.reason} at byte {e.start})") from None
+
+
+def _read_rows(path: Path, d_max: float, rows_x: list[list[float]], rows_y: list[int]) -> Dataset:
     with open(path, newline="") as f:
         reader = csv.reader(f)
         try:

@@ -176,11 +176,25 @@ class TrainResult:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+def _run_identity(cfg: TrainConfig, data: Dataset, seed: int, split: Split) -> str:
+    """Hash of what determines a run (config, seed, split, data bytes): a resume state must match it."""
+    import hashlib
+
+    h = hashlib.sha256(json.dumps({"cfg": cfg.to_dict(), "seed": seed, "split": split.to_dict()}, sort_keys=True).encode())
+    h.update(np.ascontiguousarray(data.X, dtype=np.float32).tobytes())
+    h.update(np.ascontiguousarray(data.y, dtype=np.int64).tobytes())
+    return h.hexdigest()
+
+
 def train(cfg: TrainConfig, data: Dataset, seed: int = 0, progress: bool = True, threads: int = 1,
-          split: Split | None = None) -> TrainResult:
+          split: Split | None = None, state_path: str | Path | None = None, checkpoint_every: int = 0,
+          resume: bool = False) -> TrainResult:
     """Run Algorithm 1 on `data` with `cfg`. Returns the model (eval mode, best/last epoch) and the figures.
 
     `split` (default: make_split(len(data), cfg, seed)) fixes the rows of train / val / test instead.
+    `state_path` + `checkpoint_every` k > 0: every k epochs the whole training state (weights, Adam,
+    schedule, every RNG, history, best epoch) is written there atomically; `resume=True` continues
+    from it (if it exists) and gives the same weights, bit for bit, as an uninterrupted run.
     """
     torch.set_num_threads(threads)
     if split is None:
@@ -203,13 +217,30 @@ def train(cfg: TrainConfig, data: Dataset, seed: int = 0, progress: bool = True,
     best = (-1.0, math.inf)  # (val accuracy, val loss)
     best_epoch, best_state = 0, None
     stopped_early = False
+    start_epoch = 1
+    ident = _run_identity(cfg, data, seed, split) if state_path is not None else ""
+    if resume and state_path is not None and Path(state_path).is_file():
+        st = torch.load(state_path, map_location="cpu", weights_only=True)
+        if not isinstance(st, dict) or st.get("identity") != ident:
+            raise TrainError(f"{state_path}: a training state of another run (config, seed, split or data differ); "
+                             "delete it or run without --resume")
+        model.load_state_dict(st["model"])
+        opt.load_state_dict(st["opt"])
+        if sched is not None:
+            sched.load_state_dict(st["sched"])
+        gen.set_state(st["gen"])
+        torch.set_rng_state(st["torch_rng"])  # RReLU draws its training slopes from the global generator
+        hist = {k: list(v) for k, v in st["hist"].items()}
+        best, best_epoch, best_state = (float(st["best"][0]), float(st["best"][1])), int(st["best_epoch"]), st["best_state"]
+        start_epoch = int(st["epoch"]) + 1
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=cfg.epochs, desc=f"train[{cfg.preset}]", unit="epoch", dynamic_ncols=True, file=sys.stderr)
+        bar = tqdm(total=cfg.epochs, initial=start_epoch - 1, desc=f"train[{cfg.preset}]", unit="epoch",
+                   dynamic_ncols=True, file=sys.stderr)
     t0 = time.perf_counter()
-    for epoch in range(1, cfg.epochs + 1):
+    for epoch in range(start_epoch, cfg.epochs + 1):
         model.train()
         order = torch.randperm(n_train, generator=gen) if cfg.reshuffle else fixed
         total = torch.zeros((), dtype=torch.float64)
@@ -243,6 +274,12 @@ def train(cfg: TrainConfig, data: Dataset, seed: int = 0, progress: bool = True,
         if cfg.patience and epoch - best_epoch >= cfg.patience:
             stopped_early = True
             break
+        if state_path is not None and checkpoint_every > 0 and epoch % checkpoint_every == 0 and epoch < cfg.epochs:
+            _save_state(Path(state_path), {
+                "identity": ident, "epoch": epoch, "model": model.state_dict(), "opt": opt.state_dict(),
+                "sched": sched.state_dict() if sched is not None else {}, "gen": gen.get_state(),
+                "torch_rng": torch.get_rng_state(), "hist": hist, "best": list(best), "best_epoch": best_epoch,
+                "best_state": best_state})
     seconds = time.perf_counter() - t0
     if bar is not None:
         bar.close()
@@ -273,6 +310,20 @@ def train(cfg: TrainConfig, data: Dataset, seed: int = 0, progress: bool = True,
         "weights_sha256": weights_sha256(model),
     }
     return TrainResult(model=model, split=split, history=hist, summary=summary, config=cfg, seed=seed, seconds=seconds)
+
+
+def _save_state(path: Path, state: dict[str, Any]) -> None:
+    """Write the resume state atomically (temporary file + rename): a kill leaves the previous one."""
+    import os
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        torch.save(state, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def plot_accuracy(result: TrainResult, path: Path) -> None:
@@ -394,6 +445,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--out-dir", default="build/model", help="folder for the outputs")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads (1 is fastest for this model)")
     ap.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
+    ap.add_argument("--checkpoint-every", type=int, default=5,
+                    help="write <out-dir>/train_state.pt every N epochs (0 = never); removed when training ends")
+    ap.add_argument("--resume", action="store_true",
+                    help="continue from <out-dir>/train_state.pt if present (same result as an uninterrupted run)")
     g = ap.add_argument_group("overrides of the preset (default: the preset's value, listed below)")
     g.argument_default = argparse.SUPPRESS
     g.add_argument("--n-samples", type=int, help="rows used (0 = all)")
@@ -429,12 +484,19 @@ def main(argv: list[str] | None = None) -> int:
         cfg = config_from_args(a)
         data_path = Path(a.data)
         data = read_csv(data_path)
-        result = train(cfg, data, seed=a.seed, progress=not a.no_progress, threads=a.threads)
+        if Path(a.out_dir).exists() and not Path(a.out_dir).is_dir():
+            raise TrainError(f"--out-dir {a.out_dir}: exists and is not a folder")
+        if a.checkpoint_every < 0:
+            raise TrainError(f"--checkpoint-every {a.checkpoint_every}: must be >= 0")
+        state_path = Path(a.out_dir) / "train_state.pt"
+        result = train(cfg, data, seed=a.seed, progress=not a.no_progress, threads=a.threads,
+                       state_path=state_path, checkpoint_every=a.checkpoint_every, resume=a.resume)
     except (TrainError, ValueError) as e:
         print(f"training.train: error: {e}", file=sys.stderr)
         return 2
     out_dir = Path(a.out_dir)
     m = write_outputs(result, data, data_path, out_dir)
+    state_path.unlink(missing_ok=True)  # the run is complete: its outputs replace the resume state
     s = result.summary
     print(
         f"train[{cfg.preset}] seed {a.seed}: train {s['train_accuracy']:.4f} test {s['test_accuracy']:.4f}"

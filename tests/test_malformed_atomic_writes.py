@@ -1,0 +1,222 @@
+"""The tools' outputs are written atomically: a crash mid-write (simulated: the disk fills after N
+bytes) or a failing step leaves the previous output intact, no half-written file, no litter.
+
+Writers covered: `make export` (export/build.py: header, json, libpolicy.so into the out dir),
+`make data` (training/dataset.py write_csv: the CSV and its JSON sidecar), the map writer
+(host_sim/maps.py save_map). Known gaps are strict xfails naming the line to change.
+"""
+from __future__ import annotations
+
+import builtins
+import errno
+import hashlib
+import io
+import json
+import shutil
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO / "firmware_c/fuzz"))
+from headers import calib_inputs, paper_shaped_onnx  # noqa: E402
+
+
+class _DiskFull(OSError):
+    def __init__(self):
+        super().__init__(errno.ENOSPC, "No space left on device (simulated by the test)")
+
+
+@contextmanager
+def disk_fills_after(monkeypatch, limit: int, only=None):
+    """Files opened for writing (those whose name passes `only(name)`, if given) accept `limit` bytes
+    in total, then raise ENOSPC: a crash in the middle of a write."""
+    real_open = io.open
+    written = {"n": 0}
+
+    class Full:
+        def __init__(self, f):
+            self._f = f
+
+        def write(self, b):
+            room = limit - written["n"]
+            if len(b) > room:
+                self._f.write(b[:max(room, 0)])
+                self._f.flush()
+                written["n"] = limit
+                raise _DiskFull()
+            written["n"] += len(b)
+            return self._f.write(b)
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *a):
+            self._f.close()
+
+        def __getattr__(self, k):
+            return getattr(self._f, k)
+
+    def fake_open(file, mode="r", *a, **k):
+        f = real_open(file, mode, *a, **k)
+        if any(c in mode for c in "wax+") and (only is None or only(str(file))):
+            return Full(f)
+        return f
+
+    monkeypatch.setattr(io, "open", fake_open)
+    monkeypatch.setattr(builtins, "open", fake_open)
+    monkeypatch.setattr(shutil, "_USE_CP_SENDFILE", False)  # copy through write(), not sendfile
+    yield written
+
+
+def _tree(d: Path) -> dict[str, str]:
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(d.iterdir()) if p.is_file()} if d.exists() else {}
+
+
+def _install_copy(out: Path):
+    """The copies from the private build folder (out/.export.*/) into the out dir (out/.<name>.tmp)."""
+    return lambda name: name.startswith(str(out / ".")) and "/.export." not in name
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    d = tmp_path_factory.mktemp("atomic_models")
+    return paper_shaped_onnx(d / "a.onnx", seed=1, sizes=(18, 16, 8, 3)), paper_shaped_onnx(d / "b.onnx", seed=2, sizes=(18, 16, 8, 3))
+
+
+@pytest.fixture
+def previous_export(models, tmp_path):
+    from export.build import export
+
+    out = tmp_path / "fw"
+    export(models[0], "int8", "double", None, out, calib_X=calib_inputs(200))
+    return out, _tree(out)
+
+
+def test_export_failing_compile_keeps_previous_build(models, previous_export, monkeypatch):
+    import export.build as eb
+
+    out, before = previous_export
+
+    def broken(cc, header_dir, o, kind, *a, **k):
+        Path(o).write_bytes(b"\x7fELF half")
+        raise eb.BuildError("compile failed (simulated)")
+
+    monkeypatch.setattr(eb, "compile_c", broken)
+    with pytest.raises(eb.BuildError):
+        eb.export(models[1], "int8", "double", None, out, calib_X=calib_inputs(200))
+    assert _tree(out) == before
+    assert sorted(p.name for p in out.iterdir()) == sorted(before), "temporary files left in the out dir"
+
+
+@pytest.mark.parametrize("limit", [100, 3000])
+def test_export_disk_full_leaves_no_half_file(models, previous_export, monkeypatch, limit):
+    """The copy into the out dir fails after `limit` bytes: each destination file is either the old
+    one or the complete new one, never a half-written one."""
+    import export.build as eb
+
+    out, before = previous_export
+    ref = out.parent / "ref"
+    eb.export(models[1], "int8", "double", None, ref, calib_X=calib_inputs(200))
+    new = _tree(ref)
+    with disk_fills_after(monkeypatch, limit, only=_install_copy(out)):
+        with pytest.raises(OSError):
+            eb.export(models[1], "int8", "double", None, out, calib_X=calib_inputs(200))
+    monkeypatch.undo()
+    after = _tree(out)
+    for name, h in before.items():
+        assert after.get(name) in (h, new[name]), f"{name} is neither the old nor the new file: half-written"
+    assert any(after[n] == before[n] for n in before), "the simulated crash did not hit the install"
+
+
+def test_export_disk_full_leaves_no_litter(models, previous_export, monkeypatch):
+    import export.build as eb
+
+    out, before = previous_export
+    with disk_fills_after(monkeypatch, 3000, only=_install_copy(out)):
+        with pytest.raises(OSError):
+            eb.export(models[1], "int8", "double", None, out, calib_X=calib_inputs(200))
+    monkeypatch.undo()
+    assert sorted(p.name for p in out.iterdir()) == sorted(before)
+
+
+@pytest.mark.xfail(strict=True, reason="export/build.py:104-107 installs header, json, libpolicy.so, policy_eval "
+                   "one rename each: a crash between two renames leaves a new header beside an old libpolicy.so "
+                   "(fix: build into out_dir/.export.*, then one rename of a versioned folder, or write a "
+                   "manifest last and check it on load)")
+def test_export_install_is_all_or_nothing(models, previous_export, monkeypatch):
+    import os
+
+    import export.build as eb
+
+    out, before = previous_export
+    calls = {"n": 0}
+    real = os.replace
+
+    def crash_after_first(src, dst):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt("killed between two renames (simulated)")
+        return real(src, dst)
+
+    monkeypatch.setattr(eb.os, "replace", crash_after_first)
+    with pytest.raises(KeyboardInterrupt):
+        eb.export(models[1], "int8", "double", None, out, calib_X=calib_inputs(200))
+    monkeypatch.undo()
+    after = _tree(out)
+    changed = {n for n in before if after.get(n) != before[n]}
+    assert changed in (set(), set(before)), f"mixed build: {sorted(changed)} new, the rest old"
+
+
+def _dataset(n, seed):
+    rng = np.random.default_rng(seed)
+    X = np.concatenate([rng.uniform(0, 500, (n, 17)), rng.uniform(-179, 180, (n, 1))], axis=1).astype(np.float32)
+    return X, rng.integers(0, 3, n)
+
+
+@pytest.mark.parametrize("limit", [10, 5000])
+def test_make_data_writer_disk_full_keeps_old_dataset(tmp_path, monkeypatch, limit):
+    """training.collect (make data) writes through training.dataset.write_csv."""
+    from training.dataset import read_csv, sha256_file, write_csv
+
+    p = tmp_path / "expert.csv"
+    write_csv(p, *_dataset(50, 0), sidecar={"seed": 0})
+    before = _tree(tmp_path)
+    with disk_fills_after(monkeypatch, limit):
+        with pytest.raises(OSError):
+            write_csv(p, *_dataset(80, 1), sidecar={"seed": 1})
+    monkeypatch.undo()
+    assert _tree(tmp_path) == before, "old dataset changed or temporary files left"
+    assert len(read_csv(p)) == 50
+    assert json.loads(p.with_suffix(".json").read_text())["sha256"] == sha256_file(p)
+
+
+def test_make_data_cli_writes_consistent_pair(tmp_path):
+    """`python -m training.collect` (what `make data` runs): the CSV and the sidecar describe each other."""
+    from training.collect import main
+    from training.dataset import read_csv, sha256_file
+
+    out = tmp_path / "d" / "expert.csv"
+    assert main(["--n", "40", "--seed", "3", "--out", str(out)]) == 0
+    meta = json.loads(out.with_suffix(".json").read_text())
+    assert meta["sha256"] == sha256_file(out) and meta["n"] == len(read_csv(out)) == 40
+    assert sorted(p.name for p in out.parent.iterdir()) == ["expert.csv", "expert.json"]
+
+
+def test_save_map_disk_full_keeps_old_map(tmp_path, monkeypatch):
+    from host_sim.maps import load_map, save_map
+    from host_sim.world import generate_world
+
+    p = tmp_path / "m.json"
+    save_map(p, generate_world(0))
+    before = p.read_bytes()
+    w1 = generate_world(1)
+    with disk_fills_after(monkeypatch, 200):
+        with pytest.raises(OSError):
+            save_map(p, w1)
+    monkeypatch.undo()
+    assert p.read_bytes() == before
+    load_map(p)

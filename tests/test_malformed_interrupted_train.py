@@ -1,0 +1,102 @@
+"""An interrupted training run resumes from its last checkpoint with the same result as an
+uninterrupted run (issue 8), bit for bit, in-process (an exception at a chosen epoch) and through
+the CLI (SIGKILL, then `python -m training.train ... --resume`)."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+REPO = Path(__file__).resolve().parent.parent
+tt = pytest.importorskip("training.train")
+if "resume" not in tt.train.__code__.co_varnames:
+    pytest.skip("training/train.py has no resume support yet", allow_module_level=True)
+
+from training.dataset import Dataset, write_csv  # noqa: E402
+from training.model import load_checkpoint, weights_sha256  # noqa: E402
+
+
+def _data(n=400, seed=0) -> Dataset:
+    rng = np.random.default_rng(seed)
+    X = np.concatenate([rng.uniform(0, 500, (n, 17)), rng.uniform(-179, 180, (n, 1))], axis=1).astype(np.float32)
+    y = np.where(X[:, 17] > 15, 1, np.where(X[:, 17] < -15, 2, 0)).astype(np.int64)
+    return Dataset(X, y)
+
+
+CFG = replace(tt.PRESETS["default"], epochs=8, patience=0, hidden=(16, 8), batch_size=32)
+
+
+class _Killed(Exception):
+    pass
+
+
+@pytest.mark.parametrize("kill_epoch,every", [(5, 1), (7, 3)])
+def test_resume_equals_uninterrupted(tmp_path, monkeypatch, kill_epoch, every):
+    data = _data()
+    ref = tt.train(CFG, data, seed=3, progress=False)
+    state = tmp_path / "train_state.pt"
+    real_accuracy, calls = tt.accuracy, {"n": 0}
+
+    def dying_accuracy(*a, **k):  # 3 calls per epoch (train, test, val): die inside epoch kill_epoch
+        calls["n"] += 1
+        if calls["n"] == 3 * (kill_epoch - 1) + 2:
+            raise _Killed()
+        return real_accuracy(*a, **k)
+
+    monkeypatch.setattr(tt, "accuracy", dying_accuracy)
+    with pytest.raises(_Killed):
+        tt.train(CFG, data, seed=3, progress=False, state_path=state, checkpoint_every=every)
+    monkeypatch.setattr(tt, "accuracy", real_accuracy)
+    assert state.is_file()
+    res = tt.train(CFG, data, seed=3, progress=False, state_path=state, checkpoint_every=every, resume=True)
+    assert weights_sha256(res.model) == weights_sha256(ref.model)
+    assert res.history == ref.history and res.summary["selected_epoch"] == ref.summary["selected_epoch"]
+
+
+def test_resume_refuses_another_runs_state(tmp_path):
+    data = _data()
+    state = tmp_path / "train_state.pt"
+    tt.train(replace(CFG, epochs=4), data, seed=1, progress=False, state_path=state, checkpoint_every=1)
+    assert state.is_file()  # last checkpoint (epoch 3) kept: train() itself does not delete it
+    with pytest.raises(tt.TrainError, match="another run"):
+        tt.train(replace(CFG, epochs=4), data, seed=2, progress=False, state_path=state, checkpoint_every=1, resume=True)
+
+
+@pytest.mark.slow  # three torch processes: make test-slow
+def test_cli_sigkill_then_resume(tmp_path):
+    data = _data(600)
+    csv = write_csv(tmp_path / "d.csv", data.X, data.y)
+    args = ["--data", str(csv), "--epochs", "40", "--hidden", "16,8", "--patience", "0", "--batch-size", "32",
+            "--no-progress", "--checkpoint-every", "2", "--seed", "5"]
+    env = dict(os.environ, PYTHONHASHSEED="0")
+    ref = subprocess.run([sys.executable, "-m", "training.train", *args, "--out-dir", str(tmp_path / "ref")],
+                         cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    assert ref.returncode == 0, ref.stderr[-2000:]
+    out = tmp_path / "run"
+    p = subprocess.Popen([sys.executable, "-m", "training.train", *args, "--out-dir", str(out)], cwd=REPO, env=env,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    state = out / "train_state.pt"
+    deadline = time.monotonic() + 240
+    while p.poll() is None and not state.exists() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    if p.poll() is not None:
+        pytest.skip("the run finished before it could be killed (machine too fast for 40 epochs)")
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    assert not (out / "policy.pt").exists()
+    r = subprocess.run([sys.executable, "-m", "training.train", *args, "--out-dir", str(out), "--resume"], cwd=REPO,
+                       env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    m_ref, _ = load_checkpoint(tmp_path / "ref" / "policy.pt")
+    m_run, _ = load_checkpoint(out / "policy.pt")
+    assert weights_sha256(m_run) == weights_sha256(m_ref)
+    assert not state.exists(), "train_state.pt should be removed once the run completed"
+    torch.set_num_threads(1)
