@@ -13,7 +13,9 @@ DATA       ?= $(BUILD)/data/expert.csv
 MODEL      ?= $(BUILD)/model/policy.onnx
 DTYPE      ?= int8
 ROUNDING   ?= double
-CALIB      ?= $(DATA)
+# calibration: the dataset + the states the model visits in closed loop (make train writes visited.csv)
+comma      := ,
+CALIB      ?= $(DATA)$(if $(wildcard $(dir $(MODEL))visited.csv),$(comma)$(dir $(MODEL))visited.csv)
 CC         ?= cc
 export PYTHONHASHSEED := 0
 
@@ -59,6 +61,7 @@ TRAIN_DIR  ?= $(BUILD)/model$(if $(filter default,$(PRESET)),,-$(PRESET))
 train: setup      ## train the policy + export ONNX -> build/model/ (PRESET=paper: build/model-paper/); DATA=, SEED=
 	$(PY) -m training.train --preset $(PRESET) --data $(DATA) --seed $(SEED) --out-dir $(TRAIN_DIR)
 	$(PY) -m training.onnx_export --model $(TRAIN_DIR)/policy.pt --out $(TRAIN_DIR)/policy.onnx
+	$(PY) -m training.visited --model $(TRAIN_DIR)/policy.pt --out $(TRAIN_DIR)/visited.csv --seed $(SEED)
 
 .PHONY: onnx
 onnx: setup       ## re-export build/model*/policy.pt (PRESET=) to policy.onnx with the ort-vs-torch check

@@ -26,7 +26,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounding", default="double", choices=ROUNDINGS,
                     help="requantization rounding, written into the header (default %(default)s)")
     ap.add_argument("--calib", default=None,
-                    help="calibration dataset CSV (d1..d17,phi[,label]); default build/data/expert.csv")
+                    help="calibration dataset CSV (d1..d17,phi[,label]), or several separated by commas (rows "
+                         "concatenated); default build/data/expert.csv (make export adds the model's visited.csv)")
     ap.add_argument("--calib-method", default="auto", choices=CALIB_METHODS,
                     help="activation ranges from the calibration outputs; auto = percentile for int8, "
                          "minmax for int16 (default %(default)s)")
@@ -53,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
                         weights=a.weights, first_weights=a.first_weights)
         except (UnsupportedModelError, QuantizationError, BuildError, OSError, ValueError) as e:
             msg = str(e)
-            if not isinstance(e, OSError) and str(a.model) not in msg and not (a.calib and str(a.calib) in msg):
+            if not isinstance(e, OSError) and str(a.model) not in msg and not (a.calib and any(p.strip() and p.strip() in msg for p in str(a.calib).split(","))):
                 msg = f"{a.model}: {msg}"  # reader/quantizer errors name the node, not the file
             print(f"export: error: {msg}", file=sys.stderr)
             print("export: nothing was written", file=sys.stderr)

@@ -71,6 +71,18 @@ def read_inputs_csv(path: str | os.PathLike) -> np.ndarray:
     return X
 
 
+def read_calib(calib: str | os.PathLike | list | tuple) -> np.ndarray:
+    """Calibration inputs (N, 18) from one CSV, or several: a list or a comma-separated string
+    ("build/data/expert.csv,build/model/visited.csv"), rows concatenated in that order."""
+    if isinstance(calib, (list, tuple)):
+        parts = [Path(p) for p in calib]
+    else:
+        parts = [Path(p.strip()) for p in str(calib).split(",") if p.strip()]
+    if not parts:
+        raise ValueError(f"--calib {calib!r}: no CSV named")
+    return np.concatenate([read_inputs_csv(p) for p in parts])
+
+
 def _first_bad_line(path: Path, err: Exception) -> str:
     """The first data line np.loadtxt cannot read, as 'path:line: what'."""
     n_first = None
@@ -124,7 +136,7 @@ def export(model: str | os.PathLike, dtype: str = "int8", rounding: str = "doubl
         if dtype == "float32":  # no calibration in the float build
             calib_X = np.zeros((1, 18))
         else:
-            calib_X = read_inputs_csv(calib if calib is not None else REPO / "build/data/expert.csv")
+            calib_X = read_calib(calib if calib is not None else REPO / "build/data/expert.csv")
     qm = quantize(fm, calib_X, dtype=dtype, rounding=rounding, calib=calib_method, percentile=percentile,
                   weights=weights, first_weights=first_weights)
     out_dir = Path(out_dir) if out_dir is not None else default_out_dir(REPO / "build", dtype)

@@ -233,6 +233,36 @@ class Baseline(BatchPolicy):
         return self.impl(poses, obs, idx)
 
 
+class MemoryTorch(BatchPolicy):
+    """A short-memory torch model (training.memory, obs + one-hots of its own last k actions):
+    keeps each robot's last actions per slot; reset() starts every episode with none."""
+
+    def __init__(self, model_path: Path) -> None:
+        import torch
+
+        from training.memory import load_memory_model
+
+        torch.set_num_threads(1)
+        self.net = load_memory_model(model_path)
+        self.k = self.net.cfg.n_prev
+        self.name = f"torch-mem{self.k}"
+        self.info = {"model": str(model_path), "n_prev": self.k}
+        self.prev = np.full((1, max(1, self.k)), -1, dtype=np.int64)
+
+    def reset(self, worlds, robot):
+        self.prev = np.full((len(worlds), max(1, self.k)), -1, dtype=np.int64)
+
+    def __call__(self, poses, obs, idx):
+        import torch
+
+        from training.memory import memory_features
+
+        with torch.no_grad():
+            a = self.net(torch.from_numpy(memory_features(obs, self.prev[idx], self.k))).argmax(1).numpy()
+        self.prev[idx] = np.concatenate([a[:, None], self.prev[idx, :-1]], axis=1)
+        return a.astype(np.int64)
+
+
 def _torch_policy(model_path: Path) -> Stateless:
     import torch
 
@@ -269,6 +299,7 @@ class PolicyArgs:
     model: Path = Path("build/model/policy.pt")
     firmware: Path = Path("build/firmware")
     onnx: Path | None = None
+    memory_model: Path = Path("build/memory/k1/policy.pt")
 
 
 def build_policy(spec: str, args: PolicyArgs = PolicyArgs()) -> BatchPolicy:
@@ -295,6 +326,10 @@ def build_policy(spec: str, args: PolicyArgs = PolicyArgs()) -> BatchPolicy:
         if not args.model.is_file():
             raise FileNotFoundError(f"{args.model} not found (run `make train`)")
         return _torch_policy(args.model)
+    if spec == "torch-mem":
+        if not args.memory_model.is_file():
+            raise FileNotFoundError(f"{args.memory_model} not found (run `make memory`)")
+        return MemoryTorch(args.memory_model)
     if spec.startswith("c-"):
         dtype = spec[2:]
         if dtype not in ("int8", "int16", "float32"):
@@ -302,7 +337,7 @@ def build_policy(spec: str, args: PolicyArgs = PolicyArgs()) -> BatchPolicy:
         if not (args.firmware / dtype / "libpolicy.so").is_file():
             raise FileNotFoundError(f"{args.firmware / dtype}/libpolicy.so not found (run `make export DTYPE={dtype}`)")
         return _c_policy(dtype, args.firmware, args.onnx)
-    raise ValueError(f"unknown policy {spec!r}; supported: expert, torch, c-int8, c-int16, c-float32, apf, dwa, "
+    raise ValueError(f"unknown policy {spec!r}; supported: expert, torch, c-int8, c-int16, c-float32, torch-mem, apf, dwa, "
                      f"NAME=module:factory")
 
 
@@ -677,11 +712,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--maps", action="append", default=[], metavar="GLOB",
                     help="map files (navpolicy-map JSON): a file, a folder or a glob; repeatable; tier 'files'")
     ap.add_argument("--policies", default=",".join(DEFAULT_POLICIES),
-                    help="comma-separated: expert, torch, c-int8, c-int16, c-float32, apf, dwa, NAME=module:factory")
+                    help="comma-separated: expert, torch, c-int8, c-int16, c-float32, torch-mem, apf, dwa, NAME=module:factory")
     ap.add_argument("--model", type=Path, default=Path("build/model/policy.pt"), help="torch checkpoint")
     ap.add_argument("--onnx", type=Path, default=None,
                     help="ONNX the C builds should come from (checked, mismatch warned); default: --model with .onnx")
     ap.add_argument("--firmware", type=Path, default=Path("build/firmware"), help="folder of the <dtype>/ C builds")
+    ap.add_argument("--memory-model", type=Path, default=Path("build/memory/k1/policy.pt"),
+                    help="short-memory checkpoint for torch-mem (make memory)")
     ap.add_argument("--out-dir", type=Path, default=Path("build/eval"), help="metrics.json and the pictures go here")
     ap.add_argument("--max-steps", type=int, default=None, help="override RobotConfig.max_steps (decisions per episode, default 1500) for every map")
     ap.add_argument("--spin-window", type=int, default=MetricConfig.spin_window, help="spinning: window W (decisions)")
@@ -717,7 +754,8 @@ def main(argv: list[str] | None = None) -> int:
         for e in episodes[: len(episodes) - len(files)]:
             save_map(a.save_maps / f"{e.label}.json", e.world, e.robot, e.d_max, name=e.label, tier=e.tier,
                      meta={k: v for k, v in e.info.items()} | {"suite_seed": a.seed, "suite_n": a.n})
-    pargs = PolicyArgs(a.model, a.firmware, a.onnx if a.onnx is not None else a.model.with_suffix(".onnx"))
+    pargs = PolicyArgs(a.model, a.firmware, a.onnx if a.onnx is not None else a.model.with_suffix(".onnx"),
+                       a.memory_model)
     policies, skipped = [], {}
     for spec in [s.strip() for s in a.policies.split(",") if s.strip()]:
         try:

@@ -100,6 +100,37 @@ class Expert:
 
     label = __call__
 
+    def label_after(self, poses: np.ndarray, prev: np.ndarray, stop_band: float | None = None) -> np.ndarray:
+        """The memory-aware teacher: labels (B,) for poses (B, 3) given the action just taken,
+        prev (B,) (-1 or AHEAD: none / no rotation in progress). The stateless rule, plus:
+
+        - no reversal: after a rotation, where the stateless rule says the opposite rotation, the
+          label is "ahead" if |e| <= v_r and ahead is safe, else the same rotation again (a net
+          that sees its last action then never meets an L-after-R label, so it cannot learn the
+          left-right two-cycle that a rotation-exact world makes absorbing);
+        - stop early (stop_band, deg): after a rotation, "ahead" as soon as |e| <= stop_band and
+          ahead is safe (a wide window to stop turning in: the net cannot see the geodesic
+          heading, and a window one or two rotation steps wide is the one it misses, spinning on).
+        Rolled out by itself from a fresh start it behaves like the stateless rule except for the
+        earlier stops; taught on the learner's own states it differs where the learner went wrong.
+        """
+        poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+        prev = np.asarray(prev, dtype=np.int64).reshape(-1)
+        if prev.shape[0] != poses.shape[0]:
+            raise ValueError(f"prev has {prev.shape[0]} entries for {poses.shape[0]} poses")
+        lab = self(poses)
+        e = np.nan_to_num(self.heading_error(poses))
+        safe = self.ahead_safe(poses)
+        turning = (prev == LEFT) | (prev == RIGHT)
+        rev = ((prev == LEFT) & (lab == RIGHT)) | ((prev == RIGHT) & (lab == LEFT))
+        close = (np.abs(e) <= self.robot.v_r) & safe
+        out = lab.copy()
+        out[rev & close] = AHEAD
+        out[rev & ~close] = prev[rev & ~close]
+        if stop_band is not None and stop_band > 0:
+            out[turning & (np.abs(e) <= float(stop_band)) & safe] = AHEAD
+        return out
+
 
 def _episode(args: tuple) -> dict:
     from host_sim.sim import rollout

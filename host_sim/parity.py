@@ -70,7 +70,7 @@ def ensure_build(model: Path, dtype: str, build: Path, calib: Path | None, log) 
             if json.loads(j.read_text()).get("onnx_sha256") == sha:
                 return d
     out = build / "parity" / f"fw-{sha[:12]}" / dtype
-    if dtype != "float32" and (calib is None or not Path(calib).is_file()):
+    if dtype != "float32" and (calib is None or not all(Path(c.strip()).is_file() for c in str(calib).split(","))):
         raise SystemExit(f"parity: no {dtype} build of {model} and no calibration CSV ({calib}): "
                          f"run `make export MODEL={model} DTYPE={dtype}` or pass --calib")
     log(f"parity: generating {dtype} build of {model} -> {out}/ (calibration {calib})")
@@ -758,7 +758,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=200, help="tier 3 episodes (default %(default)s)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--data", default=str(REPO / "build/data/expert.csv"), help="dataset CSV (vectors)")
-    ap.add_argument("--calib", default=None, help="calibration CSV when a build is generated (default --data)")
+    ap.add_argument("--calib", default=None, help="calibration CSV(s, comma-separated) when a build is generated (default --data)")
     ap.add_argument("--test-csv", default=None, help="test split CSV (default test.csv next to --model)")
     ap.add_argument("--json", default=None, help="report (default <build>/parity.json)")
     ap.add_argument("--visited-csv", default=None, help="write the states the float model visits in tier 3 (CSV)")
@@ -778,7 +778,7 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"--dtype {d!r} is not int8, int16, float32 or all")
     build = Path(a.build)
     data = Path(a.data) if a.data else None
-    calib = Path(a.calib) if a.calib else data
+    calib = a.calib if a.calib else data  # one CSV or a comma list (export.build.read_calib)
     test_csv = Path(a.test_csv) if a.test_csv else model.with_name("test.csv")
     if not test_csv.is_file():
         test_csv = None

@@ -134,3 +134,38 @@ def test_blocked_target_heading_takes_the_nearest_safe_detour():
     w = generate_world(np.random.default_rng(seq))
     res = rollout(w, Expert(w, R), R, sense=False)
     assert res["status"] == "success", res["status"]
+
+
+def test_label_after_never_reverses_a_rotation_and_stops_early():
+    w = make_world([], [], start=(100, 400), goal=(900, 400))  # open field: desired heading 0
+    e = Expert(w, R, dead_band=20.0)
+    th = np.array([-60.0, -30.0, -15.0, 0.0, 15.0, 30.0, 60.0, 170.0])
+    poses = np.stack([np.full(8, 100.0), np.full(8, 400.0), th], axis=1)
+    none = np.full(8, -1)
+    plain = e(poses)
+    # no previous action (or "ahead"): the stateless rule
+    assert e.label_after(poses, none).tolist() == plain.tolist()
+    assert e.label_after(poses, np.full(8, AHEAD)).tolist() == plain.tolist()
+    assert plain.tolist() == [LEFT, LEFT, AHEAD, AHEAD, AHEAD, RIGHT, RIGHT, RIGHT]
+    # after a left turn: never right; close to the heading (|e| <= v_r) it goes ahead instead
+    after_l = e.label_after(poses, np.full(8, LEFT))
+    assert RIGHT not in after_l.tolist()
+    assert after_l.tolist() == [LEFT, LEFT, AHEAD, AHEAD, AHEAD, LEFT, LEFT, LEFT]
+    after_r = e.label_after(poses, np.full(8, RIGHT))
+    assert LEFT not in after_r.tolist()
+    # stop early: after a rotation, ahead within the stop band (here 45 deg), not before it
+    stop = e.label_after(poses, np.full(8, LEFT), stop_band=45.0)
+    assert stop.tolist() == [LEFT, AHEAD, AHEAD, AHEAD, AHEAD, AHEAD, LEFT, LEFT]
+    assert e.label_after(poses, none, stop_band=45.0).tolist() == plain.tolist()
+    with pytest.raises(ValueError, match="prev has 3 entries for 8 poses"):
+        e.label_after(poses, np.zeros(3))
+
+
+def test_label_after_keeps_blocked_headings_blocked():
+    # facing the goal through a wall 5 px ahead of the disc: even after a rotation, never ahead
+    w = make_world([], [rect(117, 300, 140, 500)], start=(100, 400), goal=(300, 400))
+    e = Expert(w, R, dead_band=20.0)
+    poses = np.array([[100, 400, 0.0], [100, 400, 5.0]])
+    for prev in (LEFT, RIGHT):
+        lab = e.label_after(poses, np.full(2, prev), stop_band=45.0)
+        assert AHEAD not in lab.tolist()

@@ -54,3 +54,22 @@ def test_noisy_expert_rows_keep_the_executed_history(tmp_path):
     net = MemoryPolicyNet(MemoryConfig(n_prev=1, hidden=(8,)))
     info = export_onnx(net, tmp_path / "m.onnx", memory_features(d.X, d.prev_actions, 1))
     assert info["n_inputs"] == 21 and info["argmax_agree"] == len(d.y)
+
+
+def test_closed_loop_rows_label_with_the_learners_history():
+    from host_sim.expert import Expert
+    from training.memory import TeacherConfig, closed_loop_rows
+
+    torch.manual_seed(1)
+    net = MemoryPolicyNet(MemoryConfig(n_prev=1, hidden=(8,)))
+    w = generate_world(6)
+    teacher = TeacherConfig(band=20.0, stop_band=45.0, safety=3.0, memory=True)
+    d = closed_loop_rows([("random", w)], MemoryPolicy(net), np.random.default_rng(0), teacher,
+                         starts_per_map=2, per_episode=60, max_steps=40)
+    assert len(d.y) > 0 and d.X.shape == (len(d.y), 18)
+    ex = Expert(w, RobotConfig(), safety=3.0, dead_band=20.0)
+    np.testing.assert_array_equal(d.y, ex.label_after(d.poses, d.prev_actions[:, 0], 45.0))
+    # the stateless teacher ignores the history
+    d0 = closed_loop_rows([("random", w)], MemoryPolicy(net), np.random.default_rng(0),
+                          TeacherConfig(memory=False), starts_per_map=2, per_episode=60, max_steps=40)
+    np.testing.assert_array_equal(d0.y, Expert(w, RobotConfig(), safety=3.0, dead_band=20.0)(d0.poses))

@@ -46,7 +46,7 @@ from torch import nn
 
 from host_sim.config import D_MAX, LABELS, N_ACTIONS, N_BEAMS, PHI_SCALE
 from host_sim.expert import Expert
-from host_sim.sim import RUNNING, BatchSim, rollout_batch
+from host_sim.sim import STATUS_NAMES, BatchSim
 from host_sim.world import RobotConfig, World, clearance
 from training.dagger import (OnPolicyData, accuracy, collect_on_policy, eval_worlds, evaluate, fmt_row, random_starts,
                              train_worlds)
@@ -147,46 +147,90 @@ class MemoryPolicy:
         return a
 
 
-def noisy_expert_rollouts(worlds: Sequence[tuple[str, World]], rng: np.random.Generator, noise: float,
-                          robot: RobotConfig = RobotConfig(), starts_per_map: int = 4, per_episode: int = 150,
-                          max_steps: int = 600) -> OnPolicyData:
-    """The expert drives, a share `noise` of the executed actions is random; rows keep the executed
-    history (prev_actions, last first) and the expert's label of each visited state."""
+@dataclass(frozen=True)
+class TeacherConfig:
+    """How the states are labeled (host_sim.expert.Expert; training/README.md, "The teacher").
+
+    band: the stateless rule's "ahead" band (deg); stop_band: after a rotation, "ahead" as soon as
+    |e| <= stop_band (deg; 0 = off); memory: the no-reversal / stop-early rule of
+    Expert.label_after, which needs the previous action (a memoryless net cannot see it, so k = 0
+    variants are taught by the stateless rule); safety: px of clearance kept beyond the radius.
+    """
+    band: float = 20.0
+    stop_band: float = 45.0
+    safety: float = 3.0
+    memory: bool = True
+
+    def expert(self, world: World, robot: RobotConfig) -> Expert:
+        return Expert(world, robot, safety=self.safety, dead_band=self.band)
+
+    def label(self, ex: Expert, poses: np.ndarray, prev: np.ndarray) -> np.ndarray:
+        if not self.memory:
+            return ex(poses)
+        return ex.label_after(poses, prev, self.stop_band or None)
+
+
+def closed_loop_rows(worlds: Sequence[tuple[str, World]], driver, rng: np.random.Generator,
+                     teacher: TeacherConfig = TeacherConfig(), noise: float = 0.0, robot: RobotConfig = RobotConfig(),
+                     starts_per_map: int = 4, per_episode: int = 200, max_steps: int = 600) -> OnPolicyData:
+    """Drive each world from its start + random starts and label every visited state.
+
+    driver: None (the teacher drives) or a MemoryPolicy-like callable (reset(B), (poses, obs) ->
+    actions; the learner drives: DAgger). With noise > 0 a share of the executed actions is
+    uniform random. Rows keep the executed history (prev_actions, last first, -1 = none) and the
+    teacher's label given that history; each distinct (pose rounded to 1 px / 1 deg, history)
+    is kept once per episode, at most per_episode of them (a seeded subsample).
+    """
     from host_sim.sensors import observe
 
-    Xs, ys, Ps, Ws, As, sts = [], [], [], [], [], []
     rb = RobotConfig(robot.radius, robot.v_m, robot.v_r, robot.epsilon, max_steps)
+    Xs, ys, Ps, Ws, As, sts = [], [], [], [], [], []
     for wi, (_, w) in enumerate(worlds):
-        ex = Expert(w, robot)
+        ex = teacher.expert(w, robot)
         starts = np.concatenate([w.start[None, :], random_starts(w, ex.field, rng, starts_per_map - 1, robot)])
-        sim = BatchSim(w, starts, rb)
         B = starts.shape[0]
+        sim = BatchSim(w, starts, rb)
+        if driver is not None and hasattr(driver, "reset"):
+            driver.reset(B)
         hist = np.full((B, 2), -1, dtype=np.int64)
-        P, L, H, R = [], [], [], []
+        obs = sim.observe()
+        P, O, L, H, R = [], [], [], [], []
         while sim.running.any():
             run = np.flatnonzero(sim.running)
-            lab = ex(sim.poses)
-            act = np.where(rng.random(B) < noise, rng.integers(0, N_ACTIONS, B), lab)
-            P.append(sim.poses[run].copy())
-            L.append(lab[run])
-            H.append(hist[run].copy())
-            R.append(run)
-            sim.step(act, sense=False)
+            lab = teacher.label(ex, sim.poses, hist[:, 0])
+            act = lab.copy() if driver is None else np.asarray(driver(sim.poses.copy(), obs), dtype=np.int64)
+            if noise > 0:
+                act = np.where(rng.random(B) < noise, rng.integers(0, N_ACTIONS, B), act)
+            P.append(sim.poses[run].copy()); O.append(obs[run].copy()); L.append(lab[run])
+            H.append(hist[run].copy()); R.append(run)
+            obs, _ = sim.step(act)
             hist = np.concatenate([act[:, None], hist[:, :1]], axis=1)
-        sts += [["running", "success", "collision", "timeout"][s] for s in sim.status]
-        P, L, H, R = np.concatenate(P), np.concatenate(L), np.concatenate(H), np.concatenate(R)
-        keep = clearance(w, P[:, :2]) > robot.radius
+        sts += [STATUS_NAMES[s] for s in sim.status]
+        P, O, L, H, R = (np.concatenate(v) for v in (P, O, L, H, R))
+        keep = (clearance(w, P[:, :2]) > robot.radius) & ex.field.reachable(P[:, :2])
+        key = np.concatenate([R[:, None], np.rint(P).astype(np.int64), H], axis=1)
+        _, first = np.unique(key, axis=0, return_index=True)
+        once = np.zeros(len(P), dtype=bool)
+        once[first] = True
+        keep &= once
         for b in range(B):
             idx = np.flatnonzero((R == b) & keep)
             if len(idx) > per_episode:
                 idx = np.sort(rng.choice(idx, per_episode, replace=False))
-            Ps.append(P[idx]); ys.append(L[idx]); As.append(H[idx]); Ws.append(np.full(len(idx), wi))
-    P, W = np.concatenate(Ps), np.concatenate(Ws)
-    X = np.empty((len(P), N_BEAMS + 1))
-    for wi in np.unique(W):
-        m = W == wi
-        X[m] = observe(worlds[wi][1], P[m])
-    return OnPolicyData(X, np.concatenate(ys), P, W, np.concatenate(As), sts)
+            Ps.append(P[idx]); Xs.append(O[idx]); ys.append(L[idx]); As.append(H[idx]); Ws.append(np.full(len(idx), wi))
+    X = np.concatenate(Xs) if Xs else np.zeros((0, N_BEAMS + 1))
+    X[:, N_BEAMS] = np.where(X[:, N_BEAMS] < -179.9995, X[:, N_BEAMS] + 360.0, X[:, N_BEAMS])
+    cat = (lambda v, shape, dt: np.concatenate(v) if v else np.zeros(shape, dtype=dt))
+    return OnPolicyData(X, cat(ys, (0,), np.int64), cat(Ps, (0, 3), np.float64), cat(Ws, (0,), np.int64),
+                        cat(As, (0, 2), np.int64), sts)
+
+
+def noisy_expert_rollouts(worlds: Sequence[tuple[str, World]], rng: np.random.Generator, noise: float,
+                          robot: RobotConfig = RobotConfig(), starts_per_map: int = 4, per_episode: int = 150,
+                          max_steps: int = 600, teacher: TeacherConfig = TeacherConfig()) -> OnPolicyData:
+    """The teacher drives, a share `noise` of the executed actions is random; rows keep the executed
+    history (prev_actions, last first) and the teacher's label of each visited state."""
+    return closed_loop_rows(worlds, None, rng, teacher, noise, robot, starts_per_map, per_episode, max_steps)
 
 
 def train_memory(model: MemoryPolicyNet, Xf: np.ndarray, y: np.ndarray, epochs: int, lr: float, seed: int,
@@ -282,85 +326,117 @@ def export_onnx(model: MemoryPolicyNet, out: Path, X_check: np.ndarray) -> dict[
             "max_abs_probs_diff": dmax, "n_inputs": model.cfg.n_inputs, "input_columns": cols}
 
 
+def plot_iterations(results: dict[str, Any], path: Path, n_maps: int) -> None:
+    """Success / spinning / collisions per DAgger iteration, one line style per variant."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=110)
+    for j, (name, r) in enumerate(results.items()):
+        h = r["history"]
+        it = [d["iter"] for d in h]
+        ax.plot(it, [100 * d["success_rate"] for d in h], "o-", color=f"C{j}", label=f"{name}: success")
+        ax.plot(it, [100 * d["spin_rate"] for d in h], "s--", color=f"C{j}", alpha=0.6, label=f"{name}: spinning")
+        ax.plot(it, [100 * d["collision"] / max(1, d["n"]) for d in h], "x:", color=f"C{j}", alpha=0.6,
+                label=f"{name}: collisions")
+    ax.set_xlabel("DAgger iteration (0 = trained on the teacher's own noisy rollouts)")
+    ax.set_ylabel(f"% of the {n_maps} evaluation maps")
+    ax.set_ylim(-2, 102)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, loc="center right")
+    ax.set_title("short memory vs memoryless, argmax, per DAgger iteration")
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, metadata={"Software": None})
+    plt.close(fig)
+    tmp.replace(path)
+
+
 def run(a: argparse.Namespace) -> dict[str, Any]:
     torch.set_num_threads(1)
     robot = RobotConfig()
     out = Path(a.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ks = [int(k) for k in str(a.n_prev).split(",")]
-    rng = np.random.default_rng([7, a.seed])
-    t0 = time.perf_counter()
-    tw = train_worlds(a.maps, a.seed * 1000 + 500, robot)
-    d = noisy_expert_rollouts(tw, rng, a.noise, robot, a.starts_per_map, a.per_episode)
-    base = read_csv(a.data) if a.base_rows else None
-    print(f"memory: {len(d.y)} closed-loop rows (noisy expert, noise {a.noise}) on {len(tw)} maps"
-          + (f" + {min(a.base_rows, len(base))} re-placement rows of {a.data}" if base is not None else "")
-          + f" [{time.perf_counter() - t0:.0f} s]", flush=True)
-    X0, y0, H0 = d.X, d.y, d.prev_actions
-    if base is not None:
-        nb = min(a.base_rows, len(base))
-        X0 = np.concatenate([X0, base.X[:nb].astype(np.float64)])
-        y0 = np.concatenate([y0, base.y[:nb]])
-        H0 = np.concatenate([H0, np.full((nb, 2), -1, dtype=np.int64)])
+    for k in ks:
+        if not 0 <= k <= MAX_PREV:
+            raise MemoryError_(f"--n-prev {k}: supported 0..{MAX_PREV}")
     ev = eval_worlds(a.eval_maps, a.eval_seed, robot)
     results: dict[str, Any] = {}
     for k in ks:
         t = time.perf_counter()
-        X, y, H = X0.copy(), y0.copy(), H0.copy()
-        test = np.random.default_rng([8, a.seed]).random(len(y)) < 0.1
+        teacher = TeacherConfig(a.band, a.stop_band, a.safety, memory=k > 0 and not a.stateless_teacher)
+        rng = np.random.default_rng([7, a.seed, k])  # each variant its own stream: adding one changes no other
+        tw = train_worlds(a.maps, a.seed * 1000 + 500, robot)
+        d = noisy_expert_rollouts(tw, rng, a.noise, robot, a.starts_per_map, a.per_episode, teacher=teacher)
+        X, y, H = d.X, d.y, d.prev_actions
+        print(f"memory k={k}: {len(y)} closed-loop rows (teacher {teacher}, noise {a.noise}) on {len(tw)} maps "
+              f"[{time.perf_counter() - t:.0f} s]", flush=True)
+        test = np.random.default_rng([8, a.seed, k]).random(len(y)) < 0.1
         torch.manual_seed(a.seed)
         model = MemoryPolicyNet(MemoryConfig(n_prev=k))
         model = train_memory(model, memory_features(X[~test], H[~test], k), y[~test], a.epochs, 2e-3, a.seed)
         hist = []
+
+        def record(it: int, new_rows: int) -> None:
+            r = evaluate(ev, MemoryPolicy(model), robot)
+            hist.append({"iter": it, "rows": int(len(y)), "new_rows": new_rows,
+                         "test_accuracy": accuracy(model, memory_features(X[test], H[test], k), y[test]),
+                         **{kk: v for kk, v in r.items() if kk != "episodes"}})
+            print(fmt_row(f"k={k} iter {it}", r) + f" | {len(y)} rows [{time.perf_counter() - t:.0f} s]", flush=True)
+
+        record(0, 0)
         for it in range(1, a.dagger_iters + 1):
-            r = evaluate(ev, MemoryPolicy(model), robot) if a.eval_every_iter else None
-            if r is not None:
-                hist.append({"iter": it - 1, **{kk: v for kk, v in r.items() if kk not in ("episodes",)}})
-                print(fmt_row(f"k={k} iter {it - 1}", r), flush=True)
-            dd = collect_on_policy(train_worlds(a.maps, a.seed * 1000 + 600 + it, robot), MemoryPolicy(model), rng,
-                                   robot, a.starts_per_map, a.per_episode)
+            dd = closed_loop_rows(train_worlds(a.dagger_maps, a.seed * 1000 + 600 + it, robot), MemoryPolicy(model),
+                                  rng, teacher, 0.0, robot, a.starts_per_map, a.per_episode)
             X = np.concatenate([X, dd.X]); y = np.concatenate([y, dd.y]); H = np.concatenate([H, dd.prev_actions])
             test = np.concatenate([test, rng.random(len(dd.y)) < 0.1])
             model = train_memory(model, memory_features(X[~test], H[~test], k), y[~test], a.ft_epochs, 1e-3, a.seed + it)
-        rows = {}
-        for mode in ("argmax", "sample"):
-            rows[mode] = evaluate(ev, MemoryPolicy(model, mode, seed=a.seed), robot)
-            print(fmt_row(f"k={k} {mode}", rows[mode]), flush=True)
+            record(it, int(len(dd.y)))
+        rows = {"argmax": {kk: v for kk, v in hist[-1].items() if kk not in ("iter", "rows", "new_rows", "test_accuracy")}}
+        r = evaluate(ev, MemoryPolicy(model, "sample", seed=a.seed), robot)
+        rows["sample"] = {kk: v for kk, v in r.items() if kk != "episodes"}
+        print(fmt_row(f"k={k} sample", r), flush=True)
         acc = accuracy(model, memory_features(X[test], H[test], k), y[test])
         vdir = out / f"k{k}"
-        save_memory_model(vdir / "policy.pt", model, {"seed": a.seed, "rows": int(len(y)), "test_accuracy": acc})
+        save_memory_model(vdir / "policy.pt", model, {"seed": a.seed, "rows": int(len(y)), "test_accuracy": acc,
+                                                      "teacher": asdict(teacher)})
         onnx_info = export_onnx(model, vdir / "policy.onnx", memory_features(X[test][:2000], H[test][:2000], k))
         results[f"k{k}"] = {
-            "n_prev": k, "rows": int(len(y)), "test_accuracy": acc, "history": hist,
-            **{mode: {kk: v for kk, v in r.items() if kk != "episodes"} for mode, r in rows.items()},
-            "onnx": onnx_info, "seconds": round(time.perf_counter() - t, 1),
+            "n_prev": k, "teacher": asdict(teacher), "rows": int(len(y)), "test_accuracy": acc, "history": hist,
+            **rows, "onnx": onnx_info, "seconds": round(time.perf_counter() - t, 1),
         }
         print(f"memory k={k}: test accuracy {acc:.4f}, {len(y)} rows, wrote {vdir}/policy.pt, policy.onnx "
               f"({onnx_info['n_inputs']} inputs) [{results[f'k{k}']['seconds']} s]", flush=True)
     res = {"tool": "training.memory", "version": MEMORY_VERSION, "args": vars(a),
            "eval_suite": {"n": a.eval_maps, "seed": a.eval_seed}, "variants": results}
     atomic_write_text(out / "memory.json", json.dumps(res, indent=1, default=float) + "\n")
+    plot_iterations(results, out / "iterations.png", a.eval_maps)
     return res
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m training.memory", description=__doc__.splitlines()[0],
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    ap.add_argument("--n-prev", default="0,1,2", help="previous actions as inputs, comma list (0 = memoryless)")
-    ap.add_argument("--data", default="build/data/expert.csv", help="re-placement rows added with no previous action")
-    ap.add_argument("--base-rows", type=int, default=20000, help="rows of --data to add (0 = none)")
+    ap.add_argument("--n-prev", default="0,1", help="previous actions as inputs, comma list (0 = memoryless)")
     ap.add_argument("--out-dir", default="build/memory", help="output folder")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--maps", type=int, default=24, help="closed-loop maps for the noisy-expert data and each DAgger round")
+    ap.add_argument("--maps", type=int, default=40, help="maps of the teacher's noisy rollouts (the start data)")
+    ap.add_argument("--dagger-maps", type=int, default=60, help="new maps per DAgger round")
     ap.add_argument("--starts-per-map", type=int, default=4)
-    ap.add_argument("--per-episode", type=int, default=150)
-    ap.add_argument("--noise", type=float, default=0.25, help="share of random executed actions in the expert's rollouts")
-    ap.add_argument("--epochs", type=int, default=20, help="epochs from scratch")
-    ap.add_argument("--ft-epochs", type=int, default=8, help="fine-tuning epochs per DAgger round")
-    ap.add_argument("--dagger-iters", type=int, default=3, help="DAgger rounds with the variant driving")
+    ap.add_argument("--per-episode", type=int, default=200, help="max labeled states kept per episode")
+    ap.add_argument("--noise", type=float, default=0.15, help="share of random executed actions in the teacher's rollouts")
+    ap.add_argument("--band", type=float, default=20.0, help="teacher: ahead band of the stateless rule (deg)")
+    ap.add_argument("--stop-band", type=float, default=45.0, help="teacher: after a rotation, ahead within this (deg; 0 = off)")
+    ap.add_argument("--safety", type=float, default=3.0, help="teacher: clearance kept beyond the radius (px)")
+    ap.add_argument("--stateless-teacher", action="store_true", help="label k > 0 variants with the stateless rule too")
+    ap.add_argument("--epochs", type=int, default=30, help="epochs from scratch on the start data")
+    ap.add_argument("--ft-epochs", type=int, default=12, help="fine-tuning epochs per DAgger round (all rows)")
+    ap.add_argument("--dagger-iters", type=int, default=4, help="DAgger rounds with the variant driving")
     ap.add_argument("--eval-maps", type=int, default=60)
     ap.add_argument("--eval-seed", type=int, default=2024)
-    ap.add_argument("--eval-every-iter", action="store_true", help="also evaluate before each DAgger round")
     a = ap.parse_args(argv)
     try:
         run(a)
