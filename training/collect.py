@@ -54,6 +54,7 @@ class SamplingConfig:
     path_max_steps: int = 400  # cells traced per path
     pos_jitter: float = 4.0  # px, std of the path share's position jitter
     heading_jitter: float = 25.0  # deg, std of the path share's heading jitter (half of them)
+    dead_band: float | None = None  # the labeling expert's ahead band (deg); None: host_sim.expert's v_r / 2
 
     def __post_init__(self) -> None:
         if self.mode not in SAMPLING_MODES:
@@ -131,7 +132,7 @@ def collect_map(seed_seq: np.random.SeedSequence, n: int, wcfg: WorldConfig = Wo
     (and the poses (n, 3) and the World when return_poses)."""
     rng = np.random.default_rng(seed_seq)
     world = generate_world(rng, wcfg, robot, pcfg)
-    expert = Expert(world, robot, pcfg)
+    expert = Expert(world, robot, pcfg, dead_band=sc.dead_band)
     field = expert.field
     su, sp, _ = sc.shares()
     nu = int(round(n * su))
@@ -224,6 +225,8 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"mixed: share of uniform poses (default {SamplingConfig.uniform})")
     ap.add_argument("--path-share", type=float, default=SamplingConfig.path,
                     help=f"mixed: share of poses near the expert's paths (default {SamplingConfig.path}); the rest is near obstacles")
+    ap.add_argument("--dead-band", type=float, default=None,
+                    help="the labeling expert's ahead band in deg (default: host_sim.expert's v_r / 2 = 5)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar (it shows only on a terminal anyway)")
     a = ap.parse_args(argv)
     if a.n < 1:
@@ -231,7 +234,9 @@ def main(argv: list[str] | None = None) -> int:
     if a.per_map < 1:
         ap.error(f"--per-map {a.per_map}: must be >= 1")
     try:
-        sc = SamplingConfig(mode=a.sampling, uniform=a.uniform_share, path=a.path_share)
+        if a.dead_band is not None and not 0 <= a.dead_band < 180:
+            raise ValueError(f"--dead-band {a.dead_band}: must be in [0, 180)")
+        sc = SamplingConfig(mode=a.sampling, uniform=a.uniform_share, path=a.path_share, dead_band=a.dead_band)
     except ValueError as e:
         ap.error(str(e))
     wcfg, robot, pcfg = WorldConfig(), RobotConfig(), PlannerConfig()

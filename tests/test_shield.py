@@ -1,0 +1,66 @@
+"""The ahead shield: firmware_c/policy_shield.c vs its spec export/shield.py, and its geometry."""
+import ctypes
+import subprocess
+
+import numpy as np
+import pytest
+
+from export.shield import AHEAD, LEFT, RIGHT, ahead_clear, ranges_px, shield_action
+
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+
+
+class Shield(ctypes.Structure):
+    _fields_ = [("step_px", ctypes.c_int16), ("radius_px", ctypes.c_int16), ("margin_px", ctypes.c_int16)]
+
+
+@pytest.fixture(scope="module")
+def lib(tmp_path_factory):
+    so = tmp_path_factory.mktemp("shield") / "libshield.so"
+    subprocess.run(["gcc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wshadow", "-Wvla",
+                    "-Werror", "-shared", "-fPIC", "-o", str(so), str(ROOT / "firmware_c/policy_shield.c")], check=True)
+    L = ctypes.CDLL(str(so))
+    L.policy_shield_ahead_clear.argtypes = [ctypes.POINTER(Shield), ctypes.POINTER(ctypes.c_int16)]
+    L.policy_shield_ahead_clear.restype = ctypes.c_int
+    L.policy_shield_apply.argtypes = [ctypes.POINTER(Shield), ctypes.POINTER(ctypes.c_int16), ctypes.c_uint8, ctypes.c_int]
+    L.policy_shield_apply.restype = ctypes.c_uint8
+    return L
+
+
+def test_c_equals_the_spec_bit_for_bit(lib):
+    rng = np.random.default_rng(0)
+    R = np.concatenate([rng.integers(0, 501, (20000, 17)), rng.integers(10, 120, (20000, 17)),
+                        rng.integers(-32768, 32768, (2000, 17))]).astype(np.int16)
+    for cfg in ((10, 12, 2), (10, 12, 0), (5, 20, 7)):
+        s = Shield(*cfg)
+        want = ahead_clear(R, *cfg)
+        got = np.array([lib.policy_shield_ahead_clear(ctypes.byref(s), r.ctypes.data_as(ctypes.POINTER(ctypes.c_int16)))
+                        for r in R])
+        np.testing.assert_array_equal(got.astype(bool), want)
+        assert 0.05 < want.mean() < 0.95  # both answers occur
+        acts = rng.integers(0, 3, len(R))
+        pl = rng.integers(0, 2, len(R))
+        want_a = shield_action(R, acts, pl, *cfg)
+        got_a = np.array([lib.policy_shield_apply(ctypes.byref(s), r.ctypes.data_as(ctypes.POINTER(ctypes.c_int16)),
+                                                  int(a), int(p)) for r, a, p in zip(R[:5000], acts, pl)])
+        np.testing.assert_array_equal(got_a, want_a[:5000])
+
+
+def test_geometry():
+    free = np.full((1, 17), 500)
+    assert ahead_clear(free).all()
+    front = free.copy()
+    front[0, 8] = 22  # a wall 22 px ahead: after 10 px it is 12 px from the centre (= radius)
+    assert not ahead_clear(front).any()
+    front[0, 8] = 25  # 15 px after the step: clear with margin 2 (> 14)
+    assert ahead_clear(front).all()
+    side = free.copy()
+    side[0, 0] = side[0, 16] = 15  # walls at the sides: stepping ahead moves away from them
+    assert ahead_clear(side).all()
+    assert shield_action(front * 0 + 5, [AHEAD, LEFT, RIGHT], [1, 0, 0]).tolist() == [LEFT, LEFT, RIGHT]
+    assert shield_action(np.full((3, 17), 5), [AHEAD] * 3, [1, 0, 1]).tolist() == [LEFT, RIGHT, LEFT]
+
+
+def test_float_ranges_round_like_the_float_entry():
+    obs = np.array([[0.49, 0.5, 1.5, 499.6, 600.0, -3.0, np.nan] + [10.0] * 10 + [0.0]])
+    assert ranges_px(obs)[0, :7].tolist() == [0, 1, 2, 500, 500, 0, 0]
