@@ -156,8 +156,8 @@ dagger: setup     ## DAgger ITER= rounds (default 4) from build/model/policy.pt 
 	$(PY) -m training.dagger --iters $(or $(ITER),4) --policy $(or $(POLICY),torch) --data $(DATA) --seed $(SEED) --out-dir $(BUILD)/dagger
 
 .PHONY: memory
-memory: setup     ## short-memory variant (last 1-2 actions as inputs) vs memoryless: success, spinning -> build/memory/
-	$(PY) -m training.memory --data $(DATA) --seed $(SEED) --out-dir $(BUILD)/memory
+memory: setup     ## short-memory policy (last action as input) vs memoryless, DAgger ITER= rounds (4) -> build/memory/ (k1/policy.onnx)
+	$(PY) -m training.memory --seed $(SEED) --out-dir $(BUILD)/memory --dagger-iters $(or $(ITER),4)
 
 # evaluation suite (host_sim/evaluate.py): EVAL_N= maps (open/cluttered/traps), MAPS= glob or folder of map JSON, POLICIES=
 .PHONY: eval

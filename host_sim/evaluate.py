@@ -237,7 +237,7 @@ class MemoryTorch(BatchPolicy):
     """A short-memory torch model (training.memory, obs + one-hots of its own last k actions):
     keeps each robot's last actions per slot; reset() starts every episode with none."""
 
-    def __init__(self, model_path: Path) -> None:
+    def __init__(self, model_path: Path, shield: bool = False) -> None:
         import torch
 
         from training.memory import load_memory_model
@@ -245,8 +245,9 @@ class MemoryTorch(BatchPolicy):
         torch.set_num_threads(1)
         self.net = load_memory_model(model_path)
         self.k = self.net.cfg.n_prev
-        self.name = f"torch-mem{self.k}"
-        self.info = {"model": str(model_path), "n_prev": self.k}
+        self.shield = shield
+        self.name = "torch-mem" + ("+shield" if shield else "")
+        self.info = {"model": str(model_path), "n_prev": self.k, "shield": SHIELD_ARGS if shield else None}
         self.prev = np.full((1, max(1, self.k)), -1, dtype=np.int64)
 
     def reset(self, worlds, robot):
@@ -258,9 +259,44 @@ class MemoryTorch(BatchPolicy):
         from training.memory import memory_features
 
         with torch.no_grad():
-            a = self.net(torch.from_numpy(memory_features(obs, self.prev[idx], self.k))).argmax(1).numpy()
-        self.prev[idx] = np.concatenate([a[:, None], self.prev[idx, :-1]], axis=1)
+            z = self.net(torch.from_numpy(memory_features(obs, self.prev[idx], self.k))).numpy()
+        a = z.argmax(1)
+        if self.shield:
+            a = shielded(obs, a, z[:, 1] >= z[:, 2])
+        self.prev[idx] = np.concatenate([a[:, None], self.prev[idx, :-1]], axis=1)  # the executed action
         return a.astype(np.int64)
+
+
+SHIELD_ARGS = {"step_px": 10, "radius_px": 12, "margin_px": 2}  # the paper's robot (RobotConfig) + 2 px
+
+
+def shielded(obs: np.ndarray, actions: np.ndarray, prefer_left: np.ndarray) -> np.ndarray:
+    """export.shield on float observations, rounded to px as the firmware's float entry does."""
+    from export.shield import ranges_px, shield_action
+
+    return shield_action(ranges_px(obs), actions, prefer_left, **SHIELD_ARGS)
+
+
+class TorchShielded(BatchPolicy):
+    """The memoryless torch model with the ahead shield (the network's left/right preference picks the turn)."""
+
+    def __init__(self, model_path: Path) -> None:
+        import torch
+
+        from training.model import load_checkpoint
+
+        torch.set_num_threads(1)
+        self.net, ckpt = load_checkpoint(model_path)
+        self.net.eval()
+        self.name = "torch+shield"
+        self.info = {"model": str(model_path), "weights_sha256": ckpt.get("weights_sha256"), "shield": SHIELD_ARGS}
+
+    def __call__(self, poses, obs, idx):
+        import torch
+
+        with torch.no_grad():
+            z = self.net(torch.from_numpy(np.asarray(obs, dtype=np.float32))).numpy()
+        return shielded(obs, z.argmax(1), z[:, 1] >= z[:, 2]).astype(np.int64)
 
 
 def _torch_policy(model_path: Path) -> Stateless:
@@ -326,10 +362,14 @@ def build_policy(spec: str, args: PolicyArgs = PolicyArgs()) -> BatchPolicy:
         if not args.model.is_file():
             raise FileNotFoundError(f"{args.model} not found (run `make train`)")
         return _torch_policy(args.model)
-    if spec == "torch-mem":
+    if spec in ("torch-mem", "torch-mem+shield"):
         if not args.memory_model.is_file():
             raise FileNotFoundError(f"{args.memory_model} not found (run `make memory`)")
-        return MemoryTorch(args.memory_model)
+        return MemoryTorch(args.memory_model, shield=spec.endswith("+shield"))
+    if spec == "torch+shield":
+        if not args.model.is_file():
+            raise FileNotFoundError(f"{args.model} not found (run `make train`)")
+        return TorchShielded(args.model)
     if spec.startswith("c-"):
         dtype = spec[2:]
         if dtype not in ("int8", "int16", "float32"):
@@ -337,7 +377,7 @@ def build_policy(spec: str, args: PolicyArgs = PolicyArgs()) -> BatchPolicy:
         if not (args.firmware / dtype / "libpolicy.so").is_file():
             raise FileNotFoundError(f"{args.firmware / dtype}/libpolicy.so not found (run `make export DTYPE={dtype}`)")
         return _c_policy(dtype, args.firmware, args.onnx)
-    raise ValueError(f"unknown policy {spec!r}; supported: expert, torch, c-int8, c-int16, c-float32, torch-mem, apf, dwa, "
+    raise ValueError(f"unknown policy {spec!r}; supported: expert, torch, c-int8, c-int16, c-float32, torch+shield, torch-mem, torch-mem+shield, apf, dwa, "
                      f"NAME=module:factory")
 
 
@@ -712,7 +752,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--maps", action="append", default=[], metavar="GLOB",
                     help="map files (navpolicy-map JSON): a file, a folder or a glob; repeatable; tier 'files'")
     ap.add_argument("--policies", default=",".join(DEFAULT_POLICIES),
-                    help="comma-separated: expert, torch, c-int8, c-int16, c-float32, torch-mem, apf, dwa, NAME=module:factory")
+                    help="comma-separated: expert, torch, c-int8, c-int16, c-float32, torch+shield, torch-mem, torch-mem+shield, apf, dwa, NAME=module:factory")
     ap.add_argument("--model", type=Path, default=Path("build/model/policy.pt"), help="torch checkpoint")
     ap.add_argument("--onnx", type=Path, default=None,
                     help="ONNX the C builds should come from (checked, mismatch warned); default: --model with .onnx")

@@ -154,3 +154,34 @@ def test_saved_suite_maps_replay_identically(tmp_path):
     r1 = {e["label"]: e["results"]["apf"] for e in json.loads((out1 / "metrics.json").read_text())["episodes"]}
     r2 = {e["label"]: e["results"]["apf"] for e in json.loads((out2 / "metrics.json").read_text())["episodes"]}
     assert r1 == r2 and len(r1) == 3
+
+
+def test_memory_policy_keeps_per_slot_history_and_the_shield_vetoes(tmp_path):
+    import torch
+
+    from host_sim.evaluate import MemoryTorch, run_policy, suite_episodes
+    from training.memory import MemoryConfig, MemoryPolicyNet, memory_features, save_memory_model
+
+    torch.manual_seed(0)
+    net = MemoryPolicyNet(MemoryConfig(n_prev=1, hidden=(8,)))
+    save_memory_model(tmp_path / "m.pt", net, {})
+    pol = MemoryTorch(tmp_path / "m.pt")
+    eps = suite_episodes(3, 5, RobotConfig(max_steps=30))
+    pol.reset([e.world for e in eps], RobotConfig(max_steps=30))
+    obs = np.full((3, 18), 300.0)
+    obs[:, 17] = [0.0, 90.0, -90.0]
+    a1 = pol(np.zeros((3, 3)), obs, np.arange(3))
+    np.testing.assert_array_equal(pol.prev[:, 0], a1)  # each slot remembers its own action
+    a2 = pol(np.zeros((1, 3)), obs[1:2], np.array([1]))
+    with torch.no_grad():
+        want = net(torch.from_numpy(memory_features(obs[1:2], a1[1:2, None], 1))).argmax(1).numpy()
+    assert a2.tolist() == want.tolist() and pol.prev[1, 0] == a2[0] and pol.prev[0, 0] == a1[0]
+    # the shield: with a wall 15 px ahead, "ahead" is never executed (nor remembered)
+    sh = MemoryTorch(tmp_path / "m.pt", shield=True)
+    sh.reset([e.world for e in eps], RobotConfig(max_steps=30))
+    close = np.full((3, 18), 15.0)
+    close[:, 17] = 0.0
+    for _ in range(3):
+        assert 0 not in sh(np.zeros((3, 3)), close, np.arange(3)).tolist()
+    r = run_policy(pol, eps)
+    assert len(r["paths"]) == 3 and all(s in ("success", "collision", "timeout") for s in r["status"])
