@@ -78,7 +78,7 @@ sweep: setup      ## Figure 5: widths/depths and learning rates under PRESET (EP
 
 # firmware generator (export/ -> firmware_c/): ONNX -> bit-exact fixed-point C; see export/README.md
 FW_DIR      = $(BUILD)/firmware/$(if $(filter all,$(DTYPE)),int8,$(DTYPE))
-POLICY_SRCS = firmware_c/policy.c firmware_c/policy_fc_s8.c firmware_c/policy_fc_s16.c firmware_c/policy_fc_w16.c firmware_c/policy_fc_f32.c firmware_c/policy_f32.c
+POLICY_SRCS = firmware_c/policy.c firmware_c/policy_fc_tile.c firmware_c/policy_fc_s8.c firmware_c/policy_fc_s16.c firmware_c/policy_fc_w16.c firmware_c/policy_fc_f32.c firmware_c/policy_f32.c
 POLICY_CFLAGS = -std=c99 -O3 -Wall -Wextra -Wpedantic -Wconversion -Wshadow -Wvla -Werror
 # host-only fast kernels of the bench builds (build/bench/*_fast): same integers, vectorizer-friendly dot
 BENCH_FAST_CFLAGS ?= -DPOLICY_FAST_DOT -march=native

@@ -20,7 +20,7 @@ from export.quantize import quantize
 
 REPO = Path(__file__).resolve().parent.parent
 FIRMWARE_C = REPO / "firmware_c"
-CORE_SRCS = ("policy.c", "policy_fc_s8.c", "policy_fc_s16.c", "policy_fc_w16.c", "policy_fc_f32.c")
+CORE_SRCS = ("policy.c", "policy_fc_tile.c", "policy_fc_s8.c", "policy_fc_s16.c", "policy_fc_w16.c", "policy_fc_f32.c")
 FLOAT_API_SRCS = ("policy_f32.c",)
 WARN = "-std=c99 -Wall -Wextra -Wpedantic -Wconversion -Wshadow -Wvla -Werror".split()
 CSV_HEADER = tuple(f"d{i}" for i in range(1, 18)) + ("phi",)

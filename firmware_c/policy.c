@@ -173,7 +173,10 @@ static void policy_quantize_input(const int32_t raw[POLICY_N_INPUTS], int16_t q[
     }
 }
 
-/* Layer 0: int16 in (POLICY_FC_FIRST); layers 1..L-2: POLICY_FC; last: int32 accumulators out. */
+#if POLICY_TILE_ROWS == 1
+/* Layer 0: int16 in (POLICY_FC_FIRST); layers 1..L-2: POLICY_FC; last: int32 accumulators out.
+ * The reference path: one row, the one-kernel-per-file kernels (what Cortex-M runs; on a host,
+ * -DPOLICY_TILE_ROWS=1 builds it). */
 static int policy_forward_one(const int16_t obs[POLICY_N_INPUTS], policy_out_t out[POLICY_N_OUTPUTS])
 {
     int32_t raw[POLICY_N_INPUTS];
@@ -195,6 +198,39 @@ static int policy_forward_one(const int16_t obs[POLICY_N_INPUTS], policy_out_t o
 #endif
     return changed;
 }
+
+#else
+/* The host path: nr (1..POLICY_TILE_ROWS) rows per pass over each layer's weights
+ * (policy_fc_tile.c, the same integers as the POLICY_TILE_ROWS == 1 reference path); out (nr, POLICY_N_OUTPUTS).
+ * Returns nonzero if any row was sanitized. */
+static int policy_forward_rows(const int16_t *obs, int32_t nr, policy_out_t *out)
+{
+    int16_t buf[2][POLICY_TILE_ROWS * POLICY_TILE_LD];
+    int changed = 0;
+    for (int32_t r = 0; r < nr; r++) {
+        int32_t raw[POLICY_N_INPUTS];
+        int16_t *q = &buf[0][r * POLICY_TILE_LD];
+        changed |= policy_sanitize_raw(obs + r * POLICY_N_INPUTS, raw);
+        policy_quantize_input(raw, q);
+        for (int32_t i = POLICY_N_INPUTS; i < (POLICY_N_INPUTS + 15) / 16 * 16; i++) {
+            q[i] = 0; /* padding: the kernels read inputs in chunks of 16 */
+        }
+    }
+    const int16_t *cur = buf[0];
+    for (int k = 0; k < POLICY_N_LAYERS - 1; k++) {
+        int16_t *dst = buf[(k + 1) & 1];
+        policy_fc_tile(&policy_layers[k], cur, POLICY_TILE_LD, nr, dst, POLICY_TILE_LD);
+        cur = dst;
+    }
+    policy_fc_tile_acc(&policy_layers[POLICY_N_LAYERS - 1], cur, POLICY_TILE_LD, nr, out, POLICY_N_OUTPUTS);
+    return changed;
+}
+
+static int policy_forward_one(const int16_t obs[POLICY_N_INPUTS], policy_out_t out[POLICY_N_OUTPUTS])
+{
+    return policy_forward_rows(obs, 1, out);
+}
+#endif /* POLICY_TILE_ROWS */
 
 /* Integer softmax weights in Q16 (the maximum gets exactly 65536):
  *   diff = max - acc[o] (int64);  diff >= DCAP (16 nats) -> 0;
@@ -279,6 +315,21 @@ policy_status_t policy_forward_raw_batch(const int16_t *obs, size_t n, uint8_t *
     if (!obs || (!actions && !out)) {
         return POLICY_ERR_NULL;
     }
+#if POLICY_TILE_ROWS > 1 && !(defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32)
+    for (size_t r0 = 0; r0 < n; r0 += POLICY_TILE_ROWS) {
+        const int32_t nr = (int32_t)(n - r0 < POLICY_TILE_ROWS ? n - r0 : POLICY_TILE_ROWS);
+        policy_out_t tmp[POLICY_TILE_ROWS * POLICY_N_OUTPUTS];
+        policy_out_t *dst = out ? out + r0 * POLICY_N_OUTPUTS : tmp;
+        if (policy_forward_rows(obs + r0 * POLICY_N_INPUTS, nr, dst)) {
+            st = POLICY_OK_SANITIZED;
+        }
+        if (actions) {
+            for (int32_t r = 0; r < nr; r++) {
+                actions[r0 + (size_t)r] = policy_argmax(dst + r * POLICY_N_OUTPUTS);
+            }
+        }
+    }
+#else
     for (size_t r = 0; r < n; r++) {
         const policy_status_t s = policy_forward_raw(obs + r * POLICY_N_INPUTS, actions ? actions + r : 0,
                                                      out ? out + r * POLICY_N_OUTPUTS : 0);
@@ -286,6 +337,7 @@ policy_status_t policy_forward_raw_batch(const int16_t *obs, size_t n, uint8_t *
             st = s;
         }
     }
+#endif
     return st;
 }
 

@@ -56,6 +56,32 @@ void policy_fc_w16_s8(const policy_fc_q_params_t *p, const int16_t *x, int8_t *y
 void policy_fc_w16_s16(const policy_fc_q_params_t *p, const int16_t *x, int16_t *y);
 void policy_fc_acc_w16(const policy_fc_q_params_t *p, const int16_t *x, int32_t *acc);
 
+/* Rows per tile of the host batch path (policy_fc_tile.c): 1 on Cortex-M, where every entry runs
+ * the one-row kernels above (the reference path; -DPOLICY_TILE_ROWS=1 selects it on a host too). */
+#ifndef POLICY_TILE_ROWS
+#if defined(__ARM_ARCH_PROFILE) && __ARM_ARCH_PROFILE == 'M'
+#define POLICY_TILE_ROWS 1
+#else
+#define POLICY_TILE_ROWS 8
+#endif
+#endif
+#if POLICY_TILE_ROWS < 1 || POLICY_TILE_ROWS > 64
+#error "POLICY_TILE_ROWS must be 1..64"
+#endif
+#if POLICY_TILE_ROWS > 1 && !(defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32)
+/* Row stride of the tile buffers: POLICY_MAX_WIDTH rounded up to 16; entries past a row's width
+ * are zero (the AVX2 kernel reads inputs in chunks of 16). */
+#define POLICY_TILE_LD (((POLICY_MAX_WIDTH) + 15) / 16 * 16)
+/* nr (1..POLICY_TILE_ROWS) rows at once, activations int16 (int8 values in the int8 build):
+ * x (nr, ldx) -> y (nr, ldy) clamped to [POLICY_QMIN, POLICY_QMAX], y[r][n_out..ldy rounded to 16)
+ * zeroed; _acc: -> acc (nr, lda) int32. x rows must be zero from n_in up to the next multiple of 16.
+ * Bit-identical to the one-row kernels (same integer sums, same rescale). */
+void policy_fc_tile(const policy_fc_q_params_t *p, const int16_t *x, int32_t ldx, int32_t nr, int16_t *y,
+                    int32_t ldy);
+void policy_fc_tile_acc(const policy_fc_q_params_t *p, const int16_t *x, int32_t ldx, int32_t nr, int32_t *acc,
+                        int32_t lda);
+#endif
+
 #if defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32
 /* float32: x (n_in,) -> y (n_out,). */
 void policy_fc_f32(const policy_fc_f32_params_t *p, const float *x, float *y);

@@ -1,0 +1,185 @@
+/*
+ * policy_fc_tile.c - fully connected layers over a tile of rows (the host batch path).
+ *
+ * The same integers as policy_fc_s8.c / policy_fc_s16.c / policy_fc_w16.c, computed for up to
+ * POLICY_TILE_ROWS observations per pass over a layer's weights:
+ *   acc[r][o] = bias[o] + sum_i w[o,i] * x[r][i]        int32 (the generator's bound covers every
+ *                                                       partial sum in any order: same result)
+ *   y[r][o]   = clamp(z_out + mbqm(acc[r][o], acc >= 0 ? m_pos/e_pos : m_neg/e_neg), QMIN, QMAX)
+ * Activations are held as int16 in both integer builds (int8 values in the int8 build), so one
+ * kernel serves every layer; the weights (int8, or int16 for a POLICY_FIRST_W16 first layer)
+ * are the generated row-major arrays, read in place.
+ *
+ * The portable kernel below is written for the compiler's vectorizer: each weight row is read once
+ * per tile and multiplied into four rows at a time (restrict, unit stride: int8 -> int16 widening
+ * multiply-adds), the requantization runs over a row of accumulators without branches. On x86-64
+ * (GCC/clang) policy_fc_tile_avx2.h adds an AVX2 kernel, taken per call when the CPU has AVX2
+ * (__builtin_cpu_supports: the compiler runtime's CPU description, no state of ours), so the
+ * default libpolicy.so still runs on any x86-64. -DPOLICY_TILE_SIMD=0 builds the portable kernel only.
+ * Layout: x (nr, ldx) int16 row-major, y (nr, ldy), acc (nr, lda); x and y must not alias.
+ * Not used on Cortex-M (POLICY_TILE_ROWS == 1 there: policy.c runs the reference kernels).
+ */
+#include "policy_kernels.h"
+#include "policy_rescale.h"
+
+#if POLICY_TILE_ROWS > 1 && !(defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32)
+
+/* x86-64 with GCC or clang: an AVX2 kernel (intrinsics, below), chosen per call when the CPU has
+ * AVX2 (__builtin_cpu_supports reads the compiler runtime's CPU description; no state of ours);
+ * the portable C below otherwise. -DPOLICY_TILE_SIMD=0 builds the portable C only. */
+#if !defined(POLICY_TILE_SIMD)
+#if defined(__GNUC__) && defined(__x86_64__)
+#define POLICY_TILE_SIMD 1
+#else
+#define POLICY_TILE_SIMD 0
+#endif
+#endif
+
+#if defined(__GNUC__)
+#define POLICY_TILE_INLINE static inline __attribute__((always_inline))
+#else
+#define POLICY_TILE_INLINE static inline
+#endif
+
+/* Four rows x0..x3 (stride ldx) dotted with one weight row: the weights are widened once per
+ * element for four products. */
+#define POLICY_TILE_DOT4(WT)                                                                       \
+    POLICY_TILE_INLINE void policy_tile_dot4_##WT(const WT *restrict w, const int16_t *restrict x, int32_t ldx, \
+                                      int32_t n, int32_t bias, int32_t *restrict acc, int32_t lda)  \
+    {                                                                                              \
+        const int16_t *restrict x0 = x;                                                            \
+        const int16_t *restrict x1 = x + ldx;                                                      \
+        const int16_t *restrict x2 = x + 2 * ldx;                                                  \
+        const int16_t *restrict x3 = x + 3 * ldx;                                                  \
+        int32_t s0 = 0, s1 = 0, s2 = 0, s3 = 0;                                                    \
+        for (int32_t i = 0; i < n; i++) {                                                          \
+            const int32_t wi = w[i];                                                               \
+            s0 += wi * x0[i];                                                                      \
+            s1 += wi * x1[i];                                                                      \
+            s2 += wi * x2[i];                                                                      \
+            s3 += wi * x3[i];                                                                      \
+        }                                                                                          \
+        acc[0] = bias + s0;                                                                        \
+        acc[lda] = bias + s1;                                                                      \
+        acc[2 * lda] = bias + s2;                                                                  \
+        acc[3 * lda] = bias + s3;                                                                  \
+    }                                                                                              \
+    POLICY_TILE_INLINE int32_t policy_tile_dot1_##WT(const WT *restrict w, const int16_t *restrict x, int32_t n, \
+                                         int32_t bias)                                             \
+    {                                                                                              \
+        int32_t s = 0;                                                                             \
+        for (int32_t i = 0; i < n; i++) {                                                          \
+            s += (int32_t)w[i] * x[i];                                                             \
+        }                                                                                          \
+        return bias + s;                                                                           \
+    }
+
+POLICY_TILE_DOT4(int8_t)
+POLICY_TILE_DOT4(int16_t)
+
+/* acc[r][o] for r < nr, o < n_out: weight row o is read once and applied to four rows at a time. */
+#define POLICY_TILE_ACC(WT, WPTR)                                                                  \
+    POLICY_TILE_INLINE void policy_tile_acc_##WT(const policy_fc_q_params_t *p, const int16_t *x, int32_t ldx,  \
+                                     int32_t nr, int32_t *acc, int32_t lda)                        \
+    {                                                                                              \
+        const int32_t n = p->n_in;                                                                 \
+        for (int32_t o = 0; o < p->n_out; o++) {                                                   \
+            const WT *w = WPTR + o * n;                                                            \
+            int32_t r = 0;                                                                         \
+            for (; r + 4 <= nr; r += 4) {                                                          \
+                policy_tile_dot4_##WT(w, x + r * ldx, ldx, n, p->bias[o], acc + r * lda + o, lda); \
+            }                                                                                      \
+            for (; r < nr; r++) {                                                                  \
+                acc[r * lda + o] = policy_tile_dot1_##WT(w, x + r * ldx, n, p->bias[o]);           \
+            }                                                                                      \
+        }                                                                                          \
+    }
+
+POLICY_TILE_ACC(int8_t, p->w)
+POLICY_TILE_ACC(int16_t, p->w16)
+
+/* y[o] = clamp(z_out + mbqm(acc[o], sign-selected multiplier)) for one row, written without
+ * branches or conditional loads so that it vectorizes (AVX2: vpmuldq, vpsllvd/vpsravd).
+ * Double rounding is policy_mbqm_double spelled out: x = acc * 2^left (proven in int32),
+ * srdhm = bits 31..62 of x*m + 2^30 (the same bits whether the 64-bit shift is arithmetic or
+ * logical), INT32_MIN*INT32_MIN -> INT32_MAX, then rdbpot by `right` (ties away from zero). */
+POLICY_TILE_INLINE void policy_tile_requant(const policy_fc_q_params_t *p, const int32_t *restrict acc,
+                                            int16_t *restrict y)
+{
+    const int32_t *restrict m_pos = p->m_pos;
+    const int32_t *restrict m_neg = p->m_neg;
+    const int8_t *restrict e_pos = p->e_pos;
+    const int8_t *restrict e_neg = p->e_neg;
+    const int32_t z = p->z_out;
+    for (int32_t o = 0; o < p->n_out; o++) {
+        const int32_t a = acc[o];
+        const int32_t mp = m_pos[o], mn = m_neg[o], ep = e_pos[o], en = e_neg[o];
+        const int32_t m = a >= 0 ? mp : mn;
+        const int32_t e = a >= 0 ? ep : en;
+#if POLICY_ROUNDING_SINGLE
+        const int32_t v = policy_mbqm_single(a, m, e);
+#else
+        const int32_t left = e > 0 ? e : 0;
+        const int32_t right = e > 0 ? 0 : -e;
+        const int32_t x = (int32_t)((uint32_t)a << left);
+        const int64_t ab = (int64_t)x * m + ((int64_t)1 << 30);
+        int32_t t = (int32_t)(uint32_t)((uint64_t)ab >> 31);
+        t = (x == INT32_MIN && m == INT32_MIN) ? INT32_MAX : t;
+        const int32_t mask = (int32_t)((1u << right) - 1u);
+        const int32_t thr = (mask >> 1) + (t < 0);
+        const int32_t v = (t >> right) + ((t & mask) > thr);
+#endif
+        const int32_t q = z + v;
+        y[o] = (int16_t)(q < POLICY_QMIN ? POLICY_QMIN : (q > POLICY_QMAX ? POLICY_QMAX : q));
+    }
+}
+
+#if POLICY_TILE_SIMD
+#include "policy_fc_tile_avx2.h"
+#endif
+
+void policy_fc_tile(const policy_fc_q_params_t *p, const int16_t *x, int32_t ldx, int32_t nr, int16_t *y,
+                    int32_t ldy)
+{
+    int32_t acc[POLICY_TILE_ROWS * POLICY_MAX_WIDTH];
+    const int32_t pad = ((p->n_out + 15) & ~15) < ldy ? ((p->n_out + 15) & ~15) : ldy;
+    for (int32_t r = 0; r < nr; r++) { /* the next layer reads inputs in chunks of 16 */
+        for (int32_t o = p->n_out; o < pad; o++) {
+            y[r * ldy + o] = 0;
+        }
+    }
+#if POLICY_TILE_SIMD
+    if (__builtin_cpu_supports("avx2")) {
+        policy_fc_rows_avx2(p, x, ldx, nr, y, ldy, 0, 0);
+        return;
+    }
+#endif
+    if (p->w16) {
+        policy_tile_acc_int16_t(p, x, ldx, nr, acc, POLICY_MAX_WIDTH);
+    } else {
+        policy_tile_acc_int8_t(p, x, ldx, nr, acc, POLICY_MAX_WIDTH);
+    }
+    for (int32_t r = 0; r < nr; r++) {
+        policy_tile_requant(p, acc + r * POLICY_MAX_WIDTH, y + r * ldy);
+    }
+}
+
+void policy_fc_tile_acc(const policy_fc_q_params_t *p, const int16_t *x, int32_t ldx, int32_t nr, int32_t *acc,
+                        int32_t lda)
+{
+#if POLICY_TILE_SIMD
+    if (__builtin_cpu_supports("avx2")) {
+        policy_fc_rows_avx2(p, x, ldx, nr, 0, 0, acc, lda);
+        return;
+    }
+#endif
+    if (p->w16) {
+        policy_tile_acc_int16_t(p, x, ldx, nr, acc, lda);
+    } else {
+        policy_tile_acc_int8_t(p, x, ldx, nr, acc, lda);
+    }
+}
+
+#else
+typedef int policy_fc_tile_unused_t; /* ISO C forbids an empty translation unit */
+#endif
