@@ -37,6 +37,30 @@ def _array(ctype: str, name: str, vals, per_line: int = 16, fmt=str) -> str:
     return f"static const {ctype} {_ident(name)}[{max(len(vals), 1)}] = {{\n{body}\n}};\n"
 
 
+def mult16(ms, where: str) -> list[int]:
+    """Layer multipliers M (int32, multiples of 2^16) -> the stored m16 = M / 2^16 (int16, |m16| < 2^15)."""
+    out = []
+    for o, M in enumerate(ms):
+        M = int(M)
+        if M % 65536 or not -32767 <= M // 65536 <= 32767:
+            raise ValueError(f"{where}[{o}] = {M} is not m16 * 2^16 with |m16| < 2^15 "
+                             "(contract v2: quantize_multiplier(r, bits=15))")
+        out.append(M // 65536)
+    return out
+
+
+def input_shifts(qm: dict) -> list[int]:
+    """The input quantization z + mbqm(raw, m, e) as shifts k: only z = 0, m = 2^30, e = k + 1 occur
+    (export/quantize.py), for which it equals raw * 2^k exactly in both roundings."""
+    inp = qm["input"]
+    ks = []
+    for i, (z, m, e) in enumerate(zip(inp["z"], inp["m"], inp["e"])):
+        if z != 0 or m != 1 << 30 or not 1 <= e <= 16:
+            raise ValueError(f"input {i}: (z, m, e) = ({z}, {m}, {e}) is not a power-of-two scale 2^(e-1)")
+        ks.append(int(e) - 1)
+    return ks
+
+
 def weight_bytes(qm: dict) -> int:
     n = 0
     for L in qm["layers"]:
@@ -45,9 +69,9 @@ def weight_bytes(qm: dict) -> int:
         else:
             n += L["n_in"] * L["n_out"] * L.get("w_bits", 8) // 8 + 4 * L["n_out"]
             if "m_pos" in L:
-                n += 10 * L["n_out"]  # m_pos, m_neg int32; e_pos, e_neg int8
+                n += 6 * L["n_out"]  # m_pos, m_neg int16 (M >> 16); e_pos, e_neg int8
     if qm["dtype"] != "float32":
-        n += 18 * 9 + 2 * 256 * 4  # input z/m (int32), e (int8); exp tables
+        n += qm["n_in"] + 2 * 256 * 4  # input shifts (int8); exp tables
     return n
 
 
@@ -110,11 +134,8 @@ def header_text(qm: dict) -> str:
                      f".bias = policy_l{k}_bias, .alpha = policy_l{k}_alpha }},\n")
         o.append("};\n")
     else:
-        inp = qm["input"]
-        o.append("/* input quantization per feature: q = clamp(z + mbqm(raw, m, e)) */\n")
-        o.append(_array("int32_t", "policy_in_z", inp["z"]))
-        o.append(_array("int32_t", "policy_in_m", inp["m"], 6))
-        o.append(_array("int8_t", "policy_in_e", inp["e"]))
+        o.append("/* input quantization per feature: q = clamp(raw * 2^k) (= z + mbqm(raw, 2^30, k + 1), z = 0) */\n")
+        o.append(_array("int8_t", "policy_in_shift", input_shifts(qm)))
         for k, L in enumerate(lay):
             o.append(f"/* layer {k}: {L['n_in']} -> {L['n_out']}, {L['act']}; from {', '.join(L['source'])}; "
                      f"|acc| <= {L['acc_bound']} */\n")
@@ -122,9 +143,9 @@ def header_text(qm: dict) -> str:
             o.append(_array(wt, f"policy_l{k}_w", np.ravel(L["w"]), 16))
             o.append(_array("int32_t", f"policy_l{k}_bias", L["bias"], 8))
             if "m_pos" in L:
-                o.append(_array("int32_t", f"policy_l{k}_m_pos", L["m_pos"], 8))
+                o.append(_array("int16_t", f"policy_l{k}_m_pos", mult16(L["m_pos"], f"layer {k} m_pos"), 16))
                 o.append(_array("int8_t", f"policy_l{k}_e_pos", L["e_pos"], 16))
-                o.append(_array("int32_t", f"policy_l{k}_m_neg", L["m_neg"], 8))
+                o.append(_array("int16_t", f"policy_l{k}_m_neg", mult16(L["m_neg"], f"layer {k} m_neg"), 16))
                 o.append(_array("int8_t", f"policy_l{k}_e_neg", L["e_neg"], 16))
         o.append("\nstatic const policy_fc_q_params_t policy_layers[POLICY_N_LAYERS] = {\n")
         for k, L in enumerate(lay):

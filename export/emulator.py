@@ -67,21 +67,27 @@ def mbqm(x, m, e, rounding: str) -> np.ndarray:
     return mbqm_double(x, m, e) if rounding == "double" else mbqm_single(x, m, e)
 
 
-def quantize_multiplier(r: float) -> tuple[int, int]:
-    """Real r -> (M, e) with r ~= M * 2^(e-31), 2^30 <= |M| < 2^31; r == 0 -> (0, 0); sign kept in M."""
+def quantize_multiplier(r: float, bits: int = 31) -> tuple[int, int]:
+    """Real r -> (M, e) with r ~= M * 2^(e-31), 2^30 <= |M| < 2^31; r == 0 -> (0, 0); sign kept in M.
+
+    bits: significant bits of |M| below its sign (31: the full int32 multiplier; 15: a multiple of
+    2^16, M = m16 * 2^16 with m16 an int16, what the layer requantization stores, contract v2).
+    """
     import math
 
+    if not 1 <= bits <= 31:
+        raise ValueError(f"multiplier bits {bits} is outside 1..31")
     if r == 0.0:
         return 0, 0
     sign = -1 if r < 0 else 1
     q, e = math.frexp(abs(r))
-    M = int(round_half_away(q * (1 << 31)))
-    if M == (1 << 31):
+    M = int(round_half_away(q * (1 << bits)))
+    if M == (1 << bits):
         M //= 2
         e += 1
     if e < -31:
         return 0, 0
-    return sign * M, e
+    return sign * (M << (31 - bits)), e
 
 
 # --- input sanitization (C: policy.c policy_sanitize_raw, policy_f32.c policy_raw_from_f32) --

@@ -9,7 +9,8 @@ Integer builds (dtype "int8" | "int16"):
   hidden     weights int8 symmetric per output channel; bias int32 with the input zero points
              folded in (bias = round(b / (s_x s_w)) - sum_i w_i z_i); outputs per-tensor,
              int8 asymmetric / int16 symmetric, range calibrated on the calibration inputs
-             ("minmax" or "percentile"); LeakyReLU/ReLU/PRelu fused (m_pos/m_neg per channel).
+             ("minmax" or "percentile"); LeakyReLU/ReLU/PRelu fused (m_pos/m_neg per channel,
+             15 significant bits: M = m16 * 2^16, stored as int16 m16 in the header).
   last       weights int8 symmetric per tensor (one scale), so the int32 accumulators of all
              outputs share one scale (out_scale) and their argmax is the decision.
 Every accumulator and rescale is bounded at generation; QuantizationError if a bound fails.
@@ -23,7 +24,8 @@ import numpy as np
 from export.emulator import INT32_MAX, PHI_RAW_MAX, quantize_multiplier, round_half_away
 from export.onnx_reader import FloatModel
 
-CONTRACT_VERSION = 1
+CONTRACT_VERSION = 2  # 2: layer multipliers M = m16 * 2^16 (int16 m16 stored), input as shifts
+MULT_BITS = 15  # significant bits of the layer requantization multipliers (export/README.md)
 DTYPES = ("int8", "int16", "float32")
 ROUNDINGS = ("double", "single")
 CALIB_METHODS = ("auto", "minmax", "percentile")
@@ -183,8 +185,8 @@ def quantize(fm: FloatModel, X_calib: np.ndarray, dtype: str = "int8", rounding:
             mp, ep, mn, en = [], [], [], []
             for o in range(W.shape[0]):
                 r = s_x * s_w[o] / s_y
-                a, c = quantize_multiplier(r)
-                d_, f = quantize_multiplier(float(L.alpha[o]) * r)
+                a, c = quantize_multiplier(r, MULT_BITS)
+                d_, f = quantize_multiplier(float(L.alpha[o]) * r, MULT_BITS)
                 _check_mbqm(f"layer {k} output {o} (x>=0)", int(bound_row[o]), a, c, rounding, z_y)
                 _check_mbqm(f"layer {k} output {o} (x<0)", int(bound_row[o]), d_, f, rounding, z_y)
                 mp.append(a), ep.append(c), mn.append(d_), en.append(f)

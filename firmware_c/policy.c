@@ -163,13 +163,13 @@ typedef int16_t policy_act_t;
 #error "policy_weights.h selects no dtype"
 #endif
 
-/* raw (sanitized) -> q_in[i] = clamp(z_in[i] + mbqm(raw[i], m_in[i], e_in[i]), -32768, 32767):
- * int16 in every integer build (generated m/e scale by an exact power of two). */
+/* raw (sanitized) -> q_in[i] = clamp(raw[i] * 2^k[i], -32768, 32767): int16 in every integer build.
+ * The contract's z + mbqm(raw, 2^30, k + 1) with z = 0, exactly (both roundings; export/codegen.py
+ * input_shifts checks that the model has this form). */
 static void policy_quantize_input(const int32_t raw[POLICY_N_INPUTS], int16_t q[POLICY_N_INPUTS])
 {
     for (int i = 0; i < POLICY_N_INPUTS; i++) {
-        const int32_t v = policy_in_z[i] + policy_mbqm(raw[i], policy_in_m[i], policy_in_e[i]);
-        q[i] = (int16_t)policy_clamp_i32(v, -32768, 32767);
+        q[i] = (int16_t)policy_clamp_i32(raw[i] * (int32_t)(1 << policy_in_shift[i]), -32768, 32767);
     }
 }
 

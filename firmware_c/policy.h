@@ -35,7 +35,7 @@
 #include "policy_weights.h" /* generated: shapes, dtype, rounding, contract version, weights */
 
 /* The arithmetic contract this API and its kernels implement. */
-#define POLICY_API_CONTRACT_VERSION 1
+#define POLICY_API_CONTRACT_VERSION 2
 
 #if !defined(POLICY_CONTRACT_VERSION)
 #error "policy_weights.h defines no POLICY_CONTRACT_VERSION: regenerate it with `make export`"

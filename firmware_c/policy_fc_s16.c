@@ -45,8 +45,8 @@ void policy_fc_s16(const policy_fc_q_params_t *p, const int16_t *x, int16_t *y)
 {
     for (int32_t o = 0; o < p->n_out; o++) {
         const int32_t acc = policy_dot_s16(p->w + o * p->n_in, x, p->n_in, p->bias[o]);
-        const int32_t v = acc >= 0 ? policy_mbqm(acc, p->m_pos[o], p->e_pos[o])
-                                   : policy_mbqm(acc, p->m_neg[o], p->e_neg[o]);
+        const int32_t v = acc >= 0 ? policy_mbqm(acc, policy_mult(p->m_pos[o]), p->e_pos[o])
+                                   : policy_mbqm(acc, policy_mult(p->m_neg[o]), p->e_neg[o]);
         y[o] = (int16_t)policy_clamp_i32(p->z_out + v, -32768, 32767);
     }
 }
@@ -62,8 +62,8 @@ void policy_fc_s16_s8(const policy_fc_q_params_t *p, const int16_t *x, int8_t *y
 {
     for (int32_t o = 0; o < p->n_out; o++) {
         const int32_t acc = policy_dot_s16(p->w + o * p->n_in, x, p->n_in, p->bias[o]);
-        const int32_t v = acc >= 0 ? policy_mbqm(acc, p->m_pos[o], p->e_pos[o])
-                                   : policy_mbqm(acc, p->m_neg[o], p->e_neg[o]);
+        const int32_t v = acc >= 0 ? policy_mbqm(acc, policy_mult(p->m_pos[o]), p->e_pos[o])
+                                   : policy_mbqm(acc, policy_mult(p->m_neg[o]), p->e_neg[o]);
         y[o] = (int8_t)policy_clamp_i32(p->z_out + v, -128, 127);
     }
 }

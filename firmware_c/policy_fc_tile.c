@@ -106,15 +106,15 @@ POLICY_TILE_ACC(int16_t, p->w16)
 POLICY_TILE_INLINE void policy_tile_requant(const policy_fc_q_params_t *p, const int32_t *restrict acc,
                                             int16_t *restrict y)
 {
-    const int32_t *restrict m_pos = p->m_pos;
-    const int32_t *restrict m_neg = p->m_neg;
+    const int16_t *restrict m_pos = p->m_pos;
+    const int16_t *restrict m_neg = p->m_neg;
     const int8_t *restrict e_pos = p->e_pos;
     const int8_t *restrict e_neg = p->e_neg;
     const int32_t z = p->z_out;
     for (int32_t o = 0; o < p->n_out; o++) {
         const int32_t a = acc[o];
         const int32_t mp = m_pos[o], mn = m_neg[o], ep = e_pos[o], en = e_neg[o];
-        const int32_t m = a >= 0 ? mp : mn;
+        const int32_t m = (a >= 0 ? mp : mn) * 65536; /* policy_mult */
         const int32_t e = a >= 0 ? ep : en;
 #if POLICY_ROUNDING_SINGLE
         const int32_t v = policy_mbqm_single(a, m, e);

@@ -110,14 +110,17 @@ policy_avx2_row(const policy_fc_q_params_t *p, const int wide, const int16_t *x,
         int32_t s8[8];
         _mm256_storeu_si256((__m256i *)(void *)s8, sums);
         for (int j = 0; j < 8; j++) {
-            const int32_t v = s8[j] >= 0 ? policy_mbqm_single(s8[j], p->m_pos[o + j], p->e_pos[o + j])
-                                         : policy_mbqm_single(s8[j], p->m_neg[o + j], p->e_neg[o + j]);
+            const int32_t v = s8[j] >= 0 ? policy_mbqm_single(s8[j], policy_mult(p->m_pos[o + j]), p->e_pos[o + j])
+                                         : policy_mbqm_single(s8[j], policy_mult(p->m_neg[o + j]), p->e_neg[o + j]);
             y[o + j] = (int16_t)policy_clamp_i32(p->z_out + v, POLICY_QMIN, POLICY_QMAX);
         }
 #else
         const __m256i neg = _mm256_cmpgt_epi32(_mm256_setzero_si256(), sums);
-        const __m256i m = _mm256_blendv_epi8(_mm256_loadu_si256((const __m256i *)(const void *)(p->m_pos + o)),
-                                             _mm256_loadu_si256((const __m256i *)(const void *)(p->m_neg + o)), neg);
+        /* M = m16 * 2^16 (policy_mult) */
+        const __m256i m = _mm256_slli_epi32(
+            _mm256_blendv_epi8(_mm256_cvtepi16_epi32(_mm_loadu_si128((const __m128i *)(const void *)(p->m_pos + o))),
+                               _mm256_cvtepi16_epi32(_mm_loadu_si128((const __m128i *)(const void *)(p->m_neg + o))), neg),
+            16);
         const __m256i e = _mm256_blendv_epi8(
             _mm256_cvtepi8_epi32(_mm_loadl_epi64((const __m128i *)(const void *)(p->e_pos + o))),
             _mm256_cvtepi8_epi32(_mm_loadl_epi64((const __m128i *)(const void *)(p->e_neg + o))), neg);
@@ -136,7 +139,8 @@ policy_avx2_row(const policy_fc_q_params_t *p, const int wide, const int16_t *x,
         if (!y) {
             acc[o] = s;
         } else {
-            const int32_t v = s >= 0 ? policy_mbqm(s, p->m_pos[o], p->e_pos[o]) : policy_mbqm(s, p->m_neg[o], p->e_neg[o]);
+            const int32_t v = s >= 0 ? policy_mbqm(s, policy_mult(p->m_pos[o]), p->e_pos[o])
+                                     : policy_mbqm(s, policy_mult(p->m_neg[o]), p->e_neg[o]);
             y[o] = (int16_t)policy_clamp_i32(p->z_out + v, POLICY_QMIN, POLICY_QMAX);
         }
     }

@@ -27,8 +27,8 @@ static int32_t policy_dot_w16(const int16_t *w, const int16_t *x, int32_t n, int
 
 static int32_t policy_requant_one(const policy_fc_q_params_t *p, int32_t o, int32_t acc)
 {
-    return p->z_out + (acc >= 0 ? policy_mbqm(acc, p->m_pos[o], p->e_pos[o])
-                                : policy_mbqm(acc, p->m_neg[o], p->e_neg[o]));
+    return p->z_out + (acc >= 0 ? policy_mbqm(acc, policy_mult(p->m_pos[o]), p->e_pos[o])
+                                : policy_mbqm(acc, policy_mult(p->m_neg[o]), p->e_neg[o]));
 }
 
 void policy_fc_w16_s8(const policy_fc_q_params_t *p, const int16_t *x, int8_t *y)

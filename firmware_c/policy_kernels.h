@@ -14,7 +14,8 @@
  *   w16    the same in int16, [-32767, 32767], for a first layer with int16 weights
  *          (POLICY_FIRST_W16; then w is NULL, else w16 is NULL)
  *   bias   (n_out,) int32, the input zero points folded in: acc = bias + sum_i w[o,i] x[i]
- *   m_pos/e_pos, m_neg/e_neg  (n_out,) requantization multipliers for acc >= 0 / acc < 0
+ *   m_pos/e_pos, m_neg/e_neg  (n_out,) requantization multipliers for acc >= 0 / acc < 0, m as
+ *          int16 m16 with M = m16 * 2^16 (policy_mult; contract v2: 15 significant bits)
  *          (the fused activation: ReLU m_neg = 0, LeakyReLU m_neg ~ alpha m_pos, linear equal);
  *          NULL for the last layer, whose int32 accumulators are the output.
  *   z_out  output zero point (int8 builds; 0 in int16 builds) */
@@ -24,9 +25,9 @@ typedef struct policy_fc_q_params {
     const int8_t *w;
     const int16_t *w16;
     const int32_t *bias;
-    const int32_t *m_pos;
+    const int16_t *m_pos;
     const int8_t *e_pos;
-    const int32_t *m_neg;
+    const int16_t *m_neg;
     const int8_t *e_neg;
     int32_t z_out;
 } policy_fc_q_params_t;

@@ -64,6 +64,12 @@ static inline int32_t policy_mbqm(int32_t x, int32_t m, int32_t e)
 #endif
 }
 
+/* The stored layer multiplier m16 -> M = m16 * 2^16 (contract v2). */
+static inline int32_t policy_mult(int16_t m16)
+{
+    return (int32_t)m16 * 65536;
+}
+
 static inline int32_t policy_clamp_i32(int32_t v, int32_t lo, int32_t hi)
 {
     return v < lo ? lo : (v > hi ? hi : v);

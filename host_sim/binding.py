@@ -38,7 +38,7 @@ from typing import Callable
 
 import numpy as np
 
-CONTRACT_VERSION = 1  # firmware_c/policy.h POLICY_API_CONTRACT_VERSION this binding implements
+CONTRACT_VERSION = 2  # firmware_c/policy.h POLICY_API_CONTRACT_VERSION this binding implements
 DTYPES = ("int8", "int16", "float32")
 
 # policy_status_t (firmware_c/policy.h); checked against policy_status_str at load.
@@ -510,9 +510,11 @@ class Policy:
                 elif name == "w16":
                     if w16:
                         p.w16 = arr(Ld["w"], np.int16)
-                elif name in ("bias", "m_pos", "m_neg"):
-                    if name == "bias" or not last:
-                        setattr(p, name, arr(Ld[name], np.int32))
+                elif name == "bias":
+                    p.bias = arr(Ld[name], np.int32)
+                elif name in ("m_pos", "m_neg"):  # contract v2: stored as int16 m16 = M >> 16
+                    if not last:
+                        setattr(p, name, arr(np.asarray(Ld[name], dtype=np.int64) >> 16, np.int16))
                 elif name in ("e_pos", "e_neg"):
                     if not last:
                         setattr(p, name, arr(Ld[name], np.int8))

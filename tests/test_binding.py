@@ -80,7 +80,7 @@ def test_constants_read_and_checked_against_the_model(art, pols):
 
     sha = hashlib.sha256(Path(art["model"]).read_bytes()).hexdigest()
     for dt, p in pols.items():
-        assert (p.dtype, p.n_inputs, p.n_outputs, p.contract_version) == (dt, 18, 3, 1)
+        assert (p.dtype, p.n_inputs, p.n_outputs, p.contract_version) == (dt, 18, 3, 2)
         assert p.model_sha256 == sha and p.n_layers == 3
         p.check_model(art["model"])
         hdr = parse_header(art[dt] / "policy_weights.h")

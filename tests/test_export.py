@@ -89,7 +89,7 @@ def test_header_byte_reproducible_and_banner(work, tmp_path):
     text = h1.decode()
     sha = load_model(work["paper"]).sha256
     assert "GENERATED" in text and "DO NOT EDIT" in text and sha in text
-    for k in ("POLICY_CONTRACT_VERSION 1", "POLICY_N_INPUTS 18", "POLICY_N_OUTPUTS 3", "POLICY_WEIGHT_BYTES",
+    for k in ("POLICY_CONTRACT_VERSION 2", "POLICY_N_INPUTS 18", "POLICY_N_OUTPUTS 3", "POLICY_WEIGHT_BYTES",
               "POLICY_SCRATCH_BYTES", 'POLICY_ROUNDING_NAME "double"', 'POLICY_DTYPE_NAME "int8"'):
         assert k in text
     qm = json.loads((a / "policy_model.json").read_text())
@@ -98,7 +98,7 @@ def test_header_byte_reproducible_and_banner(work, tmp_path):
 
 def test_contract_version_mismatch_is_a_compile_error(work, tmp_path):
     hdr = (_build(work, "int8") / "policy_weights.h").read_text()
-    (tmp_path / "policy_weights.h").write_text(hdr.replace("POLICY_CONTRACT_VERSION 1", "POLICY_CONTRACT_VERSION 99"))
+    (tmp_path / "policy_weights.h").write_text(hdr.replace("POLICY_CONTRACT_VERSION 2", "POLICY_CONTRACT_VERSION 99"))
     r = subprocess.run(["cc", "-std=c99", "-c", "-o", str(tmp_path / "p.o"), "-I", str(tmp_path),
                         "-I", str(REPO / "firmware_c"), str(REPO / "firmware_c/policy.c")], capture_output=True, text=True)
     assert r.returncode != 0 and "contract version" in r.stderr
