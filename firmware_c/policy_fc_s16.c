@@ -11,7 +11,40 @@
 #include "policy_kernels.h"
 #include "policy_rescale.h"
 
-#if defined(POLICY_FAST_DOT)
+#if defined(__ARM_FEATURE_DSP) && __ARM_FEATURE_DSP && !defined(POLICY_NO_DSP) && !defined(POLICY_FAST_DOT)
+#define POLICY_DOT_DSP 1
+#include <arm_acle.h>
+#include <string.h>
+#else
+#define POLICY_DOT_DSP 0
+#endif
+
+#if POLICY_DOT_DSP
+/* Cortex-M4/M7/M33 (DSP extension): four int8 weights as one word, SXTB16 -> (w0, w2) and
+ * (rotated by 8) (w1, w3); the int16 inputs as two words (x0, x1), (x2, x3), repacked to
+ * (x0, x2) and (x1, x3) (PKHBT/PKHTB), two SMLAD. The same integer sum in another order, inside
+ * the proven bound: bit-identical. */
+static int32_t policy_dot_s16(const int8_t *w, const int16_t *x, int32_t n, int32_t acc)
+{
+    int32_t i = 0;
+    for (; i + 4 <= n; i += 4) {
+        int32_t wv;
+        uint32_t x01, x23;
+        memcpy(&wv, w + i, 4);
+        memcpy(&x01, x + i, 4);
+        memcpy(&x23, x + i + 2, 4);
+        const int32_t w13 = (int32_t)(((uint32_t)wv >> 8) | ((uint32_t)wv << 24));
+        const int32_t x02 = (int32_t)((x01 & 0xFFFFu) | (x23 << 16));
+        const int32_t x13 = (int32_t)((x23 & 0xFFFF0000u) | (x01 >> 16));
+        acc = __smlad(__sxtb16(wv), x02, acc);
+        acc = __smlad(__sxtb16(w13), x13, acc);
+    }
+    for (; i < n; i++) {
+        acc += (int32_t)w[i] * (int32_t)x[i];
+    }
+    return acc;
+}
+#elif defined(POLICY_FAST_DOT)
 /* Host builds only (make policy_bench: build/bench/policy_bench_<dtype>_fast): one plain reduction
  * with restrict, which gcc/clang turn into a widening multiply-add (pmaddwd) at -O3. The same
  * integer sum in another order:

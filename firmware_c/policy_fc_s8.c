@@ -10,7 +10,38 @@
 #include "policy_kernels.h"
 #include "policy_rescale.h"
 
-#if defined(POLICY_FAST_DOT)
+#if defined(__ARM_FEATURE_DSP) && __ARM_FEATURE_DSP && !defined(POLICY_NO_DSP) && !defined(POLICY_FAST_DOT)
+#define POLICY_DOT_DSP 1
+#include <arm_acle.h>
+#include <string.h>
+#else
+#define POLICY_DOT_DSP 0
+#endif
+
+#if POLICY_DOT_DSP
+/* Cortex-M4/M7/M33 (DSP extension): two 16-bit multiply-accumulates per SMLAD. Four int8 of w
+ * and of x are read as one word each (memcpy: one LDR, unaligned allowed there); SXTB16 widens
+ * bytes 0, 2 and (rotated by 8) bytes 1, 3 into int16 pairs, and the pairs of w and x match:
+ * acc += w0 x0 + w2 x2, then w1 x1 + w3 x3. The same integer sum in another order; every partial
+ * sum is inside the proven bound (so SMLAD never overflows and the result is bit-identical). */
+static int32_t policy_dot_s8(const int8_t *w, const int8_t *x, int32_t n, int32_t acc)
+{
+    int32_t i = 0;
+    for (; i + 4 <= n; i += 4) {
+        int32_t wv, xv;
+        memcpy(&wv, w + i, 4);
+        memcpy(&xv, x + i, 4);
+        const int32_t w13 = (int32_t)(((uint32_t)wv >> 8) | ((uint32_t)wv << 24));
+        const int32_t x13 = (int32_t)(((uint32_t)xv >> 8) | ((uint32_t)xv << 24));
+        acc = __smlad(__sxtb16(wv), __sxtb16(xv), acc);
+        acc = __smlad(__sxtb16(w13), __sxtb16(x13), acc);
+    }
+    for (; i < n; i++) {
+        acc += (int32_t)w[i] * (int32_t)x[i];
+    }
+    return acc;
+}
+#elif defined(POLICY_FAST_DOT)
 /* Host builds only (make policy_bench: build/bench/policy_bench_<dtype>_fast): one plain reduction
  * with restrict, which gcc/clang turn into a widening multiply-add (pmaddwd) at -O3. The same
  * integer sum in another order:

@@ -11,6 +11,32 @@
 #include "policy_kernels.h"
 #include "policy_rescale.h"
 
+#if defined(__ARM_FEATURE_DSP) && __ARM_FEATURE_DSP && !defined(POLICY_NO_DSP)
+#define POLICY_DOT_DSP 1
+#include <arm_acle.h>
+#include <string.h>
+#else
+#define POLICY_DOT_DSP 0
+#endif
+
+#if POLICY_DOT_DSP
+/* Cortex-M4/M7/M33 (DSP extension): int16 pairs of w and x as words, one SMLAD per two products.
+ * Every partial sum is inside the proven bound: bit-identical to the loop below. */
+static int32_t policy_dot_w16(const int16_t *w, const int16_t *x, int32_t n, int32_t acc)
+{
+    int32_t i = 0;
+    for (; i + 2 <= n; i += 2) {
+        int32_t wv, xv;
+        memcpy(&wv, w + i, 4);
+        memcpy(&xv, x + i, 4);
+        acc = __smlad(wv, xv, acc);
+    }
+    for (; i < n; i++) {
+        acc += (int32_t)w[i] * (int32_t)x[i];
+    }
+    return acc;
+}
+#else
 /* Unrolled by 4; every partial sum is bounded by |bias| + sum_i |w_i x_i| (the proven bound). */
 static int32_t policy_dot_w16(const int16_t *w, const int16_t *x, int32_t n, int32_t acc)
 {
@@ -24,6 +50,7 @@ static int32_t policy_dot_w16(const int16_t *w, const int16_t *x, int32_t n, int
     }
     return acc;
 }
+#endif /* POLICY_DOT_DSP */
 
 static int32_t policy_requant_one(const policy_fc_q_params_t *p, int32_t o, int32_t acc)
 {
