@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from export.codegen import header_text, model_json_text
-from export.onnx_reader import load_model
+from export.onnx_reader import load_model, memory_columns
 from export.quantize import quantize
 
 REPO = Path(__file__).resolve().parent.parent
@@ -30,8 +30,13 @@ class BuildError(RuntimeError):
     """A compile step failed; the message carries the command and the compiler's output."""
 
 
-def read_inputs_csv(path: str | os.PathLike) -> np.ndarray:
-    """Raw-unit inputs (N, 18) float64 from a dataset CSV (d1..d17,phi[,label]); no training import."""
+def read_inputs_csv(path: str | os.PathLike, n_prev: int = 0) -> np.ndarray:
+    """Raw-unit inputs (N, 18) float64 from a dataset CSV (d1..d17,phi[,label]); no training import.
+
+    n_prev > 0 (a short-memory model): if the columns after phi are the model's memory columns
+    (prev1_ahead, prev1_left, prev1_right, ..., the ONNX `input_columns`), they are read too and
+    must be 0/1: (N, 18 + 3 n_prev). Otherwise only the 18 sensor columns are returned and the
+    quantizer adds synthetic memory columns (export.quantize.memory_calibration)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such calibration CSV (make data writes build/data/expert.csv; "
@@ -56,6 +61,11 @@ def read_inputs_csv(path: str | os.PathLike) -> np.ndarray:
         raise ValueError(f"{path}: no rows")
     if X.shape[1] < 18:
         raise ValueError(f"{path}:2: {X.shape[1]} columns, expected 18 (d1..d17,phi) or 19 (+label)")
+    mem_names = tuple(memory_columns(n_prev)[18:]) if n_prev else ()
+    n_mem = len(mem_names) if mem_names and header[18:18 + len(mem_names)] == mem_names else 0
+    if n_mem and X.shape[1] < 18 + n_mem:
+        raise ValueError(f"{path}:2: {X.shape[1]} columns, the header names {18 + n_mem} (+ memory columns)")
+    M = X[:, 18:18 + n_mem]
     X = X[:, :18]
     if not np.all(np.isfinite(X)):
         r = int(np.argwhere(~np.isfinite(X))[0][0])
@@ -68,6 +78,12 @@ def read_inputs_csv(path: str | os.PathLike) -> np.ndarray:
     if len(bad_p):
         r = int(bad_p[0][0])
         raise ValueError(f"{path}:{r + 2}: column phi: {X[r, 17]:g} outside (-180, 180]")
+    if n_mem:
+        bad_m = np.argwhere(~((M == 0) | (M == 1)))
+        if len(bad_m):
+            r, c = (int(v) for v in bad_m[0])
+            raise ValueError(f"{path}:{r + 2}: column {mem_names[c]}: {M[r, c]:g} is not a one-hot 0/1")
+        X = np.concatenate([X, M], axis=1)
     return X
 
 
@@ -124,7 +140,7 @@ def export(model: str | os.PathLike, dtype: str = "int8", rounding: str = "doubl
         if dtype == "float32":  # no calibration in the float build
             calib_X = np.zeros((1, 18))
         else:
-            calib_X = read_inputs_csv(calib if calib is not None else REPO / "build/data/expert.csv")
+            calib_X = read_inputs_csv(calib if calib is not None else REPO / "build/data/expert.csv", fm.n_prev)
     qm = quantize(fm, calib_X, dtype=dtype, rounding=rounding, calib=calib_method, percentile=percentile,
                   weights=weights, first_weights=first_weights)
     out_dir = Path(out_dir) if out_dir is not None else default_out_dir(REPO / "build", dtype)

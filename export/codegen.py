@@ -47,7 +47,7 @@ def weight_bytes(qm: dict) -> int:
             if "m_pos" in L:
                 n += 10 * L["n_out"]  # m_pos, m_neg int32; e_pos, e_neg int8
     if qm["dtype"] != "float32":
-        n += 18 * 9 + 2 * 256 * 4  # input z/m (int32), e (int8); exp tables
+        n += qm["n_in"] * 9 + 2 * 256 * 4  # input z/m (int32), e (int8); exp tables
     return n
 
 
@@ -70,8 +70,14 @@ def header_text(qm: dict) -> str:
         c = qm["calibration"]
         o.append(f" * calibration: {c['method']}" + (f" p{c['percentile']}" if c["percentile"] else "") +
                  f" on {c['n']} vectors\n")
+        if c.get("memory"):
+            o.append(f" * calibration of the memory inputs: {c['memory']}\n")
     shapes = " -> ".join([str(qm["n_in"])] + [f"{L['n_out']}({L['act']})" for L in lay])
     o.append(f" * network: {shapes}, head {qm['head']}\n")
+    n_prev = int(qm.get("n_prev", 0))
+    if n_prev:
+        o.append(f" * inputs: d1..d17, phi, then one-hot (ahead, left, right) of a_(t-1)..a_(t-{n_prev}) "
+                 "(short-memory model; step API in policy.h)\n")
     o.append(f" * footprint: {weight_bytes(qm)} bytes of constants (flash), {scratch_bytes(qm)} bytes of "
              "scratch RAM per decision (stack)\n")
     o.append(" * Data part compiled only where POLICY_WEIGHTS_DATA is defined (policy.c).\n */\n")
@@ -84,6 +90,9 @@ def header_text(qm: dict) -> str:
     o.append(f"#define POLICY_ROUNDING_SINGLE {1 if qm['rounding'] == 'single' else 0}\n")
     o.append(f'#define POLICY_ROUNDING_NAME "{qm["rounding"]}"\n')
     o.append(f"#define POLICY_N_INPUTS {qm['n_in']}\n#define POLICY_N_OUTPUTS {qm['n_out']}\n")
+    if n_prev:  # memoryless headers leave them to policy.h's defaults (18, 0): their bytes are unchanged
+        o.append(f"#define POLICY_N_SENSORS {qm['n_in'] - 3 * n_prev} /* d1..d17, phi */\n")
+        o.append(f"#define POLICY_N_PREV {n_prev} /* previous actions among the inputs (one-hot blocks) */\n")
     o.append(f"#define POLICY_N_LAYERS {len(lay)}\n#define POLICY_MAX_WIDTH {qm['max_width']}\n")
     o.append(f"#define POLICY_D_MAX_PX {qm['d_max_px']}\n")
     if dt != "float32":

@@ -5,10 +5,17 @@ policy_fc_s8.c, policy_fc_s16.c, policy.c, policy_f32.c). All integer work is do
 arrays holding values the generator proved to fit the C types (int32 accumulators, int16/int8
 activations). Right shifts are arithmetic (numpy `>>` on signed ints), never `//`.
 
-    raw_from_f32(X float32 (N,18))            -> raw int16 (N,18), sanitized mask (N,)
-    sanitize_raw(raw int (N,18))              -> raw int16 (N,18), sanitized mask (N,)
-    forward(qm, raw (N,18), dump=False)       -> actions (N,), acc int32 (N,n_out) [, per-layer ints]
-    sample(qm, raw (N,18), rng_state (N,))    -> actions, probs_q16 (N,n_out), new state
+    raw_from_f32(X float32 (N,n_in))          -> raw int16 (N,n_in), sanitized mask (N,)
+    sanitize_raw(raw int (N,n_in))            -> raw int16 (N,n_in), sanitized mask (N,)
+    forward(qm, raw (N,n_in), dump=False)     -> actions (N,), acc int32 (N,n_out) [, per-layer ints]
+    sample(qm, raw (N,n_in), rng_state (N,))  -> actions, probs_q16 (N,n_out), new state
+    memory_reset(n, n_prev)                   -> mem uint8 (n, max(n_prev,1)) all MEM_NONE
+    memory_onehot(mem (N,k), n_prev)          -> one-hot int (N, 3 n_prev), sanitized mask (N,)
+    step_raw(qm, mem, sensors (N,18))         -> actions (N,), new mem, sanitized mask (N,)
+
+n_in = 18 + 3 n_prev: columns 0..16 ranges (px), 17 phi (centidegrees / degrees), then n_prev
+one-hot blocks (ahead, left, right) of the previous actions a_{t-1}..a_{t-k} (0/1; an all-zero
+block = no previous action). The memory columns are sanitized like a range with d_max = 1.
 """
 from __future__ import annotations
 
@@ -18,6 +25,9 @@ INT32_MIN = -(1 << 31)
 INT32_MAX = (1 << 31) - 1
 D_MAX_PX = 500
 PHI_RAW_MAX = 18000  # centidegrees
+N_SENSORS = 18  # d1..d17, phi; memory one-hot columns (if any) follow
+N_ACTIONS = 3  # width of one previous-action block
+MEM_NONE = 0xFF  # policy_memory_t: no previous action (yet)
 
 
 def _i64(x) -> np.ndarray:
@@ -87,31 +97,44 @@ def quantize_multiplier(r: float) -> tuple[int, int]:
 # --- input sanitization (C: policy.c policy_sanitize_raw, policy_f32.c policy_raw_from_f32) --
 
 def sanitize_raw(raw, d_max: int = D_MAX_PX) -> tuple[np.ndarray, np.ndarray]:
-    """Integer entry: ranges clamped to [0, d_max] px, phi wrapped once into (-18000, 18000]."""
+    """Integer entry: ranges clamped to [0, d_max] px, phi wrapped once into (-18000, 18000],
+    memory one-hot entries (columns 18..) clamped to [0, 1]."""
     r = _i64(raw).copy()
-    d = r[:, :-1]
+    d = r[:, :N_SENSORS - 1]
     dc = np.clip(d, 0, d_max)
-    p = r[:, -1]
+    p = r[:, N_SENSORS - 1]
     pw = np.where(p > PHI_RAW_MAX, p - 2 * PHI_RAW_MAX, np.where(p <= -PHI_RAW_MAX, p + 2 * PHI_RAW_MAX, p))
-    bad = np.any(dc != d, axis=1) | (pw != p)
-    r[:, :-1] = dc
-    r[:, -1] = pw
+    m = r[:, N_SENSORS:]
+    mc = np.clip(m, 0, 1)
+    bad = np.any(dc != d, axis=1) | (pw != p) | np.any(mc != m, axis=1)
+    r[:, :N_SENSORS - 1] = dc
+    r[:, N_SENSORS - 1] = pw
+    r[:, N_SENSORS:] = mc
     return r, bad
 
 
-def raw_from_f32(X, d_max: int = D_MAX_PX) -> tuple[np.ndarray, np.ndarray]:
-    """Float entry (px, degrees) -> raw int (px, centidegrees), float32 arithmetic exactly as the C."""
-    X = np.asarray(X, dtype=np.float32)
-    d = X[:, :-1]
-    phi = X[:, -1]
+def _round_clamped_f32(d: np.ndarray, hi: int) -> tuple[np.ndarray, np.ndarray]:
+    """NaN / < 0 -> 0, > hi -> hi, then floor(x + 0.5) in float32 (C: (int16_t)(x + 0.5f)); + changed mask."""
     f0, fh = np.float32(0.0), np.float32(0.5)
-    dm = np.float32(d_max)
+    dm = np.float32(hi)
     with np.errstate(invalid="ignore"):
         nan_d = np.isnan(d)
         lo = d < f0
-        hi = d > dm
-        dd = np.where(nan_d | lo, f0, np.where(hi, dm, d)).astype(np.float32)
+        over = d > dm
+        dd = np.where(nan_d | lo, f0, np.where(over, dm, d)).astype(np.float32)
         rd = np.floor((dd + fh).astype(np.float32)).astype(np.int64)
+    return rd, np.any(nan_d | lo | over, axis=1)
+
+
+def raw_from_f32(X, d_max: int = D_MAX_PX) -> tuple[np.ndarray, np.ndarray]:
+    """Float entry (px, degrees[, one-hots]) -> raw int (px, centidegrees[, 0/1]), float32 arithmetic
+    exactly as the C. Memory entries: NaN / < 0 -> 0, > 1 -> 1, then rounded half up to 0 / 1."""
+    X = np.asarray(X, dtype=np.float32)
+    rd, bad_d = _round_clamped_f32(X[:, :N_SENSORS - 1], d_max)
+    rm, bad_m = _round_clamped_f32(X[:, N_SENSORS:], 1)
+    phi = X[:, N_SENSORS - 1]
+    f0, fh = np.float32(0.0), np.float32(0.5)
+    with np.errstate(invalid="ignore"):
         fin = np.isfinite(phi)
         p = np.where(fin, phi, f0).astype(np.float32)
         out = fin & ((p > np.float32(180)) | (p <= np.float32(-180)))
@@ -124,9 +147,57 @@ def raw_from_f32(X, d_max: int = D_MAX_PX) -> tuple[np.ndarray, np.ndarray]:
         neg = -np.floor((-c + fh).astype(np.float32))
         rp = np.where(c >= f0, pos, neg).astype(np.int64)
     rp = np.where(rp <= -PHI_RAW_MAX, rp + 2 * PHI_RAW_MAX, rp)
-    bad = np.any(nan_d | lo | hi, axis=1) | ~fin | out
-    raw = np.concatenate([rd, rp[:, None]], axis=1)
+    bad = bad_d | ~fin | out | bad_m
+    raw = np.concatenate([rd, rp[:, None], rm], axis=1)
     return raw, bad
+
+
+# --- the step API's memory (C: policy.c policy_memory_reset, policy_step_raw) -------------
+
+def memory_reset(n: int, n_prev: int) -> np.ndarray:
+    """n fresh policy_memory_t: prev (n, max(n_prev, 1)) uint8, all MEM_NONE (no previous action)."""
+    return np.full((int(n), max(int(n_prev), 1)), MEM_NONE, dtype=np.uint8)
+
+
+def memory_onehot(mem, n_prev: int) -> tuple[np.ndarray, np.ndarray]:
+    """mem (N, >= n_prev) -> one-hot columns (N, 3 n_prev) int64: block j is onehot(prev[j]) for
+    prev[j] in 0..2, zeros otherwise; sanitized mask: some prev[j] was neither 0..2 nor MEM_NONE."""
+    mem = np.asarray(mem, dtype=np.int64).reshape(len(mem), -1)[:, :n_prev]
+    out = np.zeros((mem.shape[0], N_ACTIONS * n_prev), dtype=np.int64)
+    for j in range(n_prev):
+        a = mem[:, j]
+        rows = np.flatnonzero(a < N_ACTIONS)
+        out[rows, N_ACTIONS * j + a[rows]] = 1
+    bad = np.any((mem >= N_ACTIONS) & (mem != MEM_NONE), axis=1)
+    return out, bad
+
+
+def memory_shift(mem, actions, n_prev: int) -> np.ndarray:
+    """The memory after deciding `actions`: prev[j] <- prev[j-1], prev[0] <- action (n_prev 0: unchanged)."""
+    mem = np.array(mem, dtype=np.uint8, copy=True)
+    if n_prev > 0:
+        mem[:, 1:n_prev] = mem[:, :n_prev - 1].copy()
+        mem[:, 0] = np.asarray(actions, dtype=np.uint8)
+    return mem
+
+
+def step_inputs(sensors, mem, n_prev: int) -> tuple[np.ndarray, np.ndarray]:
+    """Full input rows (N, 18 + 3 n_prev) from sensors (N, 18) and the memories (int64 for integer
+    sensors, float32 otherwise); + the memory-sanitized mask."""
+    s = np.asarray(sensors)
+    oh, bad = memory_onehot(mem, n_prev)
+    if np.issubdtype(s.dtype, np.integer):
+        return np.concatenate([s.astype(np.int64), oh], axis=1), bad
+    return np.concatenate([s.astype(np.float32), oh.astype(np.float32)], axis=1), bad
+
+
+def step_raw(qm: dict, mem, sensors) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """policy_step_raw for N independent memories: build the input, decide (argmax), shift the action in."""
+    k = int(qm.get("n_prev", 0))
+    x, bad_m = step_inputs(_i64(np.atleast_2d(sensors)), mem, k)
+    _, bad_s = sanitize_raw(x, qm["d_max_px"])
+    act, _ = forward(qm, x)
+    return act, memory_shift(mem, act, k), bad_s | bad_m
 
 
 # --- the network (C: policy_quantize_input, policy_fc_s8 / policy_fc_s16, policy_argmax) ----
@@ -242,8 +313,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m export.emulator", description=main.__doc__)
     ap.add_argument("--fw-dir", default="build/firmware", help="folder with policy_model.json (default %(default)s)")
     g = ap.add_mutually_exclusive_group(required=True)
-    g.add_argument("--raw", help="18 comma-separated integers: d1..d17 px, phi centidegrees")
-    g.add_argument("--obs", help="18 comma-separated floats: d1..d17 px, phi degrees")
+    g.add_argument("--raw", help="n_in comma-separated integers: d1..d17 px, phi centidegrees[, one-hots 0/1]")
+    g.add_argument("--obs", help="n_in comma-separated floats: d1..d17 px, phi degrees[, one-hots 0/1]")
     a = ap.parse_args(argv)
     qm = json.loads((Path(a.fw_dir) / "policy_model.json").read_text())
     if qm["dtype"] == "float32":

@@ -14,6 +14,12 @@ Supported nodes (anything else raises UnsupportedModelError naming the node):
 The graph must be a chain from the one data input to the chosen output; the
 subgraph that does not feed the chosen output (e.g. skl2onnx's ArgMax/label
 branch) is ignored.
+
+Short-memory models (training/memory.py): metadata_props `n_prev` = k (1..MAX_PREV) declares
+that the input is d1..d17, phi followed by k one-hot blocks of N_ACTIONS (a_{t-1} .. a_{t-k});
+the input width must then be N_SENSORS + N_ACTIONS * k (and `input_columns`, if present, name
+exactly those columns), else UnsupportedModelError naming the values. FloatModel.n_prev is 0
+for every other model.
 """
 from __future__ import annotations
 
@@ -30,6 +36,17 @@ SUPPORTED_OPS = (
     "Softmax", "LogSoftmax", "Flatten", "Reshape", "Identity", "Transpose", "Constant", "Cast (to float)",
 )
 _FOLDABLE = {"Identity", "Transpose", "Reshape", "Flatten", "Mul", "Div", "Add", "Sub", "Cast", "Squeeze", "Unsqueeze"}
+
+
+N_SENSORS = 18  # d1..d17 (px), phi: the firmware contract's sensor inputs
+N_ACTIONS = 3  # one-hot block width of a previous action (ahead, left, right)
+MAX_PREV = 4  # previous actions a memory model may take as inputs
+
+
+def memory_columns(n_prev: int) -> list[str]:
+    """The input column names of a model with n_prev previous actions (training/memory.py's)."""
+    return ([f"d{i}" for i in range(1, N_SENSORS)] + ["phi"] +
+            [f"prev{j + 1}_{a}" for j in range(n_prev) for a in ("ahead", "left", "right")])
 
 
 class UnsupportedModelError(ValueError):
@@ -65,6 +82,7 @@ class FloatModel:
     sha256: str
     opset: int
     producer: str
+    n_prev: int = 0  # previous actions among the inputs (metadata n_prev; 0 = memoryless)
 
     @property
     def n_in(self) -> int:
@@ -236,6 +254,7 @@ def load_model(path: str | Path, output: str | None = None) -> FloatModel:
         raise UnsupportedModelError(f"{path}: input {inp.name!r} has rank {len(shp)}; expected (batch, features)")
     if n_feat is None:
         raise UnsupportedModelError(f"{path}: input {inp.name!r} has no fixed feature dimension")
+    n_prev = _memory_metadata(path, m, inp.name, n_feat)
 
     in_scale = np.ones(n_feat)
     in_offset = np.zeros(n_feat)
@@ -413,5 +432,40 @@ def load_model(path: str | Path, output: str | None = None) -> FloatModel:
                 raise UnsupportedModelError(
                     f"{path}: layer {k} ({'/'.join(L.source)}): {len(bad)} non-finite {what} value(s), first "
                     f"{a[tuple(bad[0])]} at index {bad[0].tolist()}; the model is broken (NaN/inf weights)")
+    if n_prev and layers[-1].n_out != N_ACTIONS:
+        raise UnsupportedModelError(
+            f"{path}: metadata n_prev={n_prev} (one-hot blocks of the {N_ACTIONS} actions) but the model has "
+            f"{layers[-1].n_out} outputs: a memory model must output the {N_ACTIONS} actions it remembers")
     return FloatModel(in_scale, in_offset, layers, head, inp.name, output, logits_name, sha, opset,
-                      f"{m.producer_name} {m.producer_version}".strip())
+                      f"{m.producer_name} {m.producer_version}".strip(), n_prev)
+
+
+def _memory_metadata(path: Path, m: onnx.ModelProto, input_name: str, n_feat: int) -> int:
+    """metadata_props n_prev (absent -> 0) checked against the input width and input_columns."""
+    meta = {p.key: p.value for p in m.metadata_props}
+    if "n_prev" not in meta:
+        return 0
+    raw = meta["n_prev"]
+    try:
+        k = int(raw.strip())
+    except ValueError:
+        raise UnsupportedModelError(f"{path}: metadata n_prev={raw!r} is not an integer (0..{MAX_PREV})") from None
+    if not 0 <= k <= MAX_PREV:
+        raise UnsupportedModelError(f"{path}: metadata n_prev={k}: supported 0..{MAX_PREV} previous actions")
+    want = N_SENSORS + N_ACTIONS * k
+    if n_feat != want:
+        raise UnsupportedModelError(
+            f"{path}: metadata n_prev={k} means {want} inputs ({N_SENSORS} sensors + {N_ACTIONS} x {k} one-hot), "
+            f"but input {input_name!r} has {n_feat} features")
+    if "input_columns" in meta:
+        import json
+
+        try:
+            cols = json.loads(meta["input_columns"])
+        except ValueError:
+            cols = None
+        if cols != memory_columns(k):
+            raise UnsupportedModelError(
+                f"{path}: metadata input_columns {meta['input_columns'][:120]!r} with n_prev={k}; expected "
+                f"{memory_columns(k)} (d1..d17, phi, then prev<j>_ahead/left/right for a_(t-1)..a_(t-{k}))")
+    return k

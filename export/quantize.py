@@ -3,7 +3,7 @@
 Integer builds (dtype "int8" | "int16"):
   input      per feature i: raw int (px / centidegrees) -> q_i = clamp(z_i + mbqm(raw_i, m_i, e_i))
              with the scale s_i chosen from the known input domain (d in [0, d_max] px,
-             phi in [-18000, 18000] cdeg); int8 asymmetric, int16 symmetric (z = 0).
+             phi in [-18000, 18000] cdeg, memory one-hots in [0, 1]); q = raw * 2^k, z = 0.
              The model's input affine (d/500, phi/360, any Mul/Div/Add/Sub) and s_i fold into
              the first layer's weight columns before its per-channel weight quantization.
   hidden     weights int8 symmetric per output channel; bias int32 with the input zero points
@@ -28,8 +28,22 @@ DTYPES = ("int8", "int16", "float32")
 ROUNDINGS = ("double", "single")
 CALIB_METHODS = ("auto", "minmax", "percentile")
 WEIGHT_METHODS = ("gptq", "nearest")
-N_INPUTS = 18
-RAW_UNIT = np.array([1.0] * 17 + [0.01])  # real units (px, degrees) per raw integer unit
+N_INPUTS = 18  # the sensors d1..d17, phi; a memory model adds N_ACTIONS one-hot inputs per previous action
+N_ACTIONS = 3
+RAW_UNIT = np.array([1.0] * 17 + [0.01])  # real units (px, degrees) per raw integer unit of the sensors
+MEMORY_CALIB_SEED = 0  # synthetic previous actions for a calibration CSV without memory columns
+
+
+def memory_calibration(n_rows: int, n_prev: int, seed: int = MEMORY_CALIB_SEED) -> np.ndarray:
+    """Plausible one-hot memory columns (n_rows, 3 n_prev) for calibration data that has none: each
+    block independently a seeded uniform choice of none / ahead / left / right (export/README.md)."""
+    rng = np.random.default_rng([seed, n_prev])
+    choice = rng.integers(-1, N_ACTIONS, size=(n_rows, n_prev))  # -1 = none
+    out = np.zeros((n_rows, N_ACTIONS * n_prev))
+    for j in range(n_prev):
+        rows = np.flatnonzero(choice[:, j] >= 0)
+        out[rows, N_ACTIONS * j + choice[rows, j]] = 1.0
+    return out
 
 
 class QuantizationError(ValueError):
@@ -62,7 +76,8 @@ def _check_mbqm(where: str, bound: int, m: int, e: int, rounding: str, z: int = 
 def quantize(fm: FloatModel, X_calib: np.ndarray, dtype: str = "int8", rounding: str = "double",
              calib: str = "auto", percentile: float | None = None, d_max: int = 500, weights: str = "gptq",
              first_weights: str = "auto") -> dict:
-    """Build the quantized model dict for one dtype. X_calib: raw-unit float inputs (N, 18)."""
+    """Build the quantized model dict for one dtype. X_calib: raw-unit float inputs (N, n_in), or
+    (N, 18) sensors only for a memory model (memory columns then from memory_calibration)."""
     if dtype not in DTYPES:
         raise QuantizationError(f"dtype {dtype!r} is not one of {DTYPES}")
     if rounding not in ROUNDINGS:
@@ -80,20 +95,36 @@ def quantize(fm: FloatModel, X_calib: np.ndarray, dtype: str = "int8", rounding:
     w16 = first_weights == "int16" or (first_weights == "auto" and dtype == "int16")
     if weights not in WEIGHT_METHODS:
         raise QuantizationError(f"weight rounding {weights!r} is not one of {WEIGHT_METHODS}")
-    if fm.n_in != N_INPUTS:
+    n_prev = int(getattr(fm, "n_prev", 0))
+    n_in = N_INPUTS + N_ACTIONS * n_prev
+    if fm.n_in != n_in:
+        if n_prev:
+            raise QuantizationError(f"the model has {fm.n_in} inputs; with n_prev={n_prev} the firmware contract "
+                                    f"is {n_in} ({N_INPUTS} sensors + {N_ACTIONS} x {n_prev} one-hot)")
         raise QuantizationError(
-            f"the model has {fm.n_in} inputs; the firmware contract is {N_INPUTS} (d1..d17 in px, phi)")
+            f"the model has {fm.n_in} inputs; the firmware contract is {N_INPUTS} (d1..d17 in px, phi)"
+            + (" (a short-memory model declares n_prev in its ONNX metadata)" if fm.n_in > N_INPUTS else ""))
     if fm.n_out < 1 or fm.n_out > 255:
         raise QuantizationError(f"the model has {fm.n_out} outputs; 1..255 supported (uint8 action)")
     X_calib = np.asarray(X_calib, dtype=np.float64)
-    if X_calib.ndim != 2 or X_calib.shape[1] != N_INPUTS or len(X_calib) == 0:
-        raise QuantizationError(f"calibration inputs have shape {X_calib.shape}, expected (N>0, {N_INPUTS})")
+    mem_calib = None
+    if n_prev and X_calib.ndim == 2 and X_calib.shape[1] == N_INPUTS and len(X_calib):
+        X_calib = np.concatenate([X_calib, memory_calibration(len(X_calib), n_prev)], axis=1)
+        mem_calib = f"synthetic: per block uniform none/ahead/left/right, seed {MEMORY_CALIB_SEED}"
+    elif n_prev:
+        mem_calib = "from the calibration inputs"
+    if X_calib.ndim != 2 or X_calib.shape[1] != n_in or len(X_calib) == 0:
+        raise QuantizationError(f"calibration inputs have shape {X_calib.shape}, expected (N>0, {n_in})"
+                                + (f" or (N>0, {N_INPUTS}) (sensors only)" if n_prev else ""))
+    raw_unit = np.concatenate([RAW_UNIT, np.ones(N_ACTIONS * n_prev)])
     base = {
         "contract_version": CONTRACT_VERSION, "dtype": dtype, "rounding": rounding if dtype != "float32" else "none",
         "n_in": fm.n_in, "n_out": fm.n_out, "head": fm.head, "d_max_px": int(d_max),
         "onnx_sha256": fm.sha256, "onnx_opset": fm.opset, "onnx_producer": fm.producer,
         "onnx_input": fm.input_name, "onnx_output": fm.output_name, "onnx_logits": fm.logits_name,
     }
+    if n_prev:  # only memory models carry the key: memoryless json/header bytes stay as before
+        base["n_prev"] = n_prev
     if dtype == "float32":
         return _quantize_f32(fm, base)
 
@@ -102,18 +133,23 @@ def quantize(fm: FloatModel, X_calib: np.ndarray, dtype: str = "int8", rounding:
     base.update({"qmin": qmin, "qmax": qmax, "weight_rounding": weights, "first_w16": bool(w16),
                  "calibration": {"method": calib, "n": int(len(X_calib)),
                  "percentile": percentile if calib == "percentile" else None}})
+    if mem_calib:
+        base["calibration"]["memory"] = mem_calib
 
     # input "quantization": raw int (px / centidegrees, known domain) scaled by an exact power of two
     # to int16 (q = raw * 2^k_i, z = 0, no rounding); the first layer has int16 inputs in every
     # integer build, so the only input error is the px / centidegree resolution itself.
-    lo_raw = np.array([0.0] * 17 + [-PHI_RAW_MAX])
-    hi_raw = np.array([float(d_max)] * 17 + [PHI_RAW_MAX])
+    # memory one-hots: raw 0/1 (bound 1), the same exact power of two (2^14 with int8 weights)
+    lo_raw = np.array([0.0] * 17 + [-PHI_RAW_MAX] + [0.0] * (N_ACTIONS * n_prev))
+    hi_raw = np.array([float(d_max)] * 17 + [PHI_RAW_MAX] + [1.0] * (N_ACTIONS * n_prev))
     zin, min_, ein, s_in = [], [], [], []
-    for i in range(N_INPUTS):
+    for i in range(n_in):
         bound = int(max(abs(lo_raw[i]), abs(hi_raw[i])))
         # int8 first-layer weights: scale each feature up to the int16 range (balances the weight
-        # columns); int16 first-layer weights: raw as is (keeps the int32 accumulator bound small)
-        k = 0 if w16 else int(math.floor(math.log2(32767 / bound)))
+        # columns); int16 first-layer weights: up to the ranges' bound d_max only (keeps the int32
+        # accumulator bound small): ranges and phi raw as is, memory one-hots x 2^8 (else their
+        # columns, 500x the ranges' per unit, would set every row's weight scale)
+        k = max(0, int(math.floor(math.log2(d_max / bound)))) if w16 else int(math.floor(math.log2(32767 / bound)))
         m, e = 1 << 30, k + 1  # mbqm(x, 2^30, k + 1) == x * 2^k exactly, both roundings
         _check_mbqm(f"input {i}", bound, m, e, rounding)
         zin.append(0), min_.append(m), ein.append(e), s_in.append(2.0 ** -k)
@@ -136,7 +172,7 @@ def quantize(fm: FloatModel, X_calib: np.ndarray, dtype: str = "int8", rounding:
         b = L.b.astype(np.float64)
         if k == 0:
             b = b + W @ fm.in_offset
-            W = W * (fm.in_scale * RAW_UNIT * s_in)[None, :]
+            W = W * (fm.in_scale * raw_unit * s_in)[None, :]
         last = k == n - 1
         if last:
             mx = np.abs(W).max()
@@ -197,7 +233,7 @@ def quantize(fm: FloatModel, X_calib: np.ndarray, dtype: str = "int8", rounding:
             s_x, z_x = s_y, z_y
         layers.append(lay)
     base["layers"] = layers
-    base["max_width"] = int(max(max(l["n_out"] for l in layers[:-1] or layers), N_INPUTS))
+    base["max_width"] = int(max(max(l["n_out"] for l in layers[:-1] or layers), fm.n_in))
     base["softmax"] = _softmax_params(base["out_scale"], rounding)
     return base
 
@@ -256,6 +292,6 @@ def _quantize_f32(fm: FloatModel, base: dict) -> dict:
                        "w": W.astype(np.float32).tolist(), "bias": b.astype(np.float32).tolist(),
                        "alpha": L.alpha.astype(np.float32).tolist()})
     base["layers"] = layers
-    base["max_width"] = int(max(max(l["n_out"] for l in layers[:-1] or layers), N_INPUTS))
+    base["max_width"] = int(max(max(l["n_out"] for l in layers[:-1] or layers), fm.n_in))
     base["out_scale"] = 1.0
     return base
