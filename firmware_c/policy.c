@@ -12,9 +12,7 @@
 #define POLICY_WEIGHTS_DATA
 #include "policy_weights.h"
 
-#if POLICY_N_INPUTS != 18
-#error "the firmware contract has 18 inputs (d1..d17, phi)"
-#endif
+/* (policy.h checks POLICY_N_INPUTS == 18 + 3 * POLICY_N_PREV) */
 
 static const char *const policy_status_names[POLICY_STATUS_COUNT] = {
     [POLICY_OK] = "POLICY_OK",
@@ -54,7 +52,8 @@ static uint32_t policy_xorshift32(uint32_t *state)
 }
 
 /* Integer entry sanitization: ranges clamped to [0, d_max] px, phi wrapped once into
- * (-18000, 18000] cdeg (one wrap covers all of int16). Returns 1 if anything changed. */
+ * (-18000, 18000] cdeg (one wrap covers all of int16), memory one-hots clamped to [0, 1].
+ * Returns 1 if anything changed. */
 static int policy_sanitize_raw(const int16_t in[POLICY_N_INPUTS], int32_t out[POLICY_N_INPUTS])
 {
     int changed = 0;
@@ -72,6 +71,11 @@ static int policy_sanitize_raw(const int16_t in[POLICY_N_INPUTS], int32_t out[PO
         changed = 1;
     }
     out[POLICY_N_RANGES] = phi;
+    for (int i = POLICY_N_SENSORS; i < POLICY_N_INPUTS; i++) {
+        const int32_t m = in[i];
+        out[i] = policy_clamp_i32(m, 0, 1);
+        changed |= out[i] != m;
+    }
     return changed;
 }
 
@@ -99,6 +103,9 @@ static int policy_forward_one(const int16_t obs[POLICY_N_INPUTS], policy_out_t o
         x[i] = (float)raw[i];
     }
     x[POLICY_N_RANGES] = (float)raw[POLICY_N_RANGES] / (float)POLICY_PHI_RAW_PER_DEG;
+    for (int i = POLICY_N_SENSORS; i < POLICY_N_INPUTS; i++) {
+        x[i] = (float)raw[i];
+    }
     policy_net_f32(x, out);
     return changed;
 }
@@ -310,6 +317,89 @@ policy_status_t policy_sample_raw(const int16_t obs[POLICY_N_INPUTS], uint32_t *
     const int changed = policy_forward_one(obs, out);
     *action = policy_sample_out(out, policy_xorshift32(rng_state), probs_q16);
     return changed ? POLICY_OK_SANITIZED : POLICY_OK;
+}
+
+/* --- step API ------------------------------------------------------------------------------ */
+
+void policy_memory_reset(policy_memory_t *mem)
+{
+    if (!mem) {
+        return;
+    }
+    for (size_t j = 0; j < sizeof mem->prev; j++) {
+        mem->prev[j] = (uint8_t)POLICY_MEM_NONE;
+    }
+}
+
+#if POLICY_N_PREV > 0
+/* For policy_f32.c too: the one-hot blocks of mem (3 * POLICY_N_PREV entries 0/1) and the shift.
+ * Returns 1 if an entry was neither an action (0..2) nor POLICY_MEM_NONE (taken as none). */
+int policy_memory_onehot(const policy_memory_t *mem, uint8_t onehot[3 * POLICY_N_PREV]);
+void policy_memory_push(policy_memory_t *mem, uint8_t action);
+
+int policy_memory_onehot(const policy_memory_t *mem, uint8_t onehot[3 * POLICY_N_PREV])
+{
+    int bad = 0;
+    for (int j = 0; j < POLICY_N_PREV; j++) {
+        const uint8_t a = mem->prev[j];
+        for (int o = 0; o < 3; o++) {
+            onehot[3 * j + o] = (uint8_t)(a == o);
+        }
+        bad |= a >= 3 && a != POLICY_MEM_NONE;
+    }
+    return bad;
+}
+
+void policy_memory_push(policy_memory_t *mem, uint8_t action)
+{
+    for (int j = POLICY_N_PREV - 1; j > 0; j--) {
+        mem->prev[j] = mem->prev[j - 1];
+    }
+    mem->prev[0] = action;
+}
+#endif
+
+policy_status_t policy_step_raw(policy_memory_t *mem, const int16_t sensors[POLICY_N_SENSORS], uint8_t *action)
+{
+    if (!mem || !sensors || !action) {
+        return POLICY_ERR_NULL;
+    }
+#if POLICY_N_PREV > 0
+    int16_t obs[POLICY_N_INPUTS];
+    uint8_t onehot[3 * POLICY_N_PREV];
+    for (int i = 0; i < POLICY_N_SENSORS; i++) {
+        obs[i] = sensors[i];
+    }
+    const int bad = policy_memory_onehot(mem, onehot);
+    for (int i = 0; i < 3 * POLICY_N_PREV; i++) {
+        obs[POLICY_N_SENSORS + i] = onehot[i];
+    }
+    uint8_t a = 0;
+    const policy_status_t st = policy_decide_raw(obs, &a);
+    policy_memory_push(mem, a);
+    *action = a;
+    return bad ? POLICY_OK_SANITIZED : st;
+#else
+    return policy_decide_raw(sensors, action);
+#endif
+}
+
+policy_status_t policy_step_raw_batch(policy_memory_t *mem, const int16_t *sensors, size_t n, uint8_t *actions)
+{
+    policy_status_t st = POLICY_OK;
+    if (n == 0) {
+        return POLICY_OK;
+    }
+    if (!mem || !sensors || !actions) {
+        return POLICY_ERR_NULL;
+    }
+    for (size_t r = 0; r < n; r++) {
+        const policy_status_t s = policy_step_raw(mem + r, sensors + r * POLICY_N_SENSORS, actions + r);
+        if (s != POLICY_OK) {
+            st = s;
+        }
+    }
+    return st;
 }
 
 /* For policy_f32.c: the stochastic head on already computed outputs (float32 build). */

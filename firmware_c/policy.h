@@ -1,20 +1,26 @@
 /*
  * policy.h - public C API of the navpolicy firmware (hand-written; stable).
  *
- * One decision: 18 observations (d1..d17 ranges, phi the goal bearing) in,
- * one action out (0 ahead, 1 left, 2 right; argmax of the model's outputs,
- * ties -> lowest index). The network itself lives in the generated header
- * policy_weights.h (make export), which this header includes for the shape,
- * dtype and contract-version constants.
+ * One decision: POLICY_N_INPUTS observations in (the 18 sensors d1..d17 ranges
+ * and phi the goal bearing, then for a short-memory model POLICY_N_PREV one-hot
+ * blocks of the previous actions), one action out (0 ahead, 1 left, 2 right;
+ * argmax of the model's outputs, ties -> lowest index). The network itself
+ * lives in the generated header policy_weights.h (make export), which this
+ * header includes for the shape, dtype and contract-version constants.
  *
  * Raw (integer) units, used by the *_raw entries:
  *   obs[0..16]  ranges d1..d17 in px (1 px = 1 cm), valid [0, POLICY_D_MAX_PX]
  *   obs[17]     phi in centidegrees (1/100 deg), valid (-18000, 18000]
- * Float units, used by the *_f32 entries: ranges in px, phi in degrees.
+ *   obs[18 + 3j + a]  (memory models, j < POLICY_N_PREV) 1 if a_{t-1-j} == a, else 0;
+ *               an all-zero block = no previous action (the first decisions of an episode)
+ * Float units, used by the *_f32 entries: ranges in px, phi in degrees, one-hots 0/1.
+ * The step entries (policy_step_*) take the 18 sensors only and build the one-hot
+ * blocks from a caller-held policy_memory_t: the same firmware loop serves both kinds.
  *
  * Bad input has a defined result and never causes UB (README "Bad input"):
  *   range < 0 or -inf -> 0;  range > d_max or +inf -> d_max;  range NaN -> 0
  *   phi outside (-180, 180] deg -> wrapped into it;  phi NaN or +-inf -> 0
+ *   one-hot entry < 0 or NaN -> 0, > 1 -> 1 (a range with d_max 1; float: then rounded to 0/1)
  * and the call returns POLICY_OK_SANITIZED instead of POLICY_OK (the action
  * is still written: a decision is always made).
  *
@@ -43,10 +49,39 @@
 #error "policy_weights.h was generated for another contract version than policy.h: run `make export`"
 #endif
 
+/* Input layout. Memoryless headers do not define these two: the defaults are the contract's. */
+#ifndef POLICY_N_SENSORS
+#define POLICY_N_SENSORS 18          /* d1..d17, phi */
+#endif
+#ifndef POLICY_N_PREV
+#define POLICY_N_PREV 0              /* previous actions among the inputs (0: memoryless model) */
+#endif
+#if POLICY_N_SENSORS != 18
+#error "the firmware contract has 18 sensor inputs (d1..d17, phi)"
+#endif
+#if POLICY_N_PREV < 0 || POLICY_N_PREV > 4
+#error "POLICY_N_PREV must be 0..4"
+#endif
+#if POLICY_N_PREV > 0 && POLICY_N_OUTPUTS != 3
+#error "a short-memory model remembers its 3 actions: POLICY_N_OUTPUTS must be 3"
+#endif
+#if POLICY_N_INPUTS != POLICY_N_SENSORS + 3 * POLICY_N_PREV
+#error "the firmware contract has 18 inputs (d1..d17, phi) + 3 one-hot inputs per previous action"
+#endif
+
 /* Raw-unit constants. */
 #define POLICY_PHI_RAW_PER_DEG 100   /* phi raw unit: centidegrees */
 #define POLICY_PHI_RAW_MAX 18000     /* phi raw domain: (-18000, 18000] */
-#define POLICY_N_RANGES (POLICY_N_INPUTS - 1)
+#define POLICY_N_RANGES (POLICY_N_SENSORS - 1)  /* obs[0..16]; phi is obs[POLICY_N_RANGES] */
+#define POLICY_MEM_NONE 0xFF         /* policy_memory_t entry: no previous action */
+
+/* Caller-held memory of the step API: prev[j] = a_{t-1-j} (0..2) or POLICY_MEM_NONE.
+ * One per robot / episode; no global state (reentrant). Memoryless builds keep one unused
+ * byte so the same code compiles for both. Any other entry value counts as "none" and makes
+ * the step return POLICY_OK_SANITIZED. */
+typedef struct policy_memory {
+    uint8_t prev[POLICY_N_PREV > 0 ? POLICY_N_PREV : 1];
+} policy_memory_t;
 
 /* Status of every call. Negative-free; POLICY_OK is 0. */
 typedef enum policy_status {
@@ -98,6 +133,20 @@ policy_status_t policy_decide_raw_batch(const int16_t *obs, size_t n, uint8_t *a
 policy_status_t policy_sample_raw(const int16_t obs[POLICY_N_INPUTS], uint32_t *rng_state,
                                   uint8_t *action, uint32_t probs_q16[POLICY_N_OUTPUTS]);
 
+/* --- step entries: 18 sensors + caller-held memory (memory models and memoryless alike) --
+ * policy_step_*: builds obs = sensors (18) + the one-hot blocks of mem (POLICY_N_PREV x 3),
+ * decides as policy_decide_* on it (argmax), then shifts the action into mem
+ * (prev[j] <- prev[j-1], prev[0] <- action). Memoryless builds (POLICY_N_PREV 0): decides on the
+ * sensors and leaves mem untouched. NULL mem / sensors / action -> POLICY_ERR_NULL, nothing written.
+ * Extra stack: the obs vector (2 * POLICY_N_INPUTS bytes raw, 4 * POLICY_N_INPUTS float). */
+
+/* Start of an episode: every entry POLICY_MEM_NONE (NULL: no-op). */
+void policy_memory_reset(policy_memory_t *mem);
+policy_status_t policy_step_raw(policy_memory_t *mem, const int16_t sensors[POLICY_N_SENSORS], uint8_t *action);
+/* n independent robots: mem (n,), sensors (n, POLICY_N_SENSORS) row-major, actions (n,).
+ * POLICY_OK_SANITIZED if any row was. n == 0 is a no-op returning POLICY_OK. */
+policy_status_t policy_step_raw_batch(policy_memory_t *mem, const int16_t *sensors, size_t n, uint8_t *actions);
+
 /* --- float entries (policy_f32.c; px and degrees) ---------------------------------
  * Integer-only firmware may define POLICY_NO_FLOAT_API and leave policy_f32.c out: then no
  * float type appears anywhere in the build. */
@@ -115,6 +164,9 @@ policy_status_t policy_forward_f32_batch(const float *obs, size_t n, uint8_t *ac
 policy_status_t policy_decide_f32_batch(const float *obs, size_t n, uint8_t *actions);
 policy_status_t policy_sample_f32(const float obs[POLICY_N_INPUTS], uint32_t *rng_state,
                                   uint8_t *action, uint32_t probs_q16[POLICY_N_OUTPUTS]);
+/* The step entries of the float units (as policy_step_raw; decides as policy_decide_f32). */
+policy_status_t policy_step_f32(policy_memory_t *mem, const float sensors[POLICY_N_SENSORS], uint8_t *action);
+policy_status_t policy_step_f32_batch(policy_memory_t *mem, const float *sensors, size_t n, uint8_t *actions);
 #endif /* POLICY_NO_FLOAT_API */
 
 #ifdef __cplusplus

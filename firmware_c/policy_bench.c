@@ -202,7 +202,7 @@ int main(int argc, char **argv)
             return 2;
         }
     } else {
-        obs_raw = malloc((size_t)n * POLICY_N_INPUTS * sizeof(int16_t));
+        obs_raw = calloc((size_t)n * POLICY_N_INPUTS, sizeof(int16_t)); /* memory one-hots 0: none */
         if (!obs_raw) {
             return 2;
         }

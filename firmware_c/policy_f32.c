@@ -3,8 +3,8 @@
  * leave this file out of the link and no floating point remains.
  *
  * Bad input (policy.h): range NaN or < 0 -> 0, > d_max (+inf) -> d_max; phi NaN/inf -> 0,
- * phi outside (-180, 180] -> fmodf wrap. Integer builds then round half away from zero to
- * px / centidegrees (float32 arithmetic, mirrored by export/emulator.py raw_from_f32) and
+ * phi outside (-180, 180] -> fmodf wrap; memory one-hots NaN or < 0 -> 0, > 1 -> 1. Integer
+ * builds then round half away from zero to px / centidegrees / 0-1 (float32 arithmetic, mirrored by export/emulator.py raw_from_f32) and
  * decide on that raw vector; the float32 build decides on the sanitized floats directly.
  * Needs IEEE float semantics: do not build with -ffast-math.
  */
@@ -44,6 +44,18 @@ static int policy_sanitize_f32(const float in[POLICY_N_INPUTS], float out[POLICY
         changed = 1;
     }
     out[POLICY_N_RANGES] = p;
+    for (int i = POLICY_N_SENSORS; i < POLICY_N_INPUTS; i++) { /* memory one-hots: a "range" of max 1 */
+        const float m = in[i];
+        if (!(m >= 0.0f)) {
+            out[i] = 0.0f;
+            changed = 1;
+        } else if (m > 1.0f) {
+            out[i] = 1.0f;
+            changed = 1;
+        } else {
+            out[i] = m;
+        }
+    }
     return changed;
 }
 
@@ -71,6 +83,10 @@ policy_status_t policy_raw_from_f32(const float obs[POLICY_N_INPUTS], int16_t ra
         r += 2 * POLICY_PHI_RAW_MAX; /* -180.00 deg after rounding is +180.00 */
     }
     raw[POLICY_N_RANGES] = (int16_t)r;
+    for (int i = POLICY_N_SENSORS; i < POLICY_N_INPUTS; i++) {
+        const float t = x[i] + 0.5f; /* in [0.5, 1.5]: 0 or 1 */
+        raw[i] = (int16_t)t;
+    }
     return changed ? POLICY_OK_SANITIZED : POLICY_OK;
 }
 
@@ -168,4 +184,53 @@ policy_status_t policy_decide_f32_batch(const float *obs, size_t n, uint8_t *act
         return POLICY_ERR_NULL;
     }
     return policy_forward_f32_batch(obs, n, actions, 0);
+}
+
+/* Step entries (policy.h): sensors (18 floats) + the one-hot blocks of mem -> policy_decide_f32. */
+#if POLICY_N_PREV > 0
+int policy_memory_onehot(const policy_memory_t *mem, uint8_t onehot[3 * POLICY_N_PREV]);
+void policy_memory_push(policy_memory_t *mem, uint8_t action);
+#endif
+
+policy_status_t policy_step_f32(policy_memory_t *mem, const float sensors[POLICY_N_SENSORS], uint8_t *action)
+{
+    if (!mem || !sensors || !action) {
+        return POLICY_ERR_NULL;
+    }
+#if POLICY_N_PREV > 0
+    float obs[POLICY_N_INPUTS];
+    uint8_t onehot[3 * POLICY_N_PREV];
+    for (int i = 0; i < POLICY_N_SENSORS; i++) {
+        obs[i] = sensors[i];
+    }
+    const int bad = policy_memory_onehot(mem, onehot);
+    for (int i = 0; i < 3 * POLICY_N_PREV; i++) {
+        obs[POLICY_N_SENSORS + i] = onehot[i] ? 1.0f : 0.0f;
+    }
+    uint8_t a = 0;
+    const policy_status_t st = policy_decide_f32(obs, &a);
+    policy_memory_push(mem, a);
+    *action = a;
+    return bad ? POLICY_OK_SANITIZED : st;
+#else
+    return policy_decide_f32(sensors, action);
+#endif
+}
+
+policy_status_t policy_step_f32_batch(policy_memory_t *mem, const float *sensors, size_t n, uint8_t *actions)
+{
+    policy_status_t st = POLICY_OK;
+    if (n == 0) {
+        return POLICY_OK;
+    }
+    if (!mem || !sensors || !actions) {
+        return POLICY_ERR_NULL;
+    }
+    for (size_t r = 0; r < n; r++) {
+        const policy_status_t s = policy_step_f32(mem + r, sensors + r * POLICY_N_SENSORS, actions + r);
+        if (s != POLICY_OK) {
+            st = s;
+        }
+    }
+    return st;
 }
