@@ -10,7 +10,14 @@
 
 Vectors: edge cases (zeros, all d_max, phi at both limits, out-of-domain and NaN/inf floats),
 the dataset rows, uniform random over the domain, binary {0, d_max} range patterns and
-full-int16 raw vectors (saturating activations). Exit 1 if tier 1 or tier 2 fails.
+full-int16 raw vectors (saturating activations). Short-memory builds (n_prev k > 0): the edge
+rows are crossed with all 4^k memory states (each block none/ahead/left/right), the other rows
+cycle through them, and 5% get hostile memory entries (raw -1, 2, int16 extremes, two-hot
+blocks; float NaN/inf, 0.5, 1.5, -0.0); tier 3 uses valid memory states only.
+Step API (all builds): B robots x L steps of policy_step_{raw,f32}_batch with the memory
+feeding back, vs building the input in numpy + policy_decide_raw_batch / policy_decide_f32 and
+vs the emulator's step_raw: 0 mismatches (actions and final memories).
+Exit 1 if tier 1, the step check or tier 2 fails.
 """
 from __future__ import annotations
 
@@ -70,6 +77,85 @@ def make_raw_vectors(n: int, data_X: np.ndarray | None, seed: int = 0, d_max: in
     parts.append(np.concatenate([db, rng.integers(-17999, 18001, size=(n_bin, 1))], axis=1))
     parts.append(rng.integers(-32768, 32768, size=(n_full, 18)))
     return np.concatenate(parts)[:max(n, len(parts[0]))].astype(np.int64)
+
+
+def memory_combos(n_prev: int) -> np.ndarray:
+    """All 4^k memory states as one-hot rows (4^k, 3k): every block none/ahead/left/right."""
+    states = np.array(np.meshgrid(*[np.arange(-1, 3)] * n_prev, indexing="ij")).reshape(n_prev, -1).T
+    out = np.zeros((len(states), 3 * n_prev), np.int64)
+    for j in range(n_prev):
+        rows = np.flatnonzero(states[:, j] >= 0)
+        out[rows, 3 * j + states[rows, j]] = 1
+    return out
+
+
+def add_memory(X: np.ndarray, n_prev: int, rng: np.random.Generator, n_edge: int = 0, hostile: float = 0.0,
+               f32: bool = False) -> np.ndarray:
+    """X (N, 18) -> (N', 18 + 3k): the first n_edge rows crossed with every memory state, the rest
+    cycling through them; a share `hostile` of the rest with out-of-domain memory entries."""
+    if n_prev == 0:
+        return X
+    M = memory_combos(n_prev)
+    dt = np.float32 if f32 else np.int64
+    edge = np.concatenate([np.repeat(X[:n_edge], len(M), axis=0), np.tile(M, (n_edge, 1))], axis=1)
+    rest = X[n_edge:]
+    mr = M[np.arange(len(rest)) % len(M)].astype(dt)
+    h = np.flatnonzero(rng.random(len(rest)) < hostile)
+    if f32:
+        bad = np.array([np.nan, np.inf, -np.inf, 0.5, 0.49999997, 1.5, -0.0, 0.7, 2.0, -1.0, 1e30], np.float32)
+    else:
+        bad = np.array([-1, 2, 32767, -32768, 1, 0, 100])
+    cols = rng.integers(0, 3 * n_prev, size=len(h))
+    mr[h, cols] = rng.choice(bad, size=len(h))
+    mr[h[::2], (cols[::2] + 1) % (3 * n_prev)] = 1  # two-hot blocks: valid 0/1 entries, not a one-hot
+    return np.concatenate([edge.astype(dt), np.concatenate([rest.astype(dt), mr], axis=1)]).astype(dt)
+
+
+def check_step(lib: PolicyLib, raw_sensors: np.ndarray, f_sensors: np.ndarray, n_robots: int = 64,
+               n_steps: int = 500, seed: int = 0) -> dict:
+    """Step API over n_robots x n_steps (episodes of random length, reset at each start): C step vs
+    numpy-built input + C decide, vs the emulator's step_raw. Mismatches in actions or memories."""
+    qm, k = lib.qm, lib.n_prev
+    rng = np.random.default_rng(seed + 7)
+    res = {}
+    for name, S in (("step_raw", raw_sensors), ("step_f32", f_sensors)):
+        f32 = name == "step_f32"
+        mem_c = lib.memory(n_robots)
+        mem_e = emu.memory_reset(n_robots, k)
+        bad = 0
+        first = None
+        resets = 0
+        for t in range(n_steps):
+            restart = rng.random(n_robots) < 0.02
+            resets += int(restart.sum())
+            for r in np.flatnonzero(restart):
+                lib.lib.policy_memory_reset(mem_c[r].ctypes.data)
+            mem_e[restart] = emu.MEM_NONE
+            x = S[rng.integers(0, len(S), size=n_robots)]
+            full, _ = emu.step_inputs(x, mem_e, k)
+            a_c, _ = lib.step(mem_c, x, f32=f32)
+            if qm["dtype"] == "float32":  # no integer emulator: the C step vs the C decide on numpy's input
+                a_d = lib.forward_f32(full)[0] if f32 else lib.forward_raw(full)[0]
+                a_e = a_d
+                mem_e = emu.memory_shift(mem_e, a_d, k)
+            elif f32:
+                a_d, _, _ = lib.forward_f32(full)
+                a_e, _ = emu.forward(qm, emu.raw_from_f32(full, qm["d_max_px"])[0])
+                mem_e = emu.memory_shift(mem_e, a_e, k)
+            else:
+                a_d = lib.decide_raw(full)
+                a_e, mem_e, _ = emu.step_raw(qm, mem_e, x)
+            wrong = np.flatnonzero((a_c != a_d) | (a_c != a_e) | np.any(mem_c != mem_e, axis=1))
+            bad += len(wrong)
+            if len(wrong) and first is None:
+                i = int(wrong[0])
+                first = {"step": t, "robot": i, "sensors": x[i].tolist(), "c": int(a_c[i]), "decide": int(a_d[i]),
+                         "emulator": int(a_e[i]), "mem_c": mem_c[i].tolist(), "mem_emulator": mem_e[i].tolist()}
+                mem_e = mem_c.copy()
+        res[name] = {"n": n_robots * n_steps, "mismatches": int(bad), "resets": resets}
+        if first:
+            res[name]["first"] = first
+    return res
 
 
 def ort_model(model: str | Path, qm: dict):
@@ -195,10 +281,19 @@ def run(fw_dir: Path, model: Path, data: Path | None, n: int, seed: int = 0, qui
     if data is not None and Path(data).is_file():
         data_X = read_inputs_csv(data).astype(np.float32)
     rng = np.random.default_rng(seed + 1)
+    k = int(qm.get("n_prev", 0))
     Xr = random_f32(max(n // 2, 1000), rng, qm["d_max_px"])
-    Xf = np.concatenate([edge_f32(qm["d_max_px"])] + ([data_X] if data_X is not None else []) + [Xr])[:max(n, 1000)]
+    ef = edge_f32(qm["d_max_px"])
+    Xf = np.concatenate([ef] + ([data_X] if data_X is not None else []) + [Xr])[:max(n, 1000)]
+    Xs_f = Xf[len(ef):]  # in-domain sensor rows for the step check
+    if k:  # memory builds: every memory state with the edges, cycled through the rest, 5% hostile
+        mrng = np.random.default_rng(seed + 2)
+        Xf = add_memory(Xf, k, mrng, n_edge=len(ef), hostile=0.05, f32=True)
+        Xr = add_memory(Xr, k, mrng, f32=True)
+        if data_X is not None:
+            data_X = add_memory(data_X, k, mrng, f32=True)
     report: dict = {"dtype": qm["dtype"], "rounding": qm["rounding"], "model_sha256": qm["onnx_sha256"],
-                    "fw_dir": str(fw_dir)}
+                    "fw_dir": str(fw_dir), "n_prev": k}
     import hashlib
 
     if Path(model).is_file():
@@ -211,8 +306,13 @@ def run(fw_dir: Path, model: Path, data: Path | None, n: int, seed: int = 0, qui
         run_ort = None
     ok = True
     if qm["dtype"] != "float32":
-        raw = make_raw_vectors(n, data_X, seed, qm["d_max_px"])
+        raw = make_raw_vectors(n, data_X[:, :18] if data_X is not None else None, seed, qm["d_max_px"])
+        n_edge = len(edge_raw(qm["d_max_px"]))
+        raw_s = raw[n_edge:n_edge + len(raw) // 2]  # dataset + uniform rows, in domain
+        if k:
+            raw = add_memory(raw, k, np.random.default_rng(seed + 3), n_edge=n_edge, hostile=0.05)
         be = check_bitexact(lib, raw, Xf)
+        be.update(check_step(lib, raw_s, Xs_f, seed=seed))
         report["bitexact"] = be
         ok &= all(v["mismatches"] == 0 for v in be.values())
         if run_ort is not None:
@@ -223,9 +323,14 @@ def run(fw_dir: Path, model: Path, data: Path | None, n: int, seed: int = 0, qui
             report["agreement"] = ag
             report["agreement_target"] = TARGETS[qm["dtype"]]
     elif run_ort is not None:
-        Xin = np.concatenate(([data_X] if data_X is not None else []) + [Xr, random_f32(max(n - len(Xr), 0), rng)])
+        Xin = np.concatenate(([data_X] if data_X is not None else []) + [Xr, add_memory(
+            random_f32(max(n - len(Xr), 0), rng), k, np.random.default_rng(seed + 4), f32=True)])
         report["float_vs_ort"] = check_float(lib, run_ort, Xin[:max(n, 1000)])
         ok &= report["float_vs_ort"]["ok"]
+    if qm["dtype"] == "float32":
+        raw_s = emu.raw_from_f32(Xs_f, qm["d_max_px"])[0]
+        report["step"] = check_step(lib, raw_s, Xs_f, seed=seed)
+        ok &= all(v["mismatches"] == 0 for v in report["step"].values())
     report["ok"] = bool(ok)
     if not quiet:
         print_report(report)
@@ -233,10 +338,12 @@ def run(fw_dir: Path, model: Path, data: Path | None, n: int, seed: int = 0, qui
 
 
 def print_report(r: dict) -> None:
-    print(f"== check {r['dtype']} (rounding {r['rounding']}), build {r['fw_dir']}, model {r['model_sha256'][:12]}")
-    for k, v in r.get("bitexact", {}).items():
+    print(f"== check {r['dtype']} (rounding {r['rounding']}), build {r['fw_dir']}, model {r['model_sha256'][:12]}"
+          + (f", n_prev {r['n_prev']} ({18 + 3 * r['n_prev']} inputs)" if r.get("n_prev") else ""))
+    for k, v in {**r.get("bitexact", {}), **r.get("step", {})}.items():
         st = "OK" if v["mismatches"] == 0 else "NOT OK"
-        print(f"  C vs emulator [{k:12s}] {v['n']:7d} vectors, {v['mismatches']} mismatches  {st}")
+        what = "C step vs numpy input + C decide" if "bitexact" not in r else "C vs emulator"
+        print(f"  {what} [{k:12s}] {v['n']:7d} vectors, {v['mismatches']} mismatches  {st}")
         if "first" in v:
             print(f"    first mismatch: {v['first']}")
     if "bitexact" in r:
@@ -255,7 +362,7 @@ def print_report(r: dict) -> None:
               + f", argmax identical {v['argmax_identical']} (tol {F32_TOL:g}"
               + (f", logits {v['logit_tol']:.1e}" if "logit_tol" in v else "") + f")  {'OK' if v['ok'] else 'NOT OK'}")
     print(("  OK" if r["ok"] else "  NOT OK: see the first mismatch above; dump the layers with "
-           "`python -m export.emulator --fw-dir <dir> --raw <18 ints>`"))
+           "`python -m export.emulator --fw-dir <dir> --raw <n_in ints>`"))
     print("CHECK_JSON " + json.dumps(r, sort_keys=True, default=str))
 
 

@@ -23,6 +23,8 @@ class PolicyLib:
         self.qm = json.loads((fw_dir / "policy_model.json").read_text())
         self.dtype = self.qm["dtype"]
         self.n_in, self.n_out = self.qm["n_in"], self.qm["n_out"]
+        self.n_prev = int(self.qm.get("n_prev", 0))
+        self.n_sensors = self.n_in - 3 * self.n_prev
         self.lib = lib = C.CDLL(str(so.resolve()))
         out_t = C.c_float if self.dtype == "float32" else C.c_int32
         self.out_np = np.float32 if self.dtype == "float32" else np.int32
@@ -34,6 +36,10 @@ class PolicyLib:
             "policy_sample_raw": [P, P, P, P],
             "policy_sample_f32": [P, P, P, P],
             "policy_decide_raw": [P, P],
+            "policy_decide_raw_batch": [P, C.c_size_t, P],
+            "policy_step_raw_batch": [P, P, C.c_size_t, P],
+            "policy_step_f32_batch": [P, P, C.c_size_t, P],
+            "policy_memory_reset": [P],
         }.items():
             fn = getattr(lib, name)
             fn.argtypes, fn.restype = args, C.c_int
@@ -79,3 +85,29 @@ class PolicyLib:
             if s > 1:
                 raise RuntimeError(f"policy_sample_raw row {r}: {self.status_str(s)}")
         return act.astype(np.int64), probs.astype(np.int64), int(st[0])
+
+    def decide_raw(self, raw) -> np.ndarray:
+        raw = np.ascontiguousarray(raw, dtype=np.int16).reshape(-1, self.n_in)
+        act = np.zeros(raw.shape[0], np.uint8)
+        st = self.lib.policy_decide_raw_batch(raw.ctypes.data, raw.shape[0], act.ctypes.data)
+        if st > 1:
+            raise RuntimeError(f"policy_decide_raw_batch: {self.status_str(st)}")
+        return act.astype(np.int64)
+
+    def memory(self, n: int) -> np.ndarray:
+        """n policy_memory_t (uint8 rows of max(n_prev, 1)), reset by policy_memory_reset."""
+        mem = np.zeros((n, max(self.n_prev, 1)), np.uint8)
+        for r in range(n):
+            self.lib.policy_memory_reset(mem[r].ctypes.data)
+        return mem
+
+    def step(self, mem: np.ndarray, sensors, f32: bool = False) -> tuple[np.ndarray, int]:
+        """One policy_step_{raw,f32}_batch over len(mem) robots; mem (n, max(n_prev,1)) uint8 updated in place."""
+        assert mem.dtype == np.uint8 and mem.flags.c_contiguous and mem.shape[1] == max(self.n_prev, 1)
+        x = np.ascontiguousarray(sensors, dtype=np.float32 if f32 else np.int16).reshape(len(mem), self.n_sensors)
+        act = np.zeros(len(mem), np.uint8)
+        fn = self.lib.policy_step_f32_batch if f32 else self.lib.policy_step_raw_batch
+        st = fn(mem.ctypes.data, x.ctypes.data, len(mem), act.ctypes.data)
+        if st > 1:
+            raise RuntimeError(f"policy_step_*_batch: {self.status_str(st)}")
+        return act.astype(np.int64), st
