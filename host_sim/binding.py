@@ -19,6 +19,14 @@ exception that names the code (policy_status_str).
     act = pol.sim_policy()                       # callable(poses (B,3), obs (B,18)) -> actions (B,), for
                                                  # host_sim.sim.rollout / rollout_batch (float entry)
 
+Short-memory builds (POLICY_N_PREV k > 0; inputs 18 sensors + 3k one-hots): the entries above take
+the full (B, 18 + 3k) vectors; the step API takes the 18 sensors and a caller-held memory:
+    mem = pol.memory(B)                          # PolicyMemory: B policy_memory_t, all "none"
+    a = pol.step_f32_batch(mem, obs)             # obs (B, 18) -> actions (B,); mem shifted in place
+    a = pol.step_raw_batch(mem, raw)             # raw (B, 18) int16
+    act = pol.sim_policy()                       # CMemoryPolicy: reset(n) + __call__(poses, obs (B,18)[, idx])
+Memoryless builds have the same step API (it just decides; mem is left unchanged).
+
 Shape/version constants: the library exports no query function for them, so they are read from
 the generated policy_weights.h (#define POLICY_*) and policy_model.json next to the .so, checked
 against each other, against the contract version this binding implements, and (probe=True, the
@@ -65,6 +73,33 @@ class PolicyStatusError(RuntimeError):
 
 class PolicySanitizedWarning(UserWarning):
     """A call returned POLICY_OK_SANITIZED (some input was clamped/wrapped); the decision was still made."""
+
+
+MEM_NONE = 0xFF  # policy_memory_t entry: no previous action (firmware_c/policy.h POLICY_MEM_NONE)
+
+
+class PolicyMemory:
+    """n caller-held policy_memory_t of one build, as a C-contiguous uint8 array prev (n, max(n_prev, 1)):
+    prev[i, j] = a_{t-1-j} of robot i (0..2) or MEM_NONE. The C step entries update it in place."""
+
+    def __init__(self, n: int, n_prev: int) -> None:
+        if int(n) < 0:
+            raise ValueError(f"PolicyMemory: n={n} robots, expected >= 0")
+        self.n_prev = int(n_prev)
+        self.prev = np.full((int(n), max(self.n_prev, 1)), MEM_NONE, dtype=np.uint8)
+
+    def __len__(self) -> int:
+        return self.prev.shape[0]
+
+    def reset(self, rows=None) -> None:
+        """Every robot (rows None) or the given rows (indices / bool mask) back to "no previous action"."""
+        if rows is None:
+            self.prev[:] = MEM_NONE
+        else:
+            self.prev[rows] = MEM_NONE
+
+    def __repr__(self) -> str:
+        return f"PolicyMemory(n={len(self)}, n_prev={self.n_prev})"
 
 
 class PRNGState:
@@ -187,6 +222,12 @@ class Policy:
         self.rounding = str(h["POLICY_ROUNDING_NAME"])
         self.d_max_px = int(h["POLICY_D_MAX_PX"])
         self.out_scale = float(h.get("POLICY_OUT_SCALE", 1.0))
+        # memoryless headers do not define them (policy.h defaults 18 and 0)
+        self.n_sensors = int(h.get("POLICY_N_SENSORS", 18))
+        self.n_prev = int(h.get("POLICY_N_PREV", 0))
+        if self.n_sensors != 18 or self.n_inputs != self.n_sensors + 3 * self.n_prev:
+            raise BindingError(f"{self.fw_dir}/policy_weights.h: POLICY_N_INPUTS {self.n_inputs}, POLICY_N_SENSORS "
+                               f"{self.n_sensors}, POLICY_N_PREV {self.n_prev}: expected 18 + 3 x n_prev inputs")
         if self.contract_version != CONTRACT_VERSION:
             raise BindingError(f"{self.fw_dir}: contract version {self.contract_version}, this binding implements "
                                f"{CONTRACT_VERSION}: regenerate with `make export` or update host_sim/binding.py")
@@ -196,6 +237,8 @@ class Policy:
                  "n_out": self.n_outputs, "onnx_sha256": self.model_sha256, "rounding": self.rounding,
                  "d_max_px": self.d_max_px}
         bad = [f"{k}: header {v!r} vs json {q.get(k)!r}" for k, v in pairs.items() if q.get(k) != v]
+        if int(q.get("n_prev", 0)) != self.n_prev:
+            bad.append(f"n_prev: header {self.n_prev} vs json {q.get('n_prev', 0)}")
         if len(q.get("layers", ())) != self.n_layers:
             bad.append(f"layers: header {self.n_layers} vs json {len(q.get('layers', ()))}")
         if bad:
@@ -213,6 +256,7 @@ class Policy:
         return {"fw_dir": str(self.fw_dir), "dtype": self.dtype, "rounding": self.rounding,
                 "contract_version": self.contract_version, "n_inputs": self.n_inputs, "n_outputs": self.n_outputs,
                 "n_layers": self.n_layers, "model_sha256": self.model_sha256, "d_max_px": self.d_max_px,
+                "n_sensors": self.n_sensors, "n_prev": self.n_prev,
                 "so_sha256": sha256_file(self.so_path)}
 
     # --- prototypes -----------------------------------------------------------------------
@@ -232,6 +276,11 @@ class Policy:
             "policy_forward_f32_batch": ([_F32P, sz, _U8P, outp], st),
             "policy_decide_f32_batch": ([_F32P, sz, _U8P], st),
             "policy_sample_f32": ([_F32P, _U32P, _U8P, _U32P], st),
+            "policy_memory_reset": ([_U8P], None),  # policy_memory_t *: uint8_t prev[max(n_prev, 1)]
+            "policy_step_raw": ([_U8P, _I16P, _U8P], st),
+            "policy_step_raw_batch": ([_U8P, _I16P, sz, _U8P], st),
+            "policy_step_f32": ([_U8P, _F32P, _U8P], st),
+            "policy_step_f32_batch": ([_U8P, _F32P, sz, _U8P], st),
         }
         for name, (args, res) in protos.items():
             try:
@@ -251,6 +300,8 @@ class Policy:
         self._dec_raw_v = C.CFUNCTYPE(C.c_int, V, Z, V)(("policy_decide_raw_batch", L))
         self._fwd_f32_v = C.CFUNCTYPE(C.c_int, V, Z, V, V)(("policy_forward_f32_batch", L))
         self._dec_f32_v = C.CFUNCTYPE(C.c_int, V, Z, V)(("policy_decide_f32_batch", L))
+        self._step_raw_v = C.CFUNCTYPE(C.c_int, V, V, Z, V)(("policy_step_raw_batch", L))
+        self._step_f32_v = C.CFUNCTYPE(C.c_int, V, V, Z, V)(("policy_step_f32_batch", L))
         names = [L.policy_status_str(i).decode() for i in range(len(STATUS_NAMES) + 1)]
         if tuple(names[:-1]) != STATUS_NAMES or names[-1] != "POLICY_STATUS_UNKNOWN":
             raise BindingError(f"{self.so_path}: policy_status_str gives {names}, this binding expects "
@@ -280,7 +331,10 @@ class Policy:
         return x
 
     def _raw_arg(self, raw) -> np.ndarray:
-        raw = self._rows(raw, "raw obs")
+        return self._raw_arg_w(raw, self.n_inputs)
+
+    def _raw_arg_w(self, raw, width: int) -> np.ndarray:
+        raw = self._rows(raw, "raw obs") if width == self.n_inputs else self._sensors(raw, "raw sensors")
         if raw.dtype != np.int16:
             if not np.issubdtype(raw.dtype, np.integer):
                 r = np.asarray(raw, dtype=np.float64)
@@ -355,6 +409,55 @@ class Policy:
         self._check("policy_raw_from_f32", worst)
         return raw, bad
 
+    # --- step API (sensors + caller-held memory) -------------------------------------------
+    def memory(self, n: int = 1) -> PolicyMemory:
+        """n fresh memories (policy_memory_reset on each, so the C defines "none")."""
+        mem = PolicyMemory(n, self.n_prev)
+        for i in range(len(mem)):
+            self.lib.policy_memory_reset(mem.prev[i].ctypes.data_as(_U8P))
+        return mem
+
+    def _sensors(self, x: np.ndarray, what: str) -> np.ndarray:
+        x = np.asarray(x)
+        if x.ndim == 1:
+            x = x[None, :]
+        if x.ndim != 2 or x.shape[1] != self.n_sensors:
+            raise ValueError(f"{what}: shape {x.shape}, the step API takes the {self.n_sensors} sensors (B, "
+                             f"{self.n_sensors}) (the memory adds the {3 * self.n_prev} one-hot inputs)")
+        return x
+
+    def _mem_arg(self, mem: PolicyMemory, n: int) -> PolicyMemory:
+        if not isinstance(mem, PolicyMemory):
+            raise TypeError(f"mem must be a host_sim.binding.PolicyMemory (Policy.memory(n)), not {type(mem).__name__}")
+        if mem.n_prev != self.n_prev or len(mem) != n or not mem.prev.flags.c_contiguous:
+            raise ValueError(f"{mem!r} for {n} sensor rows of a build with n_prev {self.n_prev}: use Policy.memory({n})")
+        return mem
+
+    def step_f32_batch(self, mem: PolicyMemory, obs_sensors) -> np.ndarray:
+        """Robot i decides on obs_sensors[i] (18: px / degrees, float32) + mem's one-hots (policy_step_f32_batch);
+        mem is shifted in place. -> actions (B,) int64."""
+        x = np.ascontiguousarray(self._sensors(obs_sensors, "obs_sensors"), dtype=np.float32)
+        m = self._mem_arg(mem, x.shape[0])
+        act = np.empty(x.shape[0], np.uint8)
+        s = self._step_f32_v(m.prev.ctypes.data, x.ctypes.data, x.shape[0], act.ctypes.data)
+        self._check("policy_step_f32_batch", s)
+        return act.astype(np.int64)
+
+    def step_raw_batch(self, mem: PolicyMemory, raw_sensors) -> np.ndarray:
+        """As step_f32_batch on raw sensors (B, 18) int16 (px, centidegrees) (policy_step_raw_batch)."""
+        r = self._raw_arg_w(raw_sensors, self.n_sensors)
+        m = self._mem_arg(mem, r.shape[0])
+        act = np.empty(r.shape[0], np.uint8)
+        s = self._step_raw_v(m.prev.ctypes.data, r.ctypes.data, r.shape[0], act.ctypes.data)
+        self._check("policy_step_raw_batch", s)
+        return act.astype(np.int64)
+
+    def memory_inputs(self, mem: PolicyMemory) -> np.ndarray:
+        """The one-hot inputs (B, 3 n_prev) float32 the step entries add for mem (export.emulator.memory_onehot)."""
+        from export import emulator as emu
+
+        return emu.memory_onehot(mem.prev, self.n_prev)[0].astype(np.float32)
+
     # --- stochastic entries (one C call per row; the state threads through the rows) -------
     def _sample(self, fn, name: str, x: np.ndarray, rng: PRNGState) -> tuple[np.ndarray, np.ndarray]:
         if not isinstance(rng, PRNGState):
@@ -394,19 +497,20 @@ class Policy:
         entry "f32" (default): the obs (float64 from observe) are cast to float32 and passed to
         policy_decide_f32_batch, as a robot would pass its readings. entry "raw": rounded to
         px / centidegrees in numpy first (float64 round half away), then policy_decide_raw_batch.
+        Short-memory builds: a CMemoryPolicy (stateful: reset(n) before each batch of episodes)
+        driving policy_step_f32_batch / policy_step_raw_batch.
         """
         if entry not in ("f32", "raw"):
             raise ValueError(f"entry={entry!r}; use 'f32' or 'raw'")
+        if self.n_prev:
+            return CMemoryPolicy(self, entry)
 
         def act(poses: np.ndarray, obs: np.ndarray | None) -> np.ndarray:
             if obs is None:
                 raise ValueError("the C policy needs observations: run the simulator with sense=True")
             if entry == "f32":
                 return self.decide_f32(obs)
-            o = np.asarray(obs, dtype=np.float64)
-            r = np.sign(o) * np.floor(np.abs(o) * np.r_[np.ones(self.n_inputs - 1), 100.0] + 0.5)
-            r[:, -1] = np.where(r[:, -1] <= -18000, r[:, -1] + 36000, r[:, -1])
-            return self.decide_raw(np.clip(r, -32768, 32767).astype(np.int16))
+            return self.decide_raw(raw_from_sim_obs(obs))
 
         act.__name__ = f"c_{self.dtype}_{entry}"
         return act
@@ -429,6 +533,14 @@ class Policy:
             import onnx
 
             m = onnx.load(str(p), load_external_data=False)
+            meta = {q.key: q.value for q in m.metadata_props}
+            try:
+                k = int(meta.get("n_prev", "0"))
+            except ValueError:
+                k = -1
+            if k != self.n_prev:
+                raise BindingError(f"{p}: metadata n_prev {meta.get('n_prev', '(absent: 0)')}, library POLICY_N_PREV "
+                                   f"{self.n_prev}: run `make export MODEL={p} DTYPE={self.dtype}`")
             dims_in = [d.dim_value for d in m.graph.input[0].type.tensor_type.shape.dim]
             dims_out = [d.dim_value for d in m.graph.output[0].type.tensor_type.shape.dim]
             if (dims_in[-1:] and dims_in[-1] not in (0, self.n_inputs)) or \
@@ -437,15 +549,18 @@ class Policy:
             return
         if isinstance(model, dict):
             if model.get("onnx_sha256") != self.model_sha256 or model.get("n_in") != self.n_inputs \
-                    or model.get("n_out") != self.n_outputs:
+                    or model.get("n_out") != self.n_outputs or int(model.get("n_prev", 0)) != self.n_prev:
                 raise BindingError(f"quantized model {model.get('onnx_sha256', '?')[:12]} {model.get('n_in')}->"
                                    f"{model.get('n_out')} is not this build ({self.model_sha256[:12]} "
                                    f"{self.n_inputs}->{self.n_outputs})")
             return
-        cfg = getattr(model, "config", None)
-        if cfg is None or (cfg.n_inputs, cfg.n_outputs) != (self.n_inputs, self.n_outputs):
-            got = None if cfg is None else (cfg.n_inputs, cfg.n_outputs)
-            raise BindingError(f"model widths {got} != library {self.n_inputs} -> {self.n_outputs}")
+        cfg = getattr(model, "config", None) or getattr(model, "cfg", None)  # PolicyNet / MemoryPolicyNet
+        n_out = getattr(cfg, "n_outputs", 3)
+        if cfg is None or (cfg.n_inputs, n_out) != (self.n_inputs, self.n_outputs) \
+                or int(getattr(cfg, "n_prev", 0)) != self.n_prev:
+            got = None if cfg is None else (cfg.n_inputs, n_out, getattr(cfg, "n_prev", 0))
+            raise BindingError(f"model widths/n_prev {got} != library {self.n_inputs} -> {self.n_outputs}, "
+                               f"n_prev {self.n_prev}")
 
     def probe(self) -> None:
         """Validate once: fixed vectors through the C and the emulator of policy_model.json must agree."""
@@ -453,6 +568,12 @@ class Policy:
 
         raw = np.array([[0] * 17 + [0], [self.d_max_px] * 17 + [18000], [250] * 17 + [-17999],
                         list(range(0, 17 * 29, 29)) + [4500], [-5] * 17 + [32767]], dtype=np.int64)
+        if self.n_prev:  # memory one-hots: none, each action in turn, one out-of-domain entry
+            m = np.zeros((len(raw), 3 * self.n_prev), np.int64)
+            for i in range(1, 4):
+                m[i, i - 1::3] = 1
+            m[4, 0] = 7
+            raw = np.concatenate([raw, m], axis=1)
         mode, self.on_sanitized = self.on_sanitized, "ignore"
         try:
             a_c, o_c = self.forward_raw(raw)
@@ -460,9 +581,10 @@ class Policy:
             self.on_sanitized = mode
         if self.is_float:
             x = raw.astype(np.float32)
-            x[:, :-1] = np.clip(x[:, :-1], 0, self.d_max_px)
-            p = raw[:, -1]
-            x[:, -1] = np.where(p > 18000, p - 36000, p) / np.float32(100)
+            x[:, :17] = np.clip(x[:, :17], 0, self.d_max_px)
+            p = raw[:, 17]
+            x[:, 17] = np.where(p > 18000, p - 36000, p) / np.float32(100)
+            x[:, 18:] = np.clip(x[:, 18:], 0, 1)
             _, o_e = emu.forward_f32(self.qm, x)
             ok = np.allclose(o_c, o_e, rtol=1e-4, atol=1e-4)
         else:
@@ -537,6 +659,63 @@ class Policy:
             stages.append((f"acc_{k}" if last else f"q_{k}", y.astype(np.int64)))
             cur = y
         return stages
+
+
+def raw_from_sim_obs(obs) -> np.ndarray:
+    """Simulator obs (B, 18 [+ one-hots]) float -> raw int16: px, centidegrees (float64 round half away)."""
+    o = np.asarray(obs, dtype=np.float64)
+    unit = np.ones(o.shape[1])
+    unit[17] = 100.0
+    r = np.sign(o) * np.floor(np.abs(o) * unit + 0.5)
+    r[:, 17] = np.where(r[:, 17] <= -18000, r[:, 17] + 36000, r[:, 17])
+    return np.clip(r, -32768, 32767).astype(np.int16)
+
+
+class CMemoryPolicy:
+    """Stateful simulator policy of a C build through the step API (any build; memoryless ones just
+    decide): one PolicyMemory per robot of the batch, like training.memory.MemoryPolicy.
+
+        pol = CMemoryPolicy(Policy("build/memory/k1/firmware/int8"))
+        pol.reset(B)                  # before each batch of B episodes (training.dagger.evaluate does)
+        a = pol(poses, obs)           # obs (B, 18) float px / degrees -> actions (B,); memories shifted
+        a = pol(poses, obs_sub, idx)  # host_sim.evaluate style: only robots idx (the running ones) step
+
+    entry "f32": policy_step_f32_batch on obs cast to float32; "raw": rounded in numpy
+    (raw_from_sim_obs), then policy_step_raw_batch. A batch of another size than the last reset
+    resets (as MemoryPolicy does).
+    """
+
+    def __init__(self, policy: Policy, entry: str = "f32") -> None:
+        if entry not in ("f32", "raw"):
+            raise ValueError(f"entry={entry!r}; use 'f32' or 'raw'")
+        self.policy, self.entry = policy, entry
+        self.k = policy.n_prev
+        self.mem = policy.memory(1)
+        self.__name__ = f"c_{policy.dtype}_{entry}_step"
+
+    def reset(self, n: int = 1, robot=None) -> None:
+        """n fresh memories (a list of worlds counts its length, for host_sim.evaluate's reset(worlds, robot))."""
+        self.mem = self.policy.memory(len(n) if isinstance(n, (list, tuple)) else max(1, int(n)))
+
+    def __call__(self, poses: np.ndarray, obs: np.ndarray | None, idx: np.ndarray | None = None) -> np.ndarray:
+        if obs is None:
+            raise ValueError("the C policy needs observations: run the simulator with sense=True")
+        obs = np.asarray(obs)
+        if idx is None:
+            if len(self.mem) != obs.shape[0]:
+                self.reset(obs.shape[0])
+            mem = self.mem
+        else:
+            idx = np.asarray(idx, dtype=np.int64)
+            mem = PolicyMemory(len(idx), self.k)
+            mem.prev[:] = self.mem.prev[idx]
+        if self.entry == "f32":
+            a = self.policy.step_f32_batch(mem, obs)
+        else:
+            a = self.policy.step_raw_batch(mem, raw_from_sim_obs(obs))
+        if idx is not None:
+            self.mem.prev[idx] = mem.prev
+        return a
 
 
 def load_policy(fw_dir: str | Path, model: str | Path | None = None, **kw) -> Policy:

@@ -249,7 +249,7 @@ def _torch_policy(model_path: Path) -> Stateless:
     return Stateless("torch", act, {"model": str(model_path), "weights_sha256": ckpt.get("weights_sha256")})
 
 
-def _c_policy(dtype: str, fw_root: Path, onnx: Path | None) -> Stateless:
+def _c_policy(dtype: str, fw_root: Path, onnx: Path | None) -> BatchPolicy:
     from host_sim.binding import Policy
 
     pol = Policy(fw_root / dtype)
@@ -261,6 +261,11 @@ def _c_policy(dtype: str, fw_root: Path, onnx: Path | None) -> Stateless:
         except Exception as e:  # reported, not fatal: the C is still evaluated as built
             info["model_check"] = f"MISMATCH with {onnx}: {e}"
             print(f"evaluate: warning: c-{dtype}: {e}", file=sys.stderr)
+    if pol.n_prev:  # short-memory build: per-robot memories through the step API, fresh per batch
+        info["n_prev"] = pol.n_prev
+        b = Baseline(f"c-{dtype}", lambda robot: pol.sim_policy("f32"))
+        b.info = info
+        return b
     return Stateless(f"c-{dtype}", pol.sim_policy("f32"), info)
 
 
