@@ -551,8 +551,8 @@ class Policy:
             if model.get("onnx_sha256") != self.model_sha256 or model.get("n_in") != self.n_inputs \
                     or model.get("n_out") != self.n_outputs or int(model.get("n_prev", 0)) != self.n_prev:
                 raise BindingError(f"quantized model {model.get('onnx_sha256', '?')[:12]} {model.get('n_in')}->"
-                                   f"{model.get('n_out')} is not this build ({self.model_sha256[:12]} "
-                                   f"{self.n_inputs}->{self.n_outputs})")
+                                   f"{model.get('n_out')} n_prev {model.get('n_prev', 0)} is not this build "
+                                   f"({self.model_sha256[:12]} {self.n_inputs}->{self.n_outputs} n_prev {self.n_prev})")
             return
         cfg = getattr(model, "config", None) or getattr(model, "cfg", None)  # PolicyNet / MemoryPolicyNet
         n_out = getattr(cfg, "n_outputs", 3)

@@ -1,0 +1,237 @@
+"""Short-memory models (training/memory.py, ONNX obs [N, 18 + 3k], metadata n_prev k) through the
+whole toolchain: reader, quantizer, emulator, C (full-vector entries and the step API), binding.
+Small random-weight MemoryPolicyNet models built in-test (seconds)."""
+from __future__ import annotations
+
+import ctypes as C
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import export_models as em  # noqa: E402
+
+from export import check, emulator as emu  # noqa: E402
+from export.build import export  # noqa: E402
+from export.clib import PolicyLib  # noqa: E402
+from export.onnx_reader import UnsupportedModelError, load_model  # noqa: E402
+from export.quantize import QuantizationError  # noqa: E402
+from host_sim.binding import MEM_NONE, BindingError, CMemoryPolicy, Policy  # noqa: E402
+
+torch = pytest.importorskip("torch")
+from training.memory import MemoryConfig, MemoryPolicy, MemoryPolicyNet, export_onnx, memory_features  # noqa: E402
+
+
+def _memory_model(path: Path, k: int, seed: int = 0) -> tuple[str, MemoryPolicyNet]:
+    torch.manual_seed(seed)
+    net = MemoryPolicyNet(MemoryConfig(n_prev=k, hidden=(24, 16)))
+    with torch.no_grad():  # larger weights on the memory inputs so that they matter to the decision
+        net.layers[0].weight[:, 18:] *= 4.0
+    X = memory_features(em.random_inputs(200, 5), np.random.default_rng(1).integers(-1, 3, (200, max(k, 1))), k)
+    export_onnx(net, path, X)
+    return str(path), net.eval()
+
+
+@pytest.fixture(scope="module")
+def mw(tmp_path_factory):
+    d = tmp_path_factory.mktemp("memexport")
+    calib = em.write_calib_csv(d / "calib.csv", n=600)
+    out = {"dir": d, "calib": calib}
+    for k in (1, 2):
+        out[f"k{k}"], out[f"net{k}"] = _memory_model(d / f"k{k}.onnx", k, seed=k)
+    return out
+
+
+def _build(mw, k, dtype, rounding="double"):
+    out = mw["dir"] / f"fw_k{k}_{dtype}_{rounding}"
+    if not (out / "libpolicy.so").exists():
+        export(mw[f"k{k}"], dtype, rounding, mw["calib"], out, eval_tool=False)
+    return out
+
+
+def test_reader_accepts_memory_model_and_header_constants(mw):
+    fm = load_model(mw["k2"])
+    assert (fm.n_in, fm.n_prev) == (24, 2)
+    fw = _build(mw, 2, "int8")
+    h = (fw / "policy_weights.h").read_text()
+    assert "#define POLICY_N_INPUTS 24\n" in h and "#define POLICY_N_PREV 2 " in h and "#define POLICY_N_SENSORS 18 " in h
+    qm = json.loads((fw / "policy_model.json").read_text())
+    assert qm["n_prev"] == 2 and "synthetic" in qm["calibration"]["memory"]
+    # one-hot inputs: raw 0/1 scaled by an exact power of two (2^14 with int8 first-layer weights)
+    assert qm["input"]["e"][18:] == [15] * 6 and qm["input"]["raw_hi"][18:] == [1] * 6
+
+
+def _with_meta(src: str, dst: Path, **meta) -> str:
+    m = onnx.load(src)
+    props = {p.key: p.value for p in m.metadata_props}
+    props.update({k: v for k, v in meta.items() if v is not None})
+    for k in [k for k, v in meta.items() if v is None]:
+        props.pop(k, None)
+    del m.metadata_props[:]
+    for k, v in props.items():
+        p = m.metadata_props.add()
+        p.key, p.value = k, v
+    onnx.save(m, str(dst))
+    return str(dst)
+
+
+def test_mismatched_n_prev_rejected(mw, tmp_path):
+    bad = _with_meta(mw["k1"], tmp_path / "bad.onnx", n_prev="2")
+    with pytest.raises(UnsupportedModelError, match=r"n_prev=2 means 24 inputs.*has 21 features"):
+        load_model(bad)
+    with pytest.raises(UnsupportedModelError, match=r"n_prev='x'"):
+        load_model(_with_meta(mw["k1"], tmp_path / "bad2.onnx", n_prev="x"))
+    with pytest.raises(UnsupportedModelError, match=r"input_columns"):
+        load_model(_with_meta(mw["k1"], tmp_path / "bad3.onnx", input_columns=json.dumps(["a"] * 21)))
+    # no metadata: a 21-input model is outside the memoryless contract, as before
+    plain = _with_meta(mw["k1"], tmp_path / "plain.onnx", n_prev=None)
+    with pytest.raises(QuantizationError, match="the firmware contract is 18"):
+        export(plain, "int8", "double", mw["calib"], tmp_path / "fw_plain", compile_c_too=False)
+    assert not (tmp_path / "fw_plain").exists()
+
+
+@pytest.mark.parametrize("k", [1, 2])
+@pytest.mark.parametrize("dtype,rounding", [("int8", "double"), ("int8", "single"), ("int16", "double"),
+                                            ("int16", "single")])
+def test_memory_c_equals_emulator(mw, k, dtype, rounding):
+    lib = PolicyLib(_build(mw, k, dtype, rounding))
+    rng = np.random.default_rng(3)
+    n_edge = len(check.edge_raw())
+    raw18 = check.make_raw_vectors(4000, em.random_inputs(300, 8), seed=3)
+    raw = check.add_memory(raw18, k, rng, n_edge=n_edge, hostile=0.05)
+    ef = check.edge_f32()
+    Xf = check.add_memory(np.concatenate([ef, check.random_f32(1500, rng)]), k, rng, n_edge=len(ef), hostile=0.05,
+                          f32=True)
+    res = check.check_bitexact(lib, raw, Xf, n_sample=400, n_conv=3000)
+    res.update(check.check_step(lib, raw18[n_edge:2000], check.random_f32(500, rng), n_robots=16, n_steps=60))
+    for name, v in res.items():
+        assert v["mismatches"] == 0, f"k{k} {dtype}/{rounding} {name}: {v.get('first')}"
+    # every memory state of every block occurs, and the memory inputs change decisions
+    r = raw18[n_edge:n_edge + 300]
+    a0, _ = emu.forward(lib.qm, np.c_[r, np.zeros((300, 3 * k), int)])  # no previous action
+    a1, _ = emu.forward(lib.qm, np.c_[r, np.tile([0, 1, 0], (300, k))])  # "left" in every block
+    assert np.any(a0 != a1)
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_memory_float32_vs_onnxruntime(mw, k):
+    lib = PolicyLib(_build(mw, k, "float32"))
+    run_ort = check.ort_model(mw[f"k{k}"], lib.qm)
+    X = check.add_memory(check.random_f32(3000, np.random.default_rng(2)), k, np.random.default_rng(3), f32=True)
+    r = check.check_float(lib, run_ort, X)
+    assert r["ok"], r
+
+
+@pytest.mark.parametrize("dtype", ["int8", "float32"])
+def test_step_api_semantics(mw, dtype):
+    pol = Policy(_build(mw, 2, dtype))
+    pol.check_model(mw["k2"])
+    assert (pol.n_sensors, pol.n_prev, pol.n_inputs) == (18, 2, 24)
+    rng = np.random.default_rng(0)
+    S = check.random_f32(6, rng)
+    mem = pol.memory(6)
+    assert np.all(mem.prev == MEM_NONE)
+    a1 = pol.step_f32_batch(mem, S)  # first decision: the none blocks are all zero
+    assert np.array_equal(a1, pol.decide_f32(np.c_[S, np.zeros((6, 6), np.float32)]))
+    assert np.array_equal(mem.prev[:, 0], a1) and np.all(mem.prev[:, 1] == MEM_NONE)
+    a2 = pol.step_f32_batch(mem, S)
+    oh = np.zeros((6, 6), np.float32)
+    oh[np.arange(6), a1] = 1
+    assert np.array_equal(a2, pol.decide_f32(np.c_[S, oh]))
+    assert np.array_equal(mem.prev[:, 0], a2) and np.array_equal(mem.prev[:, 1], a1)  # shifted
+    a3 = pol.step_f32_batch(mem, S)
+    oh2 = np.zeros((6, 6), np.float32)
+    oh2[np.arange(6), a2] = 1
+    oh2[np.arange(6), 3 + a1] = 1
+    assert np.array_equal(a3, pol.decide_f32(np.c_[S, oh2]))
+    mem.reset([0])
+    assert np.all(mem.prev[0] == MEM_NONE) and np.array_equal(mem.prev[1:, 0], a3[1:])
+    # raw entry = the float entry on rounded sensors; an invalid memory entry counts as none + sanitized
+    raw = emu.raw_from_f32(S)[0]
+    m2 = pol.memory(6)
+    assert np.array_equal(pol.step_raw_batch(m2, raw), a1) and pol.last_status == 0
+    m3 = pol.memory(1)
+    m3.prev[0] = [7, MEM_NONE]
+    a = pol.step_raw_batch(m3, raw[:1])
+    assert pol.last_status == 1 and a[0] == a1[0] and m3.prev[0, 0] == a1[0] and m3.prev[0, 1] == 7
+    # NULL pointers: POLICY_ERR_NULL, nothing written
+    act = (C.c_uint8 * 1)(0xEE)
+    mb = (C.c_uint8 * 2)(1, 2)
+    s16 = (C.c_int16 * 18)()
+    assert pol.lib.policy_step_raw(None, s16, act) == 2 and act[0] == 0xEE
+    assert pol.lib.policy_step_raw(mb, None, act) == 2 and list(mb) == [1, 2]
+    assert pol.lib.policy_step_raw(mb, s16, None) == 2 and list(mb) == [1, 2]
+    assert pol.lib.policy_step_f32_batch(None, None, 0, None) == 0
+    with pytest.raises(ValueError, match="18 sensors"):
+        pol.step_f32_batch(pol.memory(1), np.zeros((1, 24), np.float32))
+
+
+def test_memoryless_build_step_just_decides(mw, tmp_path):
+    model = em.helper_mlp(tmp_path / "m.onnx", opset=13, variant="gemm", sizes=(18, 32, 16, 3))
+    fw = tmp_path / "fw"
+    export(model, "int8", "double", mw["calib"], fw, eval_tool=False)
+    pol = Policy(fw)
+    assert (pol.n_sensors, pol.n_prev) == (18, 0)
+    S = check.random_f32(50, np.random.default_rng(4))
+    mem = pol.memory(50)
+    for _ in range(3):
+        assert np.array_equal(pol.step_f32_batch(mem, S), pol.decide_f32(S))
+    assert np.all(mem.prev == MEM_NONE)  # untouched
+    act = pol.sim_policy()
+    assert callable(act) and not isinstance(act, CMemoryPolicy)
+    with pytest.raises(BindingError, match="n_prev"):
+        pol.check_model({"onnx_sha256": pol.model_sha256, "n_in": 18, "n_out": 3, "n_prev": 1})
+
+
+# Generated by the generator before short-memory support (commit de617de) from
+# em.helper_mlp(opset=13, "gemm", (18, 32, 16, 3)) + em.write_calib_csv(n=500): memoryless models
+# must keep these exact bytes (header and json).
+GOLDEN_MODEL = "36b3f79e55dc67ec34eacd9887e149409cea7d77647cb698a15149bb2e35e764"
+GOLDEN = {("int8", "double"): ("0ceb4b320189e2e10b08edfa9a6057536b7cad38b51c2e2ecfac9f1c792b71a2",
+                               "f37097be95f017e047118fbe312b84b899a30442cd23263939a1e13323aa7d03"),
+          ("int16", "single"): ("3139863ea36dc119e76c92be11ce7aa2f8ce305de263b11d9ab0d09a5d35c644",
+                                "57548bbc6bbf22b2087f2f132a99a9cb1cecbea8779b0344b45644d1dc40a5a3"),
+          ("float32", "double"): ("15fe3169bdcbb30e5f08ff4e4c8df0dd06e64ae80e3b42eed975520721bbef89",
+                                  "0ac1e6c7f2738b03dc2e1b220c298a6c6ba92f108c60cb179bb525a45df340a9")}
+
+
+def test_memoryless_header_bytes_unchanged(tmp_path):
+    sha = lambda p: hashlib.sha256(Path(p).read_bytes()).hexdigest()  # noqa: E731
+    model = em.helper_mlp(tmp_path / "m.onnx", opset=13, variant="gemm", sizes=(18, 32, 16, 3))
+    calib = em.write_calib_csv(tmp_path / "calib.csv", n=500)
+    if sha(model) != GOLDEN_MODEL:
+        pytest.skip("the helper model's bytes differ from the recorded ones (another onnx version)")
+    for (dt, r), (h, j) in GOLDEN.items():
+        out = tmp_path / f"{dt}_{r}"
+        export(model, dt, r, calib, out, compile_c_too=False)
+        text = (out / "policy_weights.h").read_text()
+        assert "POLICY_N_PREV" not in text and "n_prev" not in json.loads((out / "policy_model.json").read_text())
+        assert (sha(out / "policy_weights.h"), sha(out / "policy_model.json")) == (h, j), f"{dt}/{r}"
+
+
+def test_c_memory_policy_matches_torch_adapter_in_closed_loop(mw):
+    """The C step adapter (float32 build) drives like training.memory.MemoryPolicy (torch) on a map."""
+    from host_sim.sim import rollout_batch
+    from host_sim.world import RobotConfig, generate_world
+
+    pol = Policy(_build(mw, 1, "float32"))
+    pol.check_model(mw["net1"])
+    robot = RobotConfig(max_steps=150)
+    world = generate_world(np.random.SeedSequence([0, 1]), robot=robot)
+    starts = np.repeat(world.start[None, :], 4, axis=0)
+    starts[:, 2] = [0.0, 90.0, -90.0, 180.0]
+    cp, tp = pol.sim_policy(), MemoryPolicy(mw["net1"])
+    cp.reset(4), tp.reset(4)
+    rc, rt = rollout_batch(world, cp, starts, robot), rollout_batch(world, tp, starts, robot)
+    same = [np.array_equal(x, y) for x, y in zip(rc["actions"], rt["actions"])]
+    assert sum(same) >= 3, same
+    # host_sim.evaluate style: only the running robots (idx) step, the others keep their memory
+    cp.reset(3)
+    obs = np.c_[np.full((3, 17), 300.0), np.zeros(3)]
+    cp(None, obs[:2], np.array([0, 2]))
+    assert cp.mem.prev[1, 0] == MEM_NONE and cp.mem.prev[0, 0] != MEM_NONE and cp.mem.prev[2, 0] != MEM_NONE
