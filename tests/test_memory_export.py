@@ -235,3 +235,75 @@ def test_c_memory_policy_matches_torch_adapter_in_closed_loop(mw):
     obs = np.c_[np.full((3, 17), 300.0), np.zeros(3)]
     cp(None, obs[:2], np.array([0, 2]))
     assert cp.mem.prev[1, 0] == MEM_NONE and cp.mem.prev[0, 0] != MEM_NONE and cp.mem.prev[2, 0] != MEM_NONE
+
+
+ARM = __import__("shutil").which("arm-none-eabi-gcc")
+M0_STEP_MAIN = r"""
+#include "policy.h"
+int main(void);
+int main(void)
+{
+    static const int16_t s[POLICY_N_SENSORS] = {500, 0, 500, 250, 500, 500, 500, 500, 500, 500, 500, 500, 500,
+                                                500, 500, 500, 500, -9000};
+    policy_memory_t mem[2];
+    uint8_t a[2] = {0, 0};
+    policy_memory_reset(&mem[0]);
+    policy_memory_reset(&mem[1]);
+    (void)policy_step_raw(&mem[0], s, &a[0]);
+    return (int)policy_step_raw_batch(mem, s, 1, a) + a[0] + mem[0].prev[0];
+}
+"""
+
+
+@pytest.mark.skipif(ARM is None, reason="arm-none-eabi-gcc not installed (the CI installs gcc-arm-none-eabi)")
+@pytest.mark.parametrize("k", [0, 2])
+@pytest.mark.parametrize("dtype", ["int8", "int16", "float32"])
+def test_arm_strict_and_m0_step_api_links_no_float_helper(mw, tmp_path, k, dtype):
+    """Memory and memoryless headers compile warning-free for Cortex-M4F/M0 with the step API, and the
+    integer M0 image with the step API links no soft-float helper."""
+    import subprocess
+
+    from export.build import CORE_SRCS, FIRMWARE_C, WARN
+
+    if k == 0:
+        fw = tmp_path / "fw0"
+        export(em.helper_mlp(tmp_path / "m.onnx", opset=13, sizes=(18, 32, 16, 3)), dtype, "double", mw["calib"], fw,
+               compile_c_too=False)
+    else:
+        fw = _build(mw, k, dtype)
+    srcs = [str(FIRMWARE_C / s) for s in CORE_SRCS]
+    for cpu, fl in (("cortex-m4", ["-mfloat-abi=hard", "-mfpu=fpv4-sp-d16"]), ("cortex-m0", ["-mfloat-abi=soft"])):
+        cmd = [ARM, *WARN, "-Os", f"-mcpu={cpu}", "-mthumb", *fl, "-I", str(fw), "-I", str(FIRMWARE_C), "-c",
+               *srcs, str(FIRMWARE_C / "policy_f32.c")]
+        r = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+    if dtype == "float32":
+        return
+    (tmp_path / "main.c").write_text(M0_STEP_MAIN)
+    elf = tmp_path / "m0.elf"
+    cmd = [ARM, *WARN, "-Os", "-mcpu=cortex-m0", "-mthumb", "-mfloat-abi=soft", "--specs=nosys.specs",
+           "-DPOLICY_NO_FLOAT_API", "-I", str(fw), "-I", str(FIRMWARE_C), "-o", str(elf), *srcs, str(tmp_path / "main.c")]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    nm = subprocess.run([ARM.replace("gcc", "nm"), str(elf)], capture_output=True, text=True, check=True).stdout
+    syms = [line.split()[-1] for line in nm.splitlines() if line.strip()]
+    assert "policy_step_raw" in syms
+    bad = [s for s in syms if s.startswith(("__aeabi_f", "__aeabi_d", "__addsf", "__mulsf", "__adddf", "__muldf"))]
+    assert not bad, f"floating-point helpers linked into the {dtype} n_prev {k} Cortex-M0 build: {bad}"
+
+
+def test_calibration_csv_with_memory_columns(mw, tmp_path):
+    from export.build import read_inputs_csv
+    from export.onnx_reader import memory_columns
+
+    X = em.random_inputs(300, 2)
+    M = np.eye(3, dtype=int)[np.random.default_rng(0).integers(0, 3, 300)]
+    csv = tmp_path / "mem.csv"
+    csv.write_text(",".join(memory_columns(1) + ["label"]) + "\n" + "\n".join(
+        ",".join(f"{v:.3f}" for v in x) + "," + ",".join(map(str, m)) + ",0" for x, m in zip(X, M)) + "\n")
+    assert read_inputs_csv(csv, 1).shape == (300, 21) and read_inputs_csv(csv).shape == (300, 18)
+    qm = export(mw["k1"], "int8", "double", csv, tmp_path / "fw", compile_c_too=False)
+    assert qm["calibration"]["memory"] == "from the calibration inputs"
+    csv.write_text(csv.read_text().replace(",1,0,0,0\n", ",2,0,0,0\n", 1))
+    with pytest.raises(ValueError, match="prev1_ahead: 2 is not a one-hot"):
+        read_inputs_csv(csv, 1)
