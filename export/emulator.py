@@ -173,11 +173,12 @@ def memory_onehot(mem, n_prev: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def memory_shift(mem, actions, n_prev: int) -> np.ndarray:
-    """The memory after deciding `actions`: prev[j] <- prev[j-1], prev[0] <- action (n_prev 0: unchanged)."""
+    """The memory after deciding `actions`: prev[j] <- prev[j-1], prev[0] <- action (n_prev 0: the one
+    entry prev[0] records the last action, which a memoryless model does not read)."""
     mem = np.array(mem, dtype=np.uint8, copy=True)
-    if n_prev > 0:
+    if n_prev > 1:
         mem[:, 1:n_prev] = mem[:, :n_prev - 1].copy()
-        mem[:, 0] = np.asarray(actions, dtype=np.uint8)
+    mem[:, 0] = np.asarray(actions, dtype=np.uint8)
     return mem
 
 

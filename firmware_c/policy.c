@@ -380,7 +380,9 @@ policy_status_t policy_step_raw(policy_memory_t *mem, const int16_t sensors[POLI
     *action = a;
     return bad ? POLICY_OK_SANITIZED : st;
 #else
-    return policy_decide_raw(sensors, action);
+    const policy_status_t st = policy_decide_raw(sensors, action);
+    mem->prev[0] = *action; /* the last action, recorded (not an input of a memoryless model) */
+    return st;
 #endif
 }
 

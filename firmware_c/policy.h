@@ -76,8 +76,8 @@
 #define POLICY_MEM_NONE 0xFF         /* policy_memory_t entry: no previous action */
 
 /* Caller-held memory of the step API: prev[j] = a_{t-1-j} (0..2) or POLICY_MEM_NONE.
- * One per robot / episode; no global state (reentrant). Memoryless builds keep one unused
- * byte so the same code compiles for both. Any other entry value counts as "none" and makes
+ * One per robot / episode; no global state (reentrant). Memoryless builds keep one byte (the
+ * last action, not an input) so the same code compiles for both. Any other entry value counts as "none" and makes
  * the step return POLICY_OK_SANITIZED. */
 typedef struct policy_memory {
     uint8_t prev[POLICY_N_PREV > 0 ? POLICY_N_PREV : 1];
@@ -137,7 +137,8 @@ policy_status_t policy_sample_raw(const int16_t obs[POLICY_N_INPUTS], uint32_t *
  * policy_step_*: builds obs = sensors (18) + the one-hot blocks of mem (POLICY_N_PREV x 3),
  * decides as policy_decide_* on it (argmax), then shifts the action into mem
  * (prev[j] <- prev[j-1], prev[0] <- action). Memoryless builds (POLICY_N_PREV 0): decides on the
- * sensors and leaves mem untouched. NULL mem / sensors / action -> POLICY_ERR_NULL, nothing written.
+ * sensors and records the action in prev[0] (not an input). NULL mem / sensors / action ->
+ * POLICY_ERR_NULL, nothing written.
  * Extra stack: the obs vector (2 * POLICY_N_INPUTS bytes raw, 4 * POLICY_N_INPUTS float). */
 
 /* Start of an episode: every entry POLICY_MEM_NONE (NULL: no-op). */

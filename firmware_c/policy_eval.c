@@ -4,8 +4,9 @@
  * (out: the last layer's raw outputs: int32 accumulators in integer builds, float logits in
  * the float32 build, printed with 9 significant digits).
  *
- * Input rows: 18 numbers d1..d17,phi (a 19th column, the dataset label, is ignored; a first
- * line that does not start with a number, e.g. the dataset header, is skipped).
+ * Input rows: POLICY_N_INPUTS numbers d1..d17,phi (+ for a short-memory build the 3 x POLICY_N_PREV
+ * one-hots 0/1 of the previous actions); one more column, the dataset label, is ignored; a first
+ * line that does not start with a number, e.g. the dataset header, is skipped.
  *   default  floats in px and degrees  -> policy_forward_f32
  *   --raw    integers in px and centidegrees -> policy_forward_raw
  * Exit status: 0 ok, 1 bad input line (the message names the line), 2 usage.
@@ -19,10 +20,11 @@
 static void usage(FILE *f)
 {
     fprintf(f, "usage: policy_eval [--raw] < rows.csv\n"
-               "  reads rows d1..d17,phi[,label] (px, degrees; --raw: px, centidegrees as integers)\n"
+               "  reads rows d1..d17,phi%s[,label] (px, degrees; --raw: px, centidegrees as integers)\n"
                "  writes per row: action,out_0,...,out_%d (the last layer's raw outputs)\n"
-               "  build: dtype %s, rounding %s, model sha256 %s\n",
-            POLICY_N_OUTPUTS - 1, POLICY_DTYPE_NAME, POLICY_ROUNDING_NAME, POLICY_MODEL_SHA256);
+               "  build: dtype %s, rounding %s, %d inputs (%d previous actions), model sha256 %s\n",
+            POLICY_N_PREV > 0 ? ",<3 x n_prev one-hots 0/1>" : "", POLICY_N_OUTPUTS - 1, POLICY_DTYPE_NAME,
+            POLICY_ROUNDING_NAME, POLICY_N_INPUTS, POLICY_N_PREV, POLICY_MODEL_SHA256);
 }
 
 int main(int argc, char **argv)

@@ -213,7 +213,9 @@ policy_status_t policy_step_f32(policy_memory_t *mem, const float sensors[POLICY
     *action = a;
     return bad ? POLICY_OK_SANITIZED : st;
 #else
-    return policy_decide_f32(sensors, action);
+    const policy_status_t st = policy_decide_f32(sensors, action);
+    mem->prev[0] = *action; /* the last action, recorded (not an input of a memoryless model) */
+    return st;
 #endif
 }
 

@@ -25,7 +25,7 @@ the full (B, 18 + 3k) vectors; the step API takes the 18 sensors and a caller-he
     a = pol.step_f32_batch(mem, obs)             # obs (B, 18) -> actions (B,); mem shifted in place
     a = pol.step_raw_batch(mem, raw)             # raw (B, 18) int16
     act = pol.sim_policy()                       # CMemoryPolicy: reset(n) + __call__(poses, obs (B,18)[, idx])
-Memoryless builds have the same step API (it just decides; mem is left unchanged).
+Memoryless builds have the same step API (it just decides; mem.prev[:, 0] records the last action).
 
 Shape/version constants: the library exports no query function for them, so they are read from
 the generated policy_weights.h (#define POLICY_*) and policy_model.json next to the .so, checked

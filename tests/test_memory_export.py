@@ -181,7 +181,7 @@ def test_memoryless_build_step_just_decides(mw, tmp_path):
     mem = pol.memory(50)
     for _ in range(3):
         assert np.array_equal(pol.step_f32_batch(mem, S), pol.decide_f32(S))
-    assert np.all(mem.prev == MEM_NONE)  # untouched
+    assert np.array_equal(mem.prev[:, 0], pol.decide_f32(S))  # the last action, recorded (not an input)
     act = pol.sim_policy()
     assert callable(act) and not isinstance(act, CMemoryPolicy)
     with pytest.raises(BindingError, match="n_prev"):

@@ -22,8 +22,8 @@ Every variant (k = 0 is the memoryless model on exactly the same states) is trai
 and evaluated on the same seeded suite as training.dagger (success, collisions, spinning).
 
 ONNX: `obs` [N, 18 + 3k] -> probs, logits (policy.onnx next to policy.pt); checked against
-onnxruntime. The C generator (export/) and the raw C API take 17 ranges + phi only: see
-training/README.md for what a 21-input C build would need.
+onnxruntime. The metadata n_prev / input_columns let export/ build it to C like any model (the
+firmware's step API holds the previous actions; export/README.md, firmware_c/README.md).
 """
 from __future__ import annotations
 
