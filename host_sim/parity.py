@@ -520,6 +520,10 @@ def run_dtype(dtype: str, model: Path, build: Path, n: int, episodes: int, seed:
     t0 = time.time()
     fw = fw_dir or ensure_build(model, dtype, build, calib, log)
     pol = Policy(fw)
+    if pol.n_prev:  # the tiers below build 18-column vectors and drive memoryless adapters
+        raise SystemExit(f"parity: {fw} is a short-memory build (n_prev {pol.n_prev}, {pol.n_inputs} inputs): run "
+                         f"`python -m export.check --fw-dir {fw} --model {model}` (tiers 1-3 with the memory states) "
+                         f"and `python -m host_sim.memory_check --fw-dir {fw}` (the step API in closed loop)")
     pol.check_model(model)
     fm = FloatModel(model, pol.qm)
     out: dict = {"dtype": dtype, "fw_dir": str(fw), "rounding": pol.rounding, "model": str(model),
