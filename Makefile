@@ -155,6 +155,11 @@ label: setup      ## label scenes by hand (Figure 4: arrow keys) -> appends to b
 dagger: setup     ## DAgger ITER= rounds (default 4) from build/model/policy.pt -> build/dagger/ (policy.pt/.onnx, dagger.json, success.png); POLICY=torch|c-int8
 	$(PY) -m training.dagger --iters $(or $(ITER),4) --policy $(or $(POLICY),torch) --data $(DATA) --seed $(SEED) --out-dir $(BUILD)/dagger
 
+.PHONY: memory-firmware
+memory-firmware: setup ## the short-memory model (make memory) to C: build/memory/k1/firmware/{int8,int16,float32}/
+	@for d in int8 int16 float32; do \
+	  $(PY) -m export --model $(BUILD)/memory/k1/policy.onnx --dtype $$d --calib $(DATA) --out-dir $(BUILD)/memory/k1/firmware/$$d --cc "$(CC)" || exit 1; done
+
 .PHONY: memory
 memory: setup     ## short-memory policy (last action as input) vs memoryless, DAgger ITER= rounds (4) -> build/memory/ (k1/policy.onnx)
 	$(PY) -m training.memory --seed $(SEED) --out-dir $(BUILD)/memory --dagger-iters $(or $(ITER),4)

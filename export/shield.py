@@ -3,7 +3,7 @@
     clear = ahead_clear(ranges_px, step_px=10, radius_px=12, margin_px=2)     # (B,) bool
     action = shield_action(ranges_px, action, prefer_left, ...)               # AHEAD -> a rotation if not clear
 
-The executable specification of firmware_c/policy_shield.c (bit for bit; tests/test_shield.py).
+The executable specification of firmware_c/policy_shield.h (bit for bit; tests/test_shield.py).
 Beam i (0..16) points at -90 + 11.25 i deg from the heading (host_sim/config.py). Its hit point,
 in the robot frame after one step ahead, in whole px:
     d  = min(max(range_i, 0), 4096)                  (raw int px; the clamp keeps int32 exact)

@@ -456,6 +456,39 @@ policy_status_t policy_step_raw_batch(policy_memory_t *mem, const int16_t *senso
     return st;
 }
 
+#if POLICY_N_OUTPUTS == 3
+policy_status_t policy_step_shielded_raw(policy_memory_t *mem, const policy_shield_t *shield,
+                                         const int16_t sensors[POLICY_N_SENSORS], uint8_t *action)
+{
+    if (!mem || !shield || !sensors || !action) {
+        return POLICY_ERR_NULL;
+    }
+    int16_t obs[POLICY_N_INPUTS];
+    int bad = 0;
+    for (int i = 0; i < POLICY_N_SENSORS; i++) {
+        obs[i] = sensors[i];
+    }
+#if POLICY_N_PREV > 0
+    uint8_t onehot[3 * POLICY_N_PREV];
+    bad = policy_memory_onehot(mem, onehot);
+    for (int i = 0; i < 3 * POLICY_N_PREV; i++) {
+        obs[POLICY_N_SENSORS + i] = onehot[i];
+    }
+#endif
+    uint8_t a = 0;
+    policy_out_t out[POLICY_N_OUTPUTS];
+    const policy_status_t st = policy_forward_raw(obs, &a, out);
+    a = policy_shield_apply(shield, sensors, a, out[1] >= out[2]);
+#if POLICY_N_PREV > 0
+    policy_memory_push(mem, a);
+#else
+    mem->prev[0] = a;
+#endif
+    *action = a;
+    return bad ? POLICY_OK_SANITIZED : st;
+}
+#endif
+
 /* For policy_f32.c: the stochastic head on already computed outputs (float32 build). */
 #if defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32
 uint8_t policy_sample_logits_f32(const float out[POLICY_N_OUTPUTS], uint32_t *rng_state,

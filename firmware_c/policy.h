@@ -39,6 +39,7 @@
 #include <stdint.h>
 
 #include "policy_weights.h" /* generated: shapes, dtype, rounding, contract version, weights */
+#include "policy_shield.h"  /* the ahead shield (header-only, integer) of policy_step_shielded_* */
 
 /* The arithmetic contract this API and its kernels implement. */
 #define POLICY_API_CONTRACT_VERSION 2
@@ -148,6 +149,16 @@ policy_status_t policy_step_raw(policy_memory_t *mem, const int16_t sensors[POLI
  * POLICY_OK_SANITIZED if any row was. n == 0 is a no-op returning POLICY_OK. */
 policy_status_t policy_step_raw_batch(policy_memory_t *mem, const int16_t *sensors, size_t n, uint8_t *actions);
 
+#if POLICY_N_OUTPUTS == 3
+/* As policy_step_raw, with the ahead shield (policy_shield.h) between the network and the memory:
+ * the network's action, except an "ahead" the shield finds not clear, which becomes the rotation
+ * the network prefers (left if out[1] >= out[2], else right); that executed action is what mem
+ * records. The ranges it checks are sensors[0..16] as given (clamped to [0, 4096] by the shield).
+ * NULL shield -> POLICY_ERR_NULL. */
+policy_status_t policy_step_shielded_raw(policy_memory_t *mem, const policy_shield_t *shield,
+                                         const int16_t sensors[POLICY_N_SENSORS], uint8_t *action);
+#endif
+
 /* --- float entries (policy_f32.c; px and degrees) ---------------------------------
  * Integer-only firmware may define POLICY_NO_FLOAT_API and leave policy_f32.c out: then no
  * float type appears anywhere in the build. */
@@ -168,6 +179,14 @@ policy_status_t policy_sample_f32(const float obs[POLICY_N_INPUTS], uint32_t *rn
 /* The step entries of the float units (as policy_step_raw; decides as policy_decide_f32). */
 policy_status_t policy_step_f32(policy_memory_t *mem, const float sensors[POLICY_N_SENSORS], uint8_t *action);
 policy_status_t policy_step_f32_batch(policy_memory_t *mem, const float *sensors, size_t n, uint8_t *actions);
+#if POLICY_N_OUTPUTS == 3
+/* As policy_step_f32 with the ahead shield (see policy_step_shielded_raw); the shield checks the
+ * ranges as the float entry rounds them: NaN / < 0 -> 0, > d_max -> d_max, then (int)(x + 0.5f). */
+policy_status_t policy_step_shielded_f32(policy_memory_t *mem, const policy_shield_t *shield,
+                                         const float sensors[POLICY_N_SENSORS], uint8_t *action);
+policy_status_t policy_step_shielded_f32_batch(policy_memory_t *mem, const policy_shield_t *shield,
+                                               const float *sensors, size_t n, uint8_t *actions);
+#endif
 #endif /* POLICY_NO_FLOAT_API */
 
 #ifdef __cplusplus

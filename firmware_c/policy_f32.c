@@ -236,3 +236,65 @@ policy_status_t policy_step_f32_batch(policy_memory_t *mem, const float *sensors
     }
     return st;
 }
+
+#if POLICY_N_OUTPUTS == 3
+policy_status_t policy_step_shielded_f32(policy_memory_t *mem, const policy_shield_t *shield,
+                                         const float sensors[POLICY_N_SENSORS], uint8_t *action)
+{
+    if (!mem || !shield || !sensors || !action) {
+        return POLICY_ERR_NULL;
+    }
+    float obs[POLICY_N_INPUTS];
+    int bad = 0;
+    for (int i = 0; i < POLICY_N_SENSORS; i++) {
+        obs[i] = sensors[i];
+    }
+#if POLICY_N_PREV > 0
+    uint8_t onehot[3 * POLICY_N_PREV];
+    bad = policy_memory_onehot(mem, onehot);
+    for (int i = 0; i < 3 * POLICY_N_PREV; i++) {
+        obs[POLICY_N_SENSORS + i] = onehot[i] ? 1.0f : 0.0f;
+    }
+#endif
+    uint8_t a = 0;
+    policy_out_t out[POLICY_N_OUTPUTS];
+    const policy_status_t st = policy_forward_f32(obs, &a, out);
+    int16_t ranges[POLICY_SHIELD_N_BEAMS];
+    for (int i = 0; i < POLICY_SHIELD_N_BEAMS; i++) {
+        float x = sensors[i];
+        if (!(x >= 0.0f)) { /* NaN or negative */
+            x = 0.0f;
+        } else if (x > (float)POLICY_D_MAX_PX) {
+            x = (float)POLICY_D_MAX_PX;
+        }
+        ranges[i] = (int16_t)(x + 0.5f); /* in [0.5, d_max + 0.5]: truncation rounds half up */
+    }
+    a = policy_shield_apply(shield, ranges, a, out[1] >= out[2]);
+#if POLICY_N_PREV > 0
+    policy_memory_push(mem, a);
+#else
+    mem->prev[0] = a;
+#endif
+    *action = a;
+    return bad ? POLICY_OK_SANITIZED : st;
+}
+
+policy_status_t policy_step_shielded_f32_batch(policy_memory_t *mem, const policy_shield_t *shield,
+                                               const float *sensors, size_t n, uint8_t *actions)
+{
+    policy_status_t st = POLICY_OK;
+    if (n == 0) {
+        return POLICY_OK;
+    }
+    if (!mem || !shield || !sensors || !actions) {
+        return POLICY_ERR_NULL;
+    }
+    for (size_t r = 0; r < n; r++) {
+        const policy_status_t s = policy_step_shielded_f32(mem + r, shield, sensors + r * POLICY_N_SENSORS, actions + r);
+        if (s != POLICY_OK) {
+            st = s;
+        }
+    }
+    return st;
+}
+#endif

@@ -5,7 +5,9 @@
  * in Q14), and ahead is clear when every beam has (hx - step)^2 + hy^2 > (radius + margin)^2.
  * export/shield.py is the executable specification (bit-exact; tests/test_shield.py).
  * Points between beams are not seen: a lower collision rate, not a proof of safety.
- * C99, no state, no floating point. Assumes arithmetic right shifts (as the rest of firmware_c). */
+ * Header-only (static inline: no extra source file to link), C99, no state, no floating point.
+ * Assumes arithmetic right shifts (as the rest of firmware_c). policy.h includes it; the step
+ * entries policy_step_shielded_* apply it between the network and the memory. */
 #ifndef POLICY_SHIELD_H
 #define POLICY_SHIELD_H
 
@@ -20,10 +22,42 @@ typedef struct policy_shield {
 } policy_shield_t;
 
 /* 1 if one step ahead keeps every sensed hit point farther than radius + margin, else 0. */
-int policy_shield_ahead_clear(const policy_shield_t *shield, const int16_t ranges[POLICY_SHIELD_N_BEAMS]);
+static inline int policy_shield_ahead_clear(const policy_shield_t *shield,
+                                            const int16_t ranges[POLICY_SHIELD_N_BEAMS])
+{
+    /* round(2^14 cos(-90 + 11.25 i deg)), round(2^14 sin(...)), i = 0..16 (export/shield.py) */
+    static const int16_t c_q14[POLICY_SHIELD_N_BEAMS] = {
+        0, 3196, 6270, 9102, 11585, 13623, 15137, 16069, 16384, 16069, 15137, 13623, 11585, 9102, 6270, 3196, 0};
+    static const int16_t s_q14[POLICY_SHIELD_N_BEAMS] = {
+        -16384, -16069, -15137, -13623, -11585, -9102, -6270, -3196, 0,
+        3196, 6270, 9102, 11585, 13623, 15137, 16069, 16384};
+    const int32_t r = (int32_t)shield->radius_px + shield->margin_px;
+    int i;
+    for (i = 0; i < POLICY_SHIELD_N_BEAMS; ++i) {
+        int32_t d = ranges[i];
+        int32_t hx, hy;
+        if (d < 0) {
+            d = 0;
+        } else if (d > 4096) {
+            d = 4096;
+        }
+        hx = ((d * c_q14[i] + (1 << 13)) >> 14) - shield->step_px;
+        hy = (d * s_q14[i] + (1 << 13)) >> 14;
+        if (hx * hx + hy * hy <= r * r) {
+            return 0;
+        }
+    }
+    return 1;
+}
 
 /* action, except an "ahead" (0) that is not clear: 1 (left) if prefer_left, else 2 (right). */
-uint8_t policy_shield_apply(const policy_shield_t *shield, const int16_t ranges[POLICY_SHIELD_N_BEAMS],
-                            uint8_t action, int prefer_left);
+static inline uint8_t policy_shield_apply(const policy_shield_t *shield, const int16_t ranges[POLICY_SHIELD_N_BEAMS],
+                                          uint8_t action, int prefer_left)
+{
+    if (action == 0u && !policy_shield_ahead_clear(shield, ranges)) {
+        return prefer_left ? (uint8_t)1u : (uint8_t)2u;
+    }
+    return action;
+}
 
 #endif

@@ -281,6 +281,7 @@ class Policy:
             "policy_step_raw_batch": ([_U8P, _I16P, sz, _U8P], st),
             "policy_step_f32": ([_U8P, _F32P, _U8P], st),
             "policy_step_f32_batch": ([_U8P, _F32P, sz, _U8P], st),
+            "policy_step_shielded_f32_batch": ([_U8P, C.POINTER(Shield), _F32P, sz, _U8P], st),
         }
         for name, (args, res) in protos.items():
             try:
@@ -302,6 +303,7 @@ class Policy:
         self._dec_f32_v = C.CFUNCTYPE(C.c_int, V, Z, V)(("policy_decide_f32_batch", L))
         self._step_raw_v = C.CFUNCTYPE(C.c_int, V, V, Z, V)(("policy_step_raw_batch", L))
         self._step_f32_v = C.CFUNCTYPE(C.c_int, V, V, Z, V)(("policy_step_f32_batch", L))
+        self._step_sh_f32_v = C.CFUNCTYPE(C.c_int, V, V, V, Z, V)(("policy_step_shielded_f32_batch", L))
         names = [L.policy_status_str(i).decode() for i in range(len(STATUS_NAMES) + 1)]
         if tuple(names[:-1]) != STATUS_NAMES or names[-1] != "POLICY_STATUS_UNKNOWN":
             raise BindingError(f"{self.so_path}: policy_status_str gives {names}, this binding expects "
@@ -441,6 +443,16 @@ class Policy:
         act = np.empty(x.shape[0], np.uint8)
         s = self._step_f32_v(m.prev.ctypes.data, x.ctypes.data, x.shape[0], act.ctypes.data)
         self._check("policy_step_f32_batch", s)
+        return act.astype(np.int64)
+
+    def step_shielded_f32_batch(self, mem: PolicyMemory, obs_sensors, shield: "Shield") -> np.ndarray:
+        """As step_f32_batch with the ahead shield between the network and the memory
+        (policy_step_shielded_f32_batch; spec export.shield) -> executed actions (B,) int64."""
+        x = np.ascontiguousarray(self._sensors(obs_sensors, "obs_sensors"), dtype=np.float32)
+        m = self._mem_arg(mem, x.shape[0])
+        act = np.empty(x.shape[0], np.uint8)
+        s = self._step_sh_f32_v(m.prev.ctypes.data, C.addressof(shield), x.ctypes.data, x.shape[0], act.ctypes.data)
+        self._check("policy_step_shielded_f32_batch", s)
         return act.astype(np.int64)
 
     def step_raw_batch(self, mem: PolicyMemory, raw_sensors) -> np.ndarray:
@@ -673,6 +685,15 @@ def raw_from_sim_obs(obs) -> np.ndarray:
     return np.clip(r, -32768, 32767).astype(np.int16)
 
 
+class Shield(C.Structure):
+    """policy_shield_t (firmware_c/policy_shield.h): Shield(step_px=10, radius_px=12, margin_px=2)."""
+
+    _fields_ = [("step_px", C.c_int16), ("radius_px", C.c_int16), ("margin_px", C.c_int16)]
+
+    def as_dict(self) -> dict:
+        return {"step_px": self.step_px, "radius_px": self.radius_px, "margin_px": self.margin_px}
+
+
 class CMemoryPolicy:
     """Stateful simulator policy of a C build through the step API (any build; memoryless ones just
     decide): one PolicyMemory per robot of the batch, like training.memory.MemoryPolicy.
@@ -687,13 +708,15 @@ class CMemoryPolicy:
     resets (as MemoryPolicy does).
     """
 
-    def __init__(self, policy: Policy, entry: str = "f32") -> None:
+    def __init__(self, policy: Policy, entry: str = "f32", shield: Shield | None = None) -> None:
         if entry not in ("f32", "raw"):
             raise ValueError(f"entry={entry!r}; use 'f32' or 'raw'")
-        self.policy, self.entry = policy, entry
+        if shield is not None and entry != "f32":
+            raise ValueError("the shielded step is bound for the float entry only (entry='f32')")
+        self.policy, self.entry, self.shield = policy, entry, shield
         self.k = policy.n_prev
         self.mem = policy.memory(1)
-        self.__name__ = f"c_{policy.dtype}_{entry}_step"
+        self.__name__ = f"c_{policy.dtype}_{entry}_step" + ("_shielded" if shield is not None else "")
 
     def reset(self, n: int = 1, robot=None) -> None:
         """n fresh memories (a list of worlds counts its length, for host_sim.evaluate's reset(worlds, robot))."""
@@ -711,7 +734,9 @@ class CMemoryPolicy:
             idx = np.asarray(idx, dtype=np.int64)
             mem = PolicyMemory(len(idx), self.k)
             mem.prev[:] = self.mem.prev[idx]
-        if self.entry == "f32":
+        if self.shield is not None:
+            a = self.policy.step_shielded_f32_batch(mem, obs, self.shield)
+        elif self.entry == "f32":
             a = self.policy.step_f32_batch(mem, obs)
         else:
             a = self.policy.step_raw_batch(mem, raw_from_sim_obs(obs))

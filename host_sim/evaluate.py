@@ -315,10 +315,12 @@ def _torch_policy(model_path: Path) -> Stateless:
     return Stateless("torch", act, {"model": str(model_path), "weights_sha256": ckpt.get("weights_sha256")})
 
 
-def _c_policy(dtype: str, fw_root: Path, onnx: Path | None) -> BatchPolicy:
-    from host_sim.binding import Policy
+def _c_policy(dtype: str, fw_root: Path, onnx: Path | None, name: str | None = None,
+              shield: bool = False) -> BatchPolicy:
+    from host_sim.binding import CMemoryPolicy, Policy, Shield
 
     pol = Policy(fw_root / dtype)
+    name = name or f"c-{dtype}"
     info = {"firmware": str(fw_root / dtype)}
     if onnx is not None and onnx.is_file():
         try:
@@ -326,13 +328,18 @@ def _c_policy(dtype: str, fw_root: Path, onnx: Path | None) -> BatchPolicy:
             info["model_check"] = f"built from {onnx}"
         except Exception as e:  # reported, not fatal: the C is still evaluated as built
             info["model_check"] = f"MISMATCH with {onnx}: {e}"
-            print(f"evaluate: warning: c-{dtype}: {e}", file=sys.stderr)
-    if pol.n_prev:  # short-memory build: per-robot memories through the step API, fresh per batch
-        info["n_prev"] = pol.n_prev
-        b = Baseline(f"c-{dtype}", lambda robot: pol.sim_policy("f32"))
+            print(f"evaluate: warning: {name}: {e}", file=sys.stderr)
+    if shield:  # the step API with the ahead shield (memoryless builds too: the memory is then unused)
+        info["n_prev"], info["shield"] = pol.n_prev, SHIELD_ARGS
+        b = Baseline(name, lambda robot: CMemoryPolicy(pol, "f32", Shield(**SHIELD_ARGS)))
         b.info = info
         return b
-    return Stateless(f"c-{dtype}", pol.sim_policy("f32"), info)
+    if pol.n_prev:  # short-memory build: per-robot memories through the step API, fresh per batch
+        info["n_prev"] = pol.n_prev
+        b = Baseline(name, lambda robot: pol.sim_policy("f32"))
+        b.info = info
+        return b
+    return Stateless(name, pol.sim_policy("f32"), info)
 
 
 @dataclass
@@ -375,6 +382,19 @@ def build_policy(spec: str, args: PolicyArgs = PolicyArgs()) -> BatchPolicy:
         if not args.model.is_file():
             raise FileNotFoundError(f"{args.model} not found (run `make train`)")
         return TorchShielded(args.model)
+    if spec.startswith("c-") and spec.endswith(("-mem", "-mem+shield")):  # the short-memory builds
+        dtype = spec[2:].split("-mem")[0]
+        if dtype not in ("int8", "int16", "float32"):
+            raise ValueError(f"policy {spec!r}: C dtypes are int8, int16, float32")
+        fw = args.memory_model.parent / "firmware"
+        if not (fw / dtype / "libpolicy.so").is_file():
+            raise FileNotFoundError(f"{fw / dtype}/libpolicy.so not found (run `make memory-firmware`)")
+        return _c_policy(dtype, fw, args.memory_model.with_suffix(".onnx"), spec, shield=spec.endswith("+shield"))
+    if spec.startswith("c-") and spec.endswith("+shield"):
+        dtype = spec[2:-len("+shield")]
+        if dtype not in ("int8", "int16", "float32"):
+            raise ValueError(f"policy {spec!r}: C dtypes are int8, int16, float32")
+        return _c_policy(dtype, args.firmware, args.onnx, spec, shield=True)
     if spec.startswith("c-"):
         dtype = spec[2:]
         if dtype not in ("int8", "int16", "float32"):
@@ -382,7 +402,7 @@ def build_policy(spec: str, args: PolicyArgs = PolicyArgs()) -> BatchPolicy:
         if not (args.firmware / dtype / "libpolicy.so").is_file():
             raise FileNotFoundError(f"{args.firmware / dtype}/libpolicy.so not found (run `make export DTYPE={dtype}`)")
         return _c_policy(dtype, args.firmware, args.onnx)
-    raise ValueError(f"unknown policy {spec!r}; supported: expert, torch, c-int8, c-int16, c-float32, torch+shield, torch-mem, torch-mem+shield, apf, dwa, "
+    raise ValueError(f"unknown policy {spec!r}; supported: expert, torch, c-int8, c-int16, c-float32, c-<dtype>+shield, torch+shield, torch-mem, torch-mem+shield, c-<dtype>-mem, c-<dtype>-mem+shield, apf, dwa, "
                      f"NAME=module:factory")
 
 
@@ -757,7 +777,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--maps", action="append", default=[], metavar="GLOB",
                     help="map files (navpolicy-map JSON): a file, a folder or a glob; repeatable; tier 'files'")
     ap.add_argument("--policies", default=",".join(DEFAULT_POLICIES),
-                    help="comma-separated: expert, torch, c-int8, c-int16, c-float32, torch+shield, torch-mem, torch-mem+shield, apf, dwa, NAME=module:factory")
+                    help="comma-separated: expert, torch, c-int8, c-int16, c-float32, c-<dtype>+shield, torch+shield, torch-mem, torch-mem+shield, c-<dtype>-mem, c-<dtype>-mem+shield, apf, dwa, NAME=module:factory")
     ap.add_argument("--model", type=Path, default=Path("build/model/policy.pt"), help="torch checkpoint")
     ap.add_argument("--onnx", type=Path, default=None,
                     help="ONNX the C builds should come from (checked, mismatch warned); default: --model with .onnx")

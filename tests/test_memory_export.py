@@ -308,3 +308,32 @@ def test_calibration_csv_with_memory_columns(mw, tmp_path):
     csv.write_text(csv.read_text().replace(",1,0,0,0\n", ",2,0,0,0\n", 1))
     with pytest.raises(ValueError, match="prev1_ahead: 2 is not a one-hot"):
         read_inputs_csv(csv, 1)
+
+
+@pytest.mark.parametrize("dtype,k", [("int8", 1), ("int16", 2), ("float32", 1)])
+def test_shielded_step_is_network_then_shield_then_memory(mw, dtype, k):
+    """policy_step_shielded_f32_batch == forward on (sensors + one-hots), export.shield on the
+    ranges as the float entry rounds them (the turn the network prefers), then the memory push."""
+    from export.shield import ranges_px, shield_action
+    from host_sim.binding import Shield
+
+    pol = Policy(_build(mw, k, dtype))
+    rng = np.random.default_rng(k)
+    n = 3000
+    sens = np.c_[rng.uniform(0, 120, (n, 17)), rng.uniform(-180, 180, n)]  # close walls: the shield acts
+    sens[::7, :17] = rng.uniform(0, 500, (len(sens[::7]), 17))
+    sens[5, 3] = np.nan
+    mem = pol.memory(n)
+    mem.prev[:] = rng.choice([0, 1, 2, MEM_NONE], size=mem.prev.shape).astype(np.uint8)
+    before = mem.prev.copy()
+    x = np.c_[sens, pol.memory_inputs(mem)].astype(np.float32)
+    a_net, out = pol.forward_f32(x)
+    sh = Shield(10, 12, 2)
+    want = shield_action(ranges_px(sens), a_net, out[:, 1] >= out[:, 2], 10, 12, 2)
+    got = pol.step_shielded_f32_batch(mem, sens, sh)
+    np.testing.assert_array_equal(got, want)
+    assert (got != a_net).sum() > 50  # the shield acted on many rows, and only on "ahead" ones
+    assert set(a_net[got != a_net].tolist()) == {0} and 0 not in set(got[got != a_net].tolist())
+    np.testing.assert_array_equal(mem.prev[:, 0], got)  # the executed action is remembered
+    if k > 1:
+        np.testing.assert_array_equal(mem.prev[:, 1], before[:, 0])

@@ -1,4 +1,4 @@
-"""The ahead shield: firmware_c/policy_shield.c vs its spec export/shield.py, and its geometry."""
+"""The ahead shield: firmware_c/policy_shield.h vs its spec export/shield.py, and its geometry."""
 import ctypes
 import subprocess
 
@@ -16,14 +16,21 @@ class Shield(ctypes.Structure):
 
 @pytest.fixture(scope="module")
 def lib(tmp_path_factory):
-    so = tmp_path_factory.mktemp("shield") / "libshield.so"
+    d = tmp_path_factory.mktemp("shield")
+    so, src = d / "libshield.so", d / "shield_so.c"
+    src.write_text('#include "policy_shield.h"\n'  # exported wrappers around the header-only functions
+                   "int shield_clear(const policy_shield_t *s, const int16_t *r);\n"
+                   "uint8_t shield_apply(const policy_shield_t *s, const int16_t *r, uint8_t a, int l);\n"
+                   "int shield_clear(const policy_shield_t *s, const int16_t *r) { return policy_shield_ahead_clear(s, r); }\n"
+                   "uint8_t shield_apply(const policy_shield_t *s, const int16_t *r, uint8_t a, int l) "
+                   "{ return policy_shield_apply(s, r, a, l); }\n")
     subprocess.run(["gcc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wshadow", "-Wvla",
-                    "-Werror", "-shared", "-fPIC", "-o", str(so), str(ROOT / "firmware_c/policy_shield.c")], check=True)
+                    "-Werror", "-shared", "-fPIC", "-I", str(ROOT / "firmware_c"), "-o", str(so), str(src)], check=True)
     L = ctypes.CDLL(str(so))
-    L.policy_shield_ahead_clear.argtypes = [ctypes.POINTER(Shield), ctypes.POINTER(ctypes.c_int16)]
-    L.policy_shield_ahead_clear.restype = ctypes.c_int
-    L.policy_shield_apply.argtypes = [ctypes.POINTER(Shield), ctypes.POINTER(ctypes.c_int16), ctypes.c_uint8, ctypes.c_int]
-    L.policy_shield_apply.restype = ctypes.c_uint8
+    L.shield_clear.argtypes = [ctypes.POINTER(Shield), ctypes.POINTER(ctypes.c_int16)]
+    L.shield_clear.restype = ctypes.c_int
+    L.shield_apply.argtypes = [ctypes.POINTER(Shield), ctypes.POINTER(ctypes.c_int16), ctypes.c_uint8, ctypes.c_int]
+    L.shield_apply.restype = ctypes.c_uint8
     return L
 
 
@@ -34,14 +41,14 @@ def test_c_equals_the_spec_bit_for_bit(lib):
     for cfg in ((10, 12, 2), (10, 12, 0), (5, 20, 7)):
         s = Shield(*cfg)
         want = ahead_clear(R, *cfg)
-        got = np.array([lib.policy_shield_ahead_clear(ctypes.byref(s), r.ctypes.data_as(ctypes.POINTER(ctypes.c_int16)))
+        got = np.array([lib.shield_clear(ctypes.byref(s), r.ctypes.data_as(ctypes.POINTER(ctypes.c_int16)))
                         for r in R])
         np.testing.assert_array_equal(got.astype(bool), want)
         assert 0.05 < want.mean() < 0.95  # both answers occur
         acts = rng.integers(0, 3, len(R))
         pl = rng.integers(0, 2, len(R))
         want_a = shield_action(R, acts, pl, *cfg)
-        got_a = np.array([lib.policy_shield_apply(ctypes.byref(s), r.ctypes.data_as(ctypes.POINTER(ctypes.c_int16)),
+        got_a = np.array([lib.shield_apply(ctypes.byref(s), r.ctypes.data_as(ctypes.POINTER(ctypes.c_int16)),
                                                   int(a), int(p)) for r, a, p in zip(R[:5000], acts, pl)])
         np.testing.assert_array_equal(got_a, want_a[:5000])
 

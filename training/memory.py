@@ -1,33 +1,41 @@
 """A short-memory policy (the paper's future work, section 6): the last action(s) as extra inputs.
 
-    make memory                                                  # build/memory/: n_prev 0 (memoryless) vs 1 vs 2
-    python -m training.memory --n-prev 0,1,2 --out-dir build/memory
+    make memory ITER=5                                   # build/memory/: k0 (memoryless) vs k1, DAgger
+    python -m training.memory --n-prev 0,1 --dagger-iters 5 --out-dir build/memory
+    make export MODEL=build/memory/k1/policy.onnx DTYPE=int8      # to C like any model (step API)
 
 Features (input width 18 + 3 k for k previous actions):
     x = [d1..d17 (px), phi (deg), onehot(a_{t-1}) (3), ..., onehot(a_{t-k}) (3)]
-    an action that does not exist yet (the first decisions of an episode) is the zero vector.
+    an action that does not exist yet (the first decision of an episode) is the zero vector.
 The network is the paper's MLP with the same hidden widths; its fixed input rescale is 1/d_max for
 the ranges, 1/360 for phi and 1 for the one-hot entries (a constant Mul, as in training.model).
 
-Data: the previous action must come from a closed loop, not from the paper's random re-placement
-(after a re-placement there is no previous action). Three sources, the same for every k:
-    1. the expert's own closed-loop trajectories with noise injection: at each decision the
-       executed action is the expert's with probability 1 - --noise, else a uniform random one; the
-       row stores the executed history and the expert's label (so the net cannot learn "repeat the
-       last action" from a perfectly consistent teacher: the history is noisy, the label is not);
-    2. the base dataset (re-placement rows, --data) with "no previous action" (zeros);
-    3. --dagger-iters rounds of DAgger with the variant itself driving (its own previous actions),
-       the expert labeling every visited state.
-Every variant (k = 0 is the memoryless model on exactly the same states) is trained the same way
-and evaluated on the same seeded suite as training.dagger (success, collisions, spinning).
+The teacher (TeacherConfig; host_sim.expert.Expert.label_after): the privileged expert with an
+"ahead" band of --band (20 deg: two rotation steps, so a learned boundary a few degrees off still
+has a heading to stop at), --safety px of clearance, and for k > 0 the memory rule: after a
+rotation never the opposite one (the left-right two-cycle is absorbing in a rotation-exact world)
+and "ahead" as soon as |e| <= --stop-band (45 deg). k = 0 cannot see its last action, so it is
+taught the stateless rule with the same band and safety (--stateless-teacher: every k).
 
-ONNX: `obs` [N, 18 + 3k] -> probs, logits (policy.onnx next to policy.pt); checked against
+Data, all closed loop (the previous action exists only there):
+    1. the teacher's own trajectories on --maps maps with --noise random executed actions (rows
+       keep the executed history and the teacher's label given it);
+    2. --dagger-iters rounds of DAgger on --dagger-maps new maps each: the variant drives (its own
+       previous actions), the teacher labels every visited state, all rows are aggregated and
+       the net is fine-tuned on them (--ft-epochs).
+Each iteration is evaluated on the fixed suite host_sim.suite.make_suite(--eval-maps, --eval-seed)
+(success, collisions, timeouts, spinning: the table, memory.json, iterations.png); --select best
+keeps the best iteration there, which makes that suite a validation set: the figures to quote are
+make eval's, on the seed-0 suite.
+
+ONNX: `obs` [N, 18 + 3k] -> probs, logits (k<k>/policy.onnx next to policy.pt); checked against
 onnxruntime. The metadata n_prev / input_columns let export/ build it to C like any model (the
 firmware's step API holds the previous actions; export/README.md, firmware_c/README.md).
 """
 from __future__ import annotations
 
 import argparse
+import copy
 import hashlib
 import io
 import json
@@ -388,6 +396,7 @@ def run(a: argparse.Namespace) -> dict[str, Any]:
             print(fmt_row(f"k={k} iter {it}", r) + f" | {len(y)} rows [{time.perf_counter() - t:.0f} s]", flush=True)
 
         record(0, 0)
+        best = ((hist[-1]["success"], -hist[-1]["collision"]), 0, copy.deepcopy(model))
         for it in range(1, a.dagger_iters + 1):
             dd = closed_loop_rows(train_worlds(a.dagger_maps, a.seed * 1000 + 600 + it, robot), MemoryPolicy(model),
                                   rng, teacher, 0.0, robot, a.starts_per_map, a.per_episode)
@@ -395,7 +404,15 @@ def run(a: argparse.Namespace) -> dict[str, Any]:
             test = np.concatenate([test, rng.random(len(dd.y)) < 0.1])
             model = train_memory(model, memory_features(X[~test], H[~test], k), y[~test], a.ft_epochs, 1e-3, a.seed + it)
             record(it, int(len(dd.y)))
-        rows = {"argmax": {kk: v for kk, v in hist[-1].items() if kk not in ("iter", "rows", "new_rows", "test_accuracy")}}
+            score = (hist[-1]["success"], -hist[-1]["collision"])
+            if score >= best[0]:  # ties -> the later iteration (more data)
+                best = (score, it, copy.deepcopy(model))
+        selected = best[1] if a.select == "best" else a.dagger_iters
+        if a.select == "best":
+            model = best[2]
+        print(f"memory k={k}: final model = iteration {selected} ({a.select}: success, then fewest collisions, on "
+              f"the {a.eval_maps} maps of seed {a.eval_seed}; report the suite make eval runs, seed 0)", flush=True)
+        rows = {"argmax": {kk: v for kk, v in hist[selected].items() if kk not in ("iter", "rows", "new_rows", "test_accuracy")}}
         r = evaluate(ev, MemoryPolicy(model, "sample", seed=a.seed), robot)
         rows["sample"] = {kk: v for kk, v in r.items() if kk != "episodes"}
         print(fmt_row(f"k={k} sample", r), flush=True)
@@ -406,6 +423,7 @@ def run(a: argparse.Namespace) -> dict[str, Any]:
         onnx_info = export_onnx(model, vdir / "policy.onnx", memory_features(X[test][:2000], H[test][:2000], k))
         results[f"k{k}"] = {
             "n_prev": k, "teacher": asdict(teacher), "rows": int(len(y)), "test_accuracy": acc, "history": hist,
+            "selected_iter": selected, "select": a.select,
             **rows, "onnx": onnx_info, "seconds": round(time.perf_counter() - t, 1),
         }
         print(f"memory k={k}: test accuracy {acc:.4f}, {len(y)} rows, wrote {vdir}/policy.pt, policy.onnx "
@@ -435,6 +453,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--epochs", type=int, default=30, help="epochs from scratch on the start data")
     ap.add_argument("--ft-epochs", type=int, default=12, help="fine-tuning epochs per DAgger round (all rows)")
     ap.add_argument("--dagger-iters", type=int, default=4, help="DAgger rounds with the variant driving")
+    ap.add_argument("--select", choices=("best", "last"), default="best",
+                    help="final model: the best iteration on the --eval-maps suite (success, then fewest collisions; "
+                         "it then acts as a validation set, so judge the result on make eval's seed-0 suite) or the last")
     ap.add_argument("--eval-maps", type=int, default=60)
     ap.add_argument("--eval-seed", type=int, default=2024)
     a = ap.parse_args(argv)
