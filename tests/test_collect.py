@@ -85,7 +85,7 @@ def test_rows_are_the_observation_and_expert_label_of_free_reachable_poses():
     assert (clearance(world, poses[:, :2]) > robot.radius).all()
     assert GeodesicField.for_world(world, robot).reachable(poses[:, :2]).all()
     np.testing.assert_allclose(X[:, :17], observe(world, poses)[:, :17])
-    assert np.array_equal(y, Expert(world, robot)(poses))
+    assert np.array_equal(y, Expert(world, robot, dead_band=SamplingConfig().dead_band)(poses))
     # the same map from collect(): row for row
     Xc, yc = collect(300, seed=7, per_map=300, progress=False)
     assert np.array_equal(Xc, X) and np.array_equal(yc, y)

@@ -54,7 +54,10 @@ class SamplingConfig:
     path_max_steps: int = 400  # cells traced per path
     pos_jitter: float = 4.0  # px, std of the path share's position jitter
     heading_jitter: float = 25.0  # deg, std of the path share's heading jitter (half of them)
-    dead_band: float | None = None  # the labeling expert's ahead band (deg); None: host_sim.expert's v_r / 2
+    # the labeling expert's ahead band (deg; None: host_sim.expert's own v_r / 2 = 5). 20 = two
+    # rotation steps: with a band one step wide exactly one reachable heading is "ahead", and a
+    # learned boundary a few degrees off skips it (left-right two-cycles; training/README.md)
+    dead_band: float | None = 20.0
 
     def __post_init__(self) -> None:
         if self.mode not in SAMPLING_MODES:
@@ -225,8 +228,9 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"mixed: share of uniform poses (default {SamplingConfig.uniform})")
     ap.add_argument("--path-share", type=float, default=SamplingConfig.path,
                     help=f"mixed: share of poses near the expert's paths (default {SamplingConfig.path}); the rest is near obstacles")
-    ap.add_argument("--dead-band", type=float, default=None,
-                    help="the labeling expert's ahead band in deg (default: host_sim.expert's v_r / 2 = 5)")
+    ap.add_argument("--dead-band", type=float, default=SamplingConfig.dead_band,
+                    help=f"the labeling expert's ahead band in deg (default {SamplingConfig.dead_band}; "
+                         "host_sim.expert's own is v_r / 2 = 5)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar (it shows only on a terminal anyway)")
     a = ap.parse_args(argv)
     if a.n < 1:
