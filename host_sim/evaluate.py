@@ -37,7 +37,7 @@ from host_sim.planner import GeodesicField, PlannerConfig
 from host_sim.sim import COLLISION, RUNNING, STATUS_NAMES, SUCCESS, TIMEOUT
 from host_sim.world import RobotConfig, World, apply_actions, clearance, wrap_deg
 
-DEFAULT_POLICIES = ("expert", "torch", "c-int8", "apf", "dwa")
+DEFAULT_POLICIES = ("expert", "torch", "c-int8", "torch-mem", "c-int8-mem", "c-int8-mem+shield", "apf", "dwa")
 EVAL_FORMAT, EVAL_VERSION = "navpolicy-eval", 1
 _FAR = 1.0e6  # padding geometry lives here: never hit, never near
 

@@ -353,7 +353,7 @@ def plot_iterations(results: dict[str, Any], path: Path, n_maps: int) -> None:
     ax.set_ylabel(f"% of the {n_maps} evaluation maps")
     ax.set_ylim(-2, 102)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, loc="center right")
+    ax.legend(fontsize=7, loc="upper left", ncol=2)
     ax.set_title("short memory vs memoryless, argmax, per DAgger iteration")
     fig.tight_layout()
     tmp = path.with_name(f".{path.name}.tmp.png")
