@@ -267,7 +267,7 @@ class MemoryTorch(BatchPolicy):
         return a.astype(np.int64)
 
 
-SHIELD_ARGS = {"step_px": 10, "radius_px": 12, "margin_px": 2}  # the paper's robot (RobotConfig) + 2 px
+SHIELD_ARGS = {"step_px": 10, "radius_px": 12, "margin_px": 4}  # the paper's robot (RobotConfig) + 4 px (chosen on the seed-1 suite)
 
 
 def shielded(obs: np.ndarray, actions: np.ndarray, prefer_left: np.ndarray) -> np.ndarray:
@@ -782,6 +782,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--onnx", type=Path, default=None,
                     help="ONNX the C builds should come from (checked, mismatch warned); default: --model with .onnx")
     ap.add_argument("--firmware", type=Path, default=Path("build/firmware"), help="folder of the <dtype>/ C builds")
+    ap.add_argument("--shield-margin", type=int, default=SHIELD_ARGS["margin_px"],
+                    help="the ahead shield's extra clearance in px for the +shield policies (radius 12, step 10 fixed)")
     ap.add_argument("--memory-model", type=Path, default=Path("build/memory/k1/policy.pt"),
                     help="short-memory checkpoint for torch-mem (make memory)")
     ap.add_argument("--out-dir", type=Path, default=Path("build/eval"), help="metrics.json and the pictures go here")
@@ -798,6 +800,9 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--n {a.n}: must be >= 0")
     from host_sim.maps import MapFormatError
 
+    if not 0 <= a.shield_margin <= 100:
+        ap.error(f"--shield-margin {a.shield_margin}: must be in [0, 100] px")
+    SHIELD_ARGS["margin_px"] = a.shield_margin
     robot = RobotConfig() if a.max_steps is None else RobotConfig(max_steps=a.max_steps)
     try:
         files = file_episodes(a.maps)
