@@ -464,13 +464,12 @@ policy_status_t policy_step_shielded_raw(policy_memory_t *mem, const policy_shie
         return POLICY_ERR_NULL;
     }
     int16_t obs[POLICY_N_INPUTS];
-    int bad = 0;
     for (int i = 0; i < POLICY_N_SENSORS; i++) {
         obs[i] = sensors[i];
     }
 #if POLICY_N_PREV > 0
     uint8_t onehot[3 * POLICY_N_PREV];
-    bad = policy_memory_onehot(mem, onehot);
+    const int bad = policy_memory_onehot(mem, onehot);
     for (int i = 0; i < 3 * POLICY_N_PREV; i++) {
         obs[POLICY_N_SENSORS + i] = onehot[i];
     }
@@ -479,13 +478,14 @@ policy_status_t policy_step_shielded_raw(policy_memory_t *mem, const policy_shie
     policy_out_t out[POLICY_N_OUTPUTS];
     const policy_status_t st = policy_forward_raw(obs, &a, out);
     a = policy_shield_apply(shield, sensors, a, out[1] >= out[2]);
+    *action = a;
 #if POLICY_N_PREV > 0
     policy_memory_push(mem, a);
-#else
-    mem->prev[0] = a;
-#endif
-    *action = a;
     return bad ? POLICY_OK_SANITIZED : st;
+#else
+    mem->prev[0] = a; /* the last action, recorded (not an input of a memoryless model) */
+    return st;
+#endif
 }
 #endif
 

@@ -245,13 +245,12 @@ policy_status_t policy_step_shielded_f32(policy_memory_t *mem, const policy_shie
         return POLICY_ERR_NULL;
     }
     float obs[POLICY_N_INPUTS];
-    int bad = 0;
     for (int i = 0; i < POLICY_N_SENSORS; i++) {
         obs[i] = sensors[i];
     }
 #if POLICY_N_PREV > 0
     uint8_t onehot[3 * POLICY_N_PREV];
-    bad = policy_memory_onehot(mem, onehot);
+    const int bad = policy_memory_onehot(mem, onehot);
     for (int i = 0; i < 3 * POLICY_N_PREV; i++) {
         obs[POLICY_N_SENSORS + i] = onehot[i] ? 1.0f : 0.0f;
     }
@@ -270,13 +269,14 @@ policy_status_t policy_step_shielded_f32(policy_memory_t *mem, const policy_shie
         ranges[i] = (int16_t)(x + 0.5f); /* in [0.5, d_max + 0.5]: truncation rounds half up */
     }
     a = policy_shield_apply(shield, ranges, a, out[1] >= out[2]);
+    *action = a;
 #if POLICY_N_PREV > 0
     policy_memory_push(mem, a);
-#else
-    mem->prev[0] = a;
-#endif
-    *action = a;
     return bad ? POLICY_OK_SANITIZED : st;
+#else
+    mem->prev[0] = a; /* the last action, recorded (not an input of a memoryless model) */
+    return st;
+#endif
 }
 
 policy_status_t policy_step_shielded_f32_batch(policy_memory_t *mem, const policy_shield_t *shield,
