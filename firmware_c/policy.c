@@ -237,6 +237,25 @@ static int policy_forward_one(const int16_t obs[POLICY_N_INPUTS], policy_out_t o
 {
     return policy_forward_rows(obs, 1, out);
 }
+
+/* The wide path (policy_net_wide, AVX-512): nr (1..POLICY_WIDE_ROWS) rows, sanitized and quantized
+ * here, the network there. Only called when policy_net_wide(..., NULL, 0) says it runs. */
+#define POLICY_WIDE_LDQ ((POLICY_N_INPUTS + 1) / 2 * 2)
+static int policy_forward_rows_wide(const int16_t *obs, int32_t nr, policy_out_t *out)
+{
+    int16_t q[POLICY_WIDE_ROWS * POLICY_WIDE_LDQ];
+    int changed = 0;
+    for (int32_t r = 0; r < nr; r++) {
+        int32_t raw[POLICY_N_INPUTS];
+        changed |= policy_sanitize_raw(obs + r * POLICY_N_INPUTS, raw);
+        policy_quantize_input(raw, q + r * POLICY_WIDE_LDQ);
+        for (int32_t i = POLICY_N_INPUTS; i < POLICY_WIDE_LDQ; i++) {
+            q[r * POLICY_WIDE_LDQ + i] = 0;
+        }
+    }
+    (void)policy_net_wide(policy_layers, POLICY_N_LAYERS, q, POLICY_WIDE_LDQ, nr, out, POLICY_N_OUTPUTS);
+    return changed;
+}
 #endif /* POLICY_TILE_ROWS */
 
 /* Integer softmax weights in Q16 (the maximum gets exactly 65536):
@@ -323,6 +342,22 @@ policy_status_t policy_forward_raw_batch(const int16_t *obs, size_t n, uint8_t *
         return POLICY_ERR_NULL;
     }
 #if POLICY_TILE_ROWS > 1 && !(defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32)
+    if (n >= POLICY_TILE_ROWS && policy_net_wide(policy_layers, POLICY_N_LAYERS, 0, 0, 0, 0, 0)) {
+        for (size_t r0 = 0; r0 < n; r0 += POLICY_WIDE_ROWS) {
+            const int32_t nr = (int32_t)(n - r0 < POLICY_WIDE_ROWS ? n - r0 : POLICY_WIDE_ROWS);
+            policy_out_t tmp[POLICY_WIDE_ROWS * POLICY_N_OUTPUTS];
+            policy_out_t *dst = out ? out + r0 * POLICY_N_OUTPUTS : tmp;
+            if (policy_forward_rows_wide(obs + r0 * POLICY_N_INPUTS, nr, dst)) {
+                st = POLICY_OK_SANITIZED;
+            }
+            if (actions) {
+                for (int32_t r = 0; r < nr; r++) {
+                    actions[r0 + (size_t)r] = policy_argmax(dst + r * POLICY_N_OUTPUTS);
+                }
+            }
+        }
+        return st;
+    }
     for (size_t r0 = 0; r0 < n; r0 += POLICY_TILE_ROWS) {
         const int32_t nr = (int32_t)(n - r0 < POLICY_TILE_ROWS ? n - r0 : POLICY_TILE_ROWS);
         policy_out_t tmp[POLICY_TILE_ROWS * POLICY_N_OUTPUTS];

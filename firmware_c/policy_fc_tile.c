@@ -19,6 +19,8 @@
  * Layout: x (nr, ldx) int16 row-major, y (nr, ldy), acc (nr, lda); x and y must not alias.
  * Not used on Cortex-M (POLICY_TILE_ROWS == 1 there: policy.c runs the reference kernels).
  */
+#include <string.h>
+
 #include "policy_kernels.h"
 #include "policy_rescale.h"
 
@@ -136,7 +138,33 @@ POLICY_TILE_INLINE void policy_tile_requant(const policy_fc_q_params_t *p, const
 
 #if POLICY_TILE_SIMD
 #include "policy_fc_tile_avx2.h"
+#if POLICY_TILE_AVX512
+#include "policy_fc_tile_avx512.h"
 #endif
+#endif
+
+int policy_net_wide(const policy_fc_q_params_t *layers, int32_t n_layers, const int16_t *q, int32_t ldq, int32_t nr,
+                    int32_t *out, int32_t ldo)
+{
+#if POLICY_TILE_SIMD && POLICY_TILE_AVX512
+    if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512vl")) {
+        if (!out) {
+            return 1; /* the query */
+        }
+#if !defined(POLICY_TILE_VNNI) || POLICY_TILE_VNNI
+        if (__builtin_cpu_supports("avx512vnni")) {
+            policy_net_avx512vnni(layers, n_layers, q, ldq, nr, out, ldo);
+            return 1;
+        }
+#endif
+        policy_net_avx512bw(layers, n_layers, q, ldq, nr, out, ldo);
+        return 1;
+    }
+#else
+    (void)layers, (void)n_layers, (void)q, (void)ldq, (void)nr, (void)out, (void)ldo;
+#endif
+    return 0;
+}
 
 void policy_fc_tile(const policy_fc_q_params_t *p, const int16_t *x, int32_t ldx, int32_t nr, int16_t *y,
                     int32_t ldy)

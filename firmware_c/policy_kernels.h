@@ -81,6 +81,18 @@ void policy_fc_tile(const policy_fc_q_params_t *p, const int16_t *x, int32_t ldx
                     int32_t ldy);
 void policy_fc_tile_acc(const policy_fc_q_params_t *p, const int16_t *x, int32_t ldx, int32_t nr, int32_t *acc,
                         int32_t lda);
+/* The wide host path (policy_fc_tile_avx512.h): the whole network on nr (1..POLICY_WIDE_ROWS) rows
+ * at once when the CPU has AVX-512F/BW/VL (vpdpwssd with AVX512-VNNI): q (nr, ldq) int16 layer-0
+ * inputs, zero from n_in up to the next even index -> out (nr, ldo) int32 last-layer accumulators.
+ * Returns 0 (nothing done) when the CPU or the build lacks it: the caller runs policy_fc_tile.
+ * out == NULL only asks. -DPOLICY_TILE_AVX512=0 leaves it out; -DPOLICY_TILE_VNNI=0 keeps the
+ * AVX-512BW multiply-adds only. Bit-identical to the one-row kernels. */
+#ifndef POLICY_TILE_AVX512
+#define POLICY_TILE_AVX512 1
+#endif
+#define POLICY_WIDE_ROWS 32
+int policy_net_wide(const policy_fc_q_params_t *layers, int32_t n_layers, const int16_t *q, int32_t ldq, int32_t nr,
+                    int32_t *out, int32_t ldo);
 #endif
 
 #if defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32

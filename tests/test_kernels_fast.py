@@ -1,4 +1,5 @@
-"""The host batch path (firmware_c/policy_fc_tile.c, the AVX2 kernel of policy_fc_tile_avx2.h) against
+"""The host batch path (firmware_c/policy_fc_tile.c, the AVX2 kernel of policy_fc_tile_avx2.h, the
+AVX-512 whole-network kernel of policy_fc_tile_avx512.h with and without VNNI) against
 the reference path (-DPOLICY_TILE_ROWS=1: the one-row kernels Cortex-M runs) and the numpy emulator,
 bit for bit: raw int32 outputs, actions and statuses, on edge / dataset-like / uniform / binary /
 full-int16 (saturating) vectors, single calls and batches of every size around the tile. No timing."""
@@ -22,7 +23,9 @@ from export.build import CORE_SRCS, FIRMWARE_C, WARN, export  # noqa: E402
 VARIANTS = {
     "reference": ["-DPOLICY_TILE_ROWS=1"],
     "tile_c": ["-DPOLICY_TILE_SIMD=0"],          # the portable tile kernel (any CPU, any compiler)
-    "tile": [],                                   # the default libpolicy.so: AVX2 when the CPU has it
+    "tile": [],                                   # the default libpolicy.so: AVX-512 (VNNI) / AVX2 as the CPU has
+    "tile_avx2": ["-DPOLICY_TILE_AVX512=0"],      # the AVX2 per-layer kernel even on an AVX-512 CPU
+    "tile_avx512bw": ["-DPOLICY_TILE_VNNI=0"],    # AVX-512BW multiply-adds (vpmaddwd) without vpdpwssd
     "tile_native": ["-march=native"],             # the bench's fast builds
 }
 
@@ -47,7 +50,19 @@ def _lib(hdr_dir: Path, out: Path, extra: list[str]) -> C.CDLL:
     lib = C.CDLL(str(out))
     lib.policy_forward_raw_batch.argtypes = [C.c_void_p, C.c_size_t, C.c_void_p, C.c_void_p]
     lib.policy_forward_raw.argtypes = [C.c_void_p, C.c_void_p, C.c_void_p]
+    if hasattr(lib, "policy_net_wide"):  # not in the -DPOLICY_TILE_ROWS=1 reference build
+        lib.policy_net_wide.argtypes = [C.c_void_p, C.c_int32, C.c_void_p, C.c_int32, C.c_int32, C.c_void_p, C.c_int32]
     return lib
+
+
+def _cpu_flags() -> set[str]:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                return set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return set()
 
 
 def _batch(lib, raw: np.ndarray, n_out: int, chunk: int):
@@ -76,7 +91,7 @@ def test_tile_paths_equal_reference_and_emulator(models, tmp_path, model, dtype,
     assert np.array_equal(ref[1].astype(np.int64), np.asarray(out_e, np.int64)), "reference C != emulator"
     assert np.array_equal(ref[0], np.asarray(acts_e)), "reference C actions != emulator"
     for v, lib in libs.items():
-        for chunk in (1, 3, 7, 8, 9, 17, 256, len(raw16)):
+        for chunk in (1, 3, 7, 8, 9, 17, 31, 32, 33, 256, len(raw16)):
             a, o, st = _batch(lib, raw16, qm["n_out"], chunk)
             bad = np.flatnonzero(np.any(o != ref[1], axis=1) | (a != ref[0]))
             assert bad.size == 0, (f"{v} (chunk {chunk}): row {bad[0]} {raw16[bad[0]].tolist()}: outputs "
@@ -93,3 +108,19 @@ def test_tile_paths_equal_reference_and_emulator(models, tmp_path, model, dtype,
             lib.policy_forward_raw(raw16[r].ctypes.data, C.addressof(act), one.ctypes.data)
             assert np.array_equal(one, ref[1][r]) and act.value == ref[0][r], f"{v} single row {r}"
 
+
+
+def test_avx512_kernel_is_taken_when_the_cpu_has_it(models, tmp_path):
+    """The wide path answers its query (out == NULL) with 1 exactly when it runs: on an AVX-512BW CPU
+    the default build takes it (so test_tile_paths_equal_reference_and_emulator checked it), and
+    -DPOLICY_TILE_AVX512=0 never does."""
+    flags = _cpu_flags()
+    if not {"avx512f", "avx512bw", "avx512vl"} <= flags:
+        pytest.skip("CPU without AVX-512F/BW/VL: the AVX-512 kernel is not run here (AVX2/portable kernels are)")
+    d, ms = models
+    onnx, calib = ms["b"]
+    fw = tmp_path / "fw"
+    export(onnx, "int8", "double", calib, fw, compile_c_too=False)
+    for v, want in (("tile", 1), ("tile_avx512bw", 1), ("tile_avx2", 0), ("tile_c", 0)):
+        lib = _lib(fw, tmp_path / f"lib_{v}.so", VARIANTS[v])
+        assert lib.policy_net_wide(None, 0, None, 0, 0, None, 0) == want, v

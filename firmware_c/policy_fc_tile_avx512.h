@@ -1,0 +1,202 @@
+/*
+ * policy_fc_tile_avx512.h - the AVX-512 whole-network kernel of the host batch path (x86-64 only;
+ * included by policy_fc_tile.c, called by policy_net_wide when the CPU has AVX-512F/BW; with
+ * AVX512-VNNI the multiply-adds are vpdpwssd, else vpmaddwd + vpaddd). The same integers as the
+ * reference kernels: int32 sums in another order (inside the generator's proven bound, so equal;
+ * vpdpwssd is the non-saturating form), the contract's requantization lane by lane.
+ *
+ * Layout ("rows in lanes"): a tile of POLICY_WIDE_ROWS (32) rows; the activations of a layer are
+ * held as int32 words, each a pair of int16 inputs (x[r][2p] low, x[r][2p+1] high), at
+ * act[p * 32 + r]: one zmm is one input pair of 16 rows. Per layer the weights are widened to
+ * int16 once per tile into wbuf (row stride n_in rounded up to even, zero pad), so the pair
+ * (w[o][2p], w[o][2p+1]) is one int32 broadcast. An output block of K outputs (8, 4, 2, 1) keeps
+ * 2K accumulators (K outputs x 2 groups of 16 rows): per input pair two loads of x, K broadcasts,
+ * 2K multiply-adds; no horizontal sums. The 16 accumulators of one output are requantized together
+ * (the output's multipliers broadcast, selected per lane by the sign) and two outputs packed into
+ * the next layer's pairs. The last layer's int32 accumulators go to out (nr, ldo).
+ * POLICY_AVX512_KERNEL(NAME, TARGET, MAC) instantiates the kernel once per instruction set.
+ */
+#ifndef POLICY_FC_TILE_AVX512_H
+#define POLICY_FC_TILE_AVX512_H
+
+#include <immintrin.h>
+
+#define POLICY_AVX512_TARGET "avx512f,avx512bw,avx512vl"
+#define POLICY_AVX512_VNNI_TARGET "avx512f,avx512bw,avx512vl,avx512vnni"
+#define POLICY_WIDE_PAIRS ((POLICY_MAX_WIDTH + 1) / 2)
+
+/* The contract's requantization of 16 accumulators of one output: clamp(z + mbqm(a, M, e)), M and e
+ * those of acc >= 0 (mp, ep) or acc < 0 (mn, en), lane by lane. == policy_tile_requant. */
+__attribute__((target(POLICY_AVX512_TARGET))) static inline __m512i
+policy_avx512_requant(__m512i a, int32_t mp, int32_t ep, int32_t mn, int32_t en, int32_t z)
+{
+    const __m512i zero = _mm512_setzero_si512();
+    const __mmask16 neg = _mm512_cmplt_epi32_mask(a, zero);
+    const __m512i m = _mm512_mask_blend_epi32(neg, _mm512_set1_epi32(mp), _mm512_set1_epi32(mn));
+    const __m512i e = _mm512_mask_blend_epi32(neg, _mm512_set1_epi32(ep), _mm512_set1_epi32(en));
+#if POLICY_ROUNDING_SINGLE
+    /* (a * M + 2^(30 - e)) >> (31 - e) in int64 (the generator proves e <= 30 and an int32 result):
+     * even lanes, then odd lanes (vpmuldq takes the low half of each 64-bit lane). */
+    const __m512i s = _mm512_sub_epi32(_mm512_set1_epi32(31), e);
+    const __m512i lo32 = _mm512_set1_epi64(0xFFFFFFFFLL);
+    const __m512i one64 = _mm512_set1_epi64(1);
+    const __m512i se = _mm512_and_si512(s, lo32);
+    const __m512i so = _mm512_srli_epi64(s, 32);
+    const __m512i pe = _mm512_srav_epi64(
+        _mm512_add_epi64(_mm512_mul_epi32(a, m), _mm512_sllv_epi64(one64, _mm512_sub_epi64(se, one64))), se);
+    const __m512i po = _mm512_srav_epi64(
+        _mm512_add_epi64(_mm512_mul_epi32(_mm512_srli_epi64(a, 32), _mm512_srli_epi64(m, 32)),
+                         _mm512_sllv_epi64(one64, _mm512_sub_epi64(so, one64))),
+        so);
+    const __m512i v = _mm512_mask_blend_epi32((__mmask16)0xAAAA, pe, _mm512_slli_epi64(po, 32));
+#else
+    /* double rounding: x = a << left; t = bits 31..62 of x * M + 2^30 (INT32_MIN^2 -> INT32_MAX);
+     * v = rdbpot(t, right), ties away from zero */
+    const __m512i one = _mm512_set1_epi32(1);
+    const __m512i left = _mm512_max_epi32(e, zero);
+    const __m512i right = _mm512_max_epi32(_mm512_sub_epi32(zero, e), zero);
+    const __m512i x = _mm512_sllv_epi32(a, left);
+    const __m512i nudge = _mm512_set1_epi64((long long)1 << 30);
+    const __m512i pe = _mm512_add_epi64(_mm512_mul_epi32(x, m), nudge);
+    const __m512i po = _mm512_add_epi64(_mm512_mul_epi32(_mm512_srli_epi64(x, 32), _mm512_srli_epi64(m, 32)), nudge);
+    __m512i t = _mm512_mask_blend_epi32((__mmask16)0xAAAA, _mm512_srli_epi64(pe, 31), _mm512_slli_epi64(po, 1));
+    const __m512i imin = _mm512_set1_epi32(INT32_MIN);
+    const __mmask16 sat = (__mmask16)(_mm512_cmpeq_epi32_mask(x, imin) & _mm512_cmpeq_epi32_mask(m, imin));
+    t = _mm512_mask_mov_epi32(t, sat, _mm512_set1_epi32(INT32_MAX));
+    const __m512i mask = _mm512_sub_epi32(_mm512_sllv_epi32(one, right), one);
+    const __m512i half = _mm512_srli_epi32(mask, 1);
+    const __m512i thr = _mm512_mask_add_epi32(half, _mm512_cmplt_epi32_mask(t, zero), half, one);
+    const __mmask16 up = _mm512_cmpgt_epi32_mask(_mm512_and_si512(t, mask), thr);
+    __m512i v = _mm512_srav_epi32(t, right);
+    v = _mm512_mask_add_epi32(v, up, v, one);
+#endif
+    const __m512i q = _mm512_add_epi32(_mm512_set1_epi32(z), v);
+    return _mm512_min_epi32(_mm512_max_epi32(q, _mm512_set1_epi32(POLICY_QMIN)), _mm512_set1_epi32(POLICY_QMAX));
+}
+
+/* Requantized int32 y0 (output o, even) and y1 (output o + 1) -> the next layer's pairs. */
+#define POLICY_AVX512_PACK(y0, y1) \
+    _mm512_or_si512(_mm512_and_si512((y0), _mm512_set1_epi32(0xFFFF)), _mm512_slli_epi32((y1), 16))
+
+#define POLICY_AVX512_MAC_VNNI(acc, x, w) _mm512_dpwssd_epi32((acc), (x), (w))
+#define POLICY_AVX512_MAC_BW(acc, x, w) _mm512_add_epi32((acc), _mm512_madd_epi16((x), (w)))
+
+/* One block of K outputs from o0 over the whole tile: act (pairs) -> nxt (pairs) or out. */
+#define POLICY_AVX512_BLOCK(NAME, TARGET, MAC, K)                                                                 \
+    __attribute__((target(TARGET))) static inline __attribute__((always_inline)) void NAME##_block##K(            \
+        const policy_fc_q_params_t *p, const int16_t *wbuf, int32_t np2, const int32_t *act, int32_t o0,          \
+        int32_t *nxt, int32_t *out, int32_t ldo, int32_t nr)                                                      \
+    {                                                                                                             \
+        __m512i a0[K], a1[K];                                                                                     \
+        for (int k = 0; k < K; k++) {                                                                             \
+            a0[k] = a1[k] = _mm512_set1_epi32(p->bias[o0 + k]);                                                   \
+        }                                                                                                         \
+        const int32_t np = np2 / 2;                                                                               \
+        const int16_t *w = wbuf + o0 * np2;                                                                       \
+        for (int32_t i = 0; i < np; i++) {                                                                        \
+            const __m512i x0 = _mm512_loadu_si512((const void *)(act + i * POLICY_WIDE_ROWS));                   \
+            const __m512i x1 = _mm512_loadu_si512((const void *)(act + i * POLICY_WIDE_ROWS + 16));              \
+            for (int k = 0; k < K; k++) {                                                                         \
+                int32_t wp;                                                                                       \
+                memcpy(&wp, w + k * np2 + 2 * i, sizeof wp);                                                      \
+                const __m512i wv = _mm512_set1_epi32(wp);                                                         \
+                a0[k] = MAC(a0[k], x0, wv);                                                                       \
+                a1[k] = MAC(a1[k], x1, wv);                                                                       \
+            }                                                                                                     \
+        }                                                                                                         \
+        if (!nxt) { /* last layer: int32 accumulators, rows < nr */                                              \
+            int32_t tmp[POLICY_WIDE_ROWS];                                                                        \
+            for (int k = 0; k < K; k++) {                                                                         \
+                _mm512_storeu_si512((void *)tmp, a0[k]);                                                          \
+                _mm512_storeu_si512((void *)(tmp + 16), a1[k]);                                                   \
+                for (int32_t r = 0; r < nr; r++) {                                                                \
+                    out[r * ldo + o0 + k] = tmp[r];                                                               \
+                }                                                                                                 \
+            }                                                                                                     \
+            return;                                                                                               \
+        }                                                                                                         \
+        __m512i y0[K], y1[K];                                                                                     \
+        for (int k = 0; k < K; k++) {                                                                             \
+            const int32_t o = o0 + k;                                                                             \
+            const int32_t mp = policy_mult(p->m_pos[o]), mn = policy_mult(p->m_neg[o]);                           \
+            y0[k] = policy_avx512_requant(a0[k], mp, p->e_pos[o], mn, p->e_neg[o], p->z_out);                     \
+            y1[k] = policy_avx512_requant(a1[k], mp, p->e_pos[o], mn, p->e_neg[o], p->z_out);                     \
+        }                                                                                                         \
+        if (K == 1) { /* the last, odd output: high half 0 */                                                    \
+            const __m512i zz = _mm512_setzero_si512();                                                            \
+            _mm512_storeu_si512((void *)(nxt + (o0 / 2) * POLICY_WIDE_ROWS), POLICY_AVX512_PACK(y0[0], zz));      \
+            _mm512_storeu_si512((void *)(nxt + (o0 / 2) * POLICY_WIDE_ROWS + 16), POLICY_AVX512_PACK(y1[0], zz)); \
+            return;                                                                                               \
+        }                                                                                                         \
+        for (int k = 0; k + 1 < K; k += 2) {                                                                      \
+            int32_t *d = nxt + ((o0 + k) / 2) * POLICY_WIDE_ROWS;                                                 \
+            _mm512_storeu_si512((void *)d, POLICY_AVX512_PACK(y0[k], y0[k + 1]));                                 \
+            _mm512_storeu_si512((void *)(d + 16), POLICY_AVX512_PACK(y1[k], y1[k + 1]));                          \
+        }                                                                                                         \
+    }
+
+/* The network on a tile: q (nr, ldq) int16 rows (inputs of layer 0, zero from n_in to ldq) -> out. */
+#define POLICY_AVX512_KERNEL(NAME, TARGET, MAC)                                                                   \
+    POLICY_AVX512_BLOCK(NAME, TARGET, MAC, 8)                                                                     \
+    POLICY_AVX512_BLOCK(NAME, TARGET, MAC, 4)                                                                     \
+    POLICY_AVX512_BLOCK(NAME, TARGET, MAC, 2)                                                                     \
+    POLICY_AVX512_BLOCK(NAME, TARGET, MAC, 1)                                                                     \
+    __attribute__((target(TARGET))) static void NAME(const policy_fc_q_params_t *layers, int32_t n_layers,        \
+                                                     const int16_t *q, int32_t ldq, int32_t nr, int32_t *out,     \
+                                                     int32_t ldo)                                                 \
+    {                                                                                                             \
+        int32_t act[2][POLICY_WIDE_PAIRS * POLICY_WIDE_ROWS];                                                     \
+        int16_t wbuf[POLICY_MAX_WIDTH * (POLICY_MAX_WIDTH + 1)];                                                  \
+        const int32_t np0 = (layers[0].n_in + 1) / 2;                                                             \
+        for (int32_t i = 0; i < np0; i++) { /* rows -> pairs; rows past nr are zero */                           \
+            for (int32_t r = 0; r < POLICY_WIDE_ROWS; r++) {                                                      \
+                int32_t v = 0;                                                                                    \
+                if (r < nr) {                                                                                     \
+                    memcpy(&v, q + r * ldq + 2 * i, sizeof v);                                                    \
+                }                                                                                                 \
+                act[0][i * POLICY_WIDE_ROWS + r] = v;                                                             \
+            }                                                                                                     \
+        }                                                                                                         \
+        for (int32_t l = 0; l < n_layers; l++) {                                                                  \
+            const policy_fc_q_params_t *p = &layers[l];                                                           \
+            const int32_t n = p->n_in, np2 = (n + 1) & ~1;                                                        \
+            for (int32_t o = 0; o < p->n_out; o++) { /* int16 weights, rows padded to even */                    \
+                int16_t *d = wbuf + o * np2;                                                                      \
+                if (p->w16) {                                                                                     \
+                    memcpy(d, p->w16 + o * n, (size_t)n * sizeof *d);                                             \
+                } else {                                                                                          \
+                    const int8_t *s = p->w + o * n;                                                               \
+                    for (int32_t i = 0; i < n; i++) {                                                             \
+                        d[i] = s[i];                                                                              \
+                    }                                                                                             \
+                }                                                                                                 \
+                if (np2 > n) {                                                                                    \
+                    d[n] = 0;                                                                                     \
+                }                                                                                                 \
+            }                                                                                                     \
+            const int32_t *cur = act[l & 1];                                                                      \
+            int32_t *nxt = l == n_layers - 1 ? 0 : act[(l + 1) & 1];                                              \
+            int32_t o = 0;                                                                                        \
+            for (; o + 8 <= p->n_out; o += 8) {                                                                   \
+                NAME##_block8(p, wbuf, np2, cur, o, nxt, out, ldo, nr);                                           \
+            }                                                                                                     \
+            if (o + 4 <= p->n_out) {                                                                              \
+                NAME##_block4(p, wbuf, np2, cur, o, nxt, out, ldo, nr);                                           \
+                o += 4;                                                                                           \
+            }                                                                                                     \
+            if (o + 2 <= p->n_out) {                                                                              \
+                NAME##_block2(p, wbuf, np2, cur, o, nxt, out, ldo, nr);                                           \
+                o += 2;                                                                                           \
+            }                                                                                                     \
+            if (o < p->n_out) {                                                                                   \
+                NAME##_block1(p, wbuf, np2, cur, o, nxt, out, ldo, nr);                                           \
+            }                                                                                                     \
+        }                                                                                                         \
+    }
+
+POLICY_AVX512_KERNEL(policy_net_avx512bw, POLICY_AVX512_TARGET, POLICY_AVX512_MAC_BW)
+#if !defined(POLICY_TILE_VNNI) || POLICY_TILE_VNNI
+POLICY_AVX512_KERNEL(policy_net_avx512vnni, POLICY_AVX512_VNNI_TARGET, POLICY_AVX512_MAC_VNNI)
+#endif
+
+#endif /* POLICY_FC_TILE_AVX512_H */
