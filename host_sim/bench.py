@@ -7,19 +7,22 @@ at d_max, phi in (-18000, 18000] centidegrees), as raw int16 for the integer ent
 px / degrees (the same values) for the float paths. Paths, each timed single-threaded:
 
     torch_single   torch eager, one sample per call (the paper's setting), torch.set_num_threads(1)
-    torch_batch    torch eager, the whole batch in one call
+    torch_batch    torch eager, one call per batch chunk (--batch-chunk rows)
     ort_single     onnxruntime, intra/inter_op_num_threads=1, one sample per run
-    ort_batch      onnxruntime, the whole batch per run
+    ort_batch      onnxruntime, one run per batch chunk
     emulator       export/emulator.py forward (numpy, batched), int8 build
     c_ctypes_single  host_sim.binding Policy.decide_raw on one row per call (int8 libpolicy.so)
-    c_ctypes_batch   Policy.decide_raw on the whole batch (policy_decide_raw_batch)
+    c_ctypes_batch   Policy.decide_raw per batch chunk (policy_decide_raw_batch)
     c_ctypes_batch_fast  the same with build/bench/fast_int8/libpolicy.so (-DPOLICY_FAST_DOT -march=native)
     c_native_<dtype>  build/bench/policy_bench_<dtype> --json --obs <the same rows> (single calls, C loop)
     c_native_<dtype>_fast  the same built with the host-only fast kernels (make policy_bench builds both)
 
-Timing: single-call paths are timed per chunk of --chunk rows, batched paths per whole-batch call,
---repeats times after a warm-up; each figure is the median (and p99) ns per decision over those
-samples. Every ratio is against torch_single / ort_single of the same run (the machine is shared).
+Timing: single-call paths are timed per chunk of --chunk rows; batched paths (torch_batch, ort_batch,
+emulator, c_ctypes_batch[_fast]) one call per chunk of --batch-chunk rows (default 256; the same
+row chunks for every batched path), each call one sample; all --repeats times after a warm-up. Each
+figure is the median (and p99) ns per decision over those samples. Chunked batches keep every
+sample short (~0.1-0.3 ms): a whole 10,000-row call (~10 ms) is often preempted on a loaded
+machine and then reads ~2x slow, and a median over many short samples is robust to that. Every ratio is against torch_single / ort_single of the same run (the machine is shared).
 
 Agreement (the only reasons for exit 1, never speed):
     C int8 (ctypes single, ctypes batch, native checksum, _fast too) == emulator int8, bit for bit; same
@@ -87,14 +90,18 @@ def time_single(fn, rows: list, chunk: int, repeats: int) -> tuple[dict, np.ndar
     return _stats(samples), acts
 
 
-def time_batch(fn, x, n: int, repeats: int) -> tuple[dict, np.ndarray]:
-    """fn(x) -> actions (n,), one warm-up call then `repeats` timed calls."""
+def time_batch(fn, x, n: int, repeats: int, chunk: int = 256) -> tuple[dict, np.ndarray]:
+    """fn(rows) -> actions: one warm-up call on all n rows (its actions are returned), then `repeats`
+    passes of one timed call per chunk of `chunk` rows (contiguous copies made before timing)."""
     acts = np.asarray(fn(x), dtype=np.int64)
+    parts = [x[c0:c0 + chunk].contiguous() if hasattr(x, "contiguous") else np.ascontiguousarray(x[c0:c0 + chunk])
+             for c0 in range(0, n, chunk)]  # torch tensors stay tensors
     samples = []
     for _ in range(repeats):
-        t0 = time.perf_counter_ns()
-        fn(x)
-        samples.append((time.perf_counter_ns() - t0) / n)
+        for part in parts:
+            t0 = time.perf_counter_ns()
+            fn(part)
+            samples.append((time.perf_counter_ns() - t0) / len(part))
     return _stats(samples), acts
 
 
@@ -129,11 +136,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--build", default="build", help="build folder: firmware/<dtype>/, bench/policy_bench_<dtype>")
     ap.add_argument("--repeats", type=int, default=5, help="timed passes per path (default 5)")
     ap.add_argument("--chunk", type=int, default=250, help="rows per timed chunk of the single-call paths")
+    ap.add_argument("--batch-chunk", type=int, default=256,
+                    help="rows per timed call of the batched paths (default 256; the same chunks for all)")
     ap.add_argument("--native-passes", type=int, default=20, help="--passes of policy_bench (default 20)")
     ap.add_argument("--out", default=None, help="JSON output (default <build>/bench.json)")
     a = ap.parse_args(argv)
-    if a.n < 1 or a.repeats < 1 or a.chunk < 1:
-        raise SystemExit(f"--n {a.n}, --repeats {a.repeats}, --chunk {a.chunk}: all must be >= 1")
+    if a.n < 1 or a.repeats < 1 or a.chunk < 1 or a.batch_chunk < 1:
+        raise SystemExit(f"--n {a.n}, --repeats {a.repeats}, --chunk {a.chunk}, --batch-chunk {a.batch_chunk}: "
+                         "all must be >= 1")
     build = Path(a.build)
     out_path = Path(a.out) if a.out else build / "bench.json"
     onnx_path = Path(a.model)
@@ -165,7 +175,8 @@ def main(argv: list[str] | None = None) -> int:
     rows_t = [xt[i:i + 1] for i in range(n)]
     with torch.inference_mode():
         paths["torch_single"], a_torch1 = time_single(lambda r: int(model(r).argmax(1)), rows_t, a.chunk, a.repeats)
-        paths["torch_batch"], a_torch = time_batch(lambda x: model(x).argmax(1).numpy(), xt, n, a.repeats)
+        paths["torch_batch"], a_torch = time_batch(lambda x: model(x).argmax(1).numpy(), xt, n, a.repeats,
+                                                   a.batch_chunk)
 
     # onnxruntime, one thread
     so = ort.SessionOptions()
@@ -177,7 +188,8 @@ def main(argv: list[str] | None = None) -> int:
     ort_logits = sess.run([lname], {iname: obs})[0]
     paths["ort_single"], a_ort1 = time_single(lambda r: int(sess.run([lname], {iname: r})[0].argmax()), rows_f,
                                               a.chunk, a.repeats)
-    paths["ort_batch"], a_ort = time_batch(lambda x: sess.run([lname], {iname: x})[0].argmax(1), obs, n, a.repeats)
+    paths["ort_batch"], a_ort = time_batch(lambda x: sess.run([lname], {iname: x})[0].argmax(1), obs, n, a.repeats,
+                                           a.batch_chunk)
 
     # emulator + C per integer dtype available
     pols, emu_acts = {}, {}
@@ -193,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
             emu_acts[dt] = emulator.forward(pols[dt].qm, raw)[0]
     rows_r = [raw[i] for i in range(n)]
     paths["c_ctypes_single"], a_c1 = time_single(lambda r: int(pol.decide_raw(r)[0]), rows_r, a.chunk, a.repeats)
-    paths["c_ctypes_batch"], a_cb = time_batch(pol.decide_raw, raw, n, a.repeats)
+    paths["c_ctypes_batch"], a_cb = time_batch(pol.decide_raw, raw, n, a.repeats, a.batch_chunk)
     for k in ("emulator", "c_ctypes_single", "c_ctypes_batch"):
         paths[k]["dtype"] = "int8"
 
@@ -217,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
     fast_dir = build / "bench" / "fast_int8"
     if (fast_dir / "libpolicy.so").is_file():
         polf = Policy(fast_dir)
-        paths["c_ctypes_batch_fast"], a_cbf = time_batch(polf.decide_raw, raw, n, a.repeats)
+        paths["c_ctypes_batch_fast"], a_cbf = time_batch(polf.decide_raw, raw, n, a.repeats, a.batch_chunk)
         paths["c_ctypes_batch_fast"]["dtype"] = "int8"
         exact("c_ctypes_batch_fast int8 == emulator int8", a_cbf, emu_acts["int8"])
 
@@ -281,6 +293,7 @@ def main(argv: list[str] | None = None) -> int:
                                                     and paths["c_ctypes_batch_fast"]["ns_median"] < base_ob),
     }
     report = {"bench": "host_sim.bench", "n": n, "seed": a.seed, "repeats": a.repeats, "chunk": a.chunk,
+              "batch_chunk": a.batch_chunk,
               "model": str(onnx_path), "model_sha256": pol.model_sha256, "inputs_file": str(obs_file),
               "host": {"machine": platform.machine(), "python": platform.python_version(),
                        "torch": torch.__version__, "onnxruntime": ort.__version__, "cpus": os.cpu_count(),
