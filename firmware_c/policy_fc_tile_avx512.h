@@ -52,17 +52,20 @@ policy_avx512_requant(__m512i a, int32_t mp, int32_t ep, int32_t mn, int32_t en,
 #else
     /* double rounding: x = a << left; t = bits 31..62 of x * M + 2^30 (INT32_MIN^2 -> INT32_MAX);
      * v = rdbpot(t, right), ties away from zero */
+    /* the output's two (M, e) are scalars: the left shift (e > 0) and the INT32_MIN^2 case
+     * (M == INT32_MIN) are only computed where one of them can occur */
     const __m512i one = _mm512_set1_epi32(1);
-    const __m512i left = _mm512_max_epi32(e, zero);
     const __m512i right = _mm512_max_epi32(_mm512_sub_epi32(zero, e), zero);
-    const __m512i x = _mm512_sllv_epi32(a, left);
+    const __m512i x = (ep > 0 || en > 0) ? _mm512_sllv_epi32(a, _mm512_max_epi32(e, zero)) : a;
     const __m512i nudge = _mm512_set1_epi64((long long)1 << 30);
     const __m512i pe = _mm512_add_epi64(_mm512_mul_epi32(x, m), nudge);
     const __m512i po = _mm512_add_epi64(_mm512_mul_epi32(_mm512_srli_epi64(x, 32), _mm512_srli_epi64(m, 32)), nudge);
     __m512i t = _mm512_mask_blend_epi32((__mmask16)0xAAAA, _mm512_srli_epi64(pe, 31), _mm512_slli_epi64(po, 1));
-    const __m512i imin = _mm512_set1_epi32(INT32_MIN);
-    const __mmask16 sat = (__mmask16)(_mm512_cmpeq_epi32_mask(x, imin) & _mm512_cmpeq_epi32_mask(m, imin));
-    t = _mm512_mask_mov_epi32(t, sat, _mm512_set1_epi32(INT32_MAX));
+    if (mp == INT32_MIN || mn == INT32_MIN) {
+        const __m512i imin = _mm512_set1_epi32(INT32_MIN);
+        const __mmask16 sat = (__mmask16)(_mm512_cmpeq_epi32_mask(x, imin) & _mm512_cmpeq_epi32_mask(m, imin));
+        t = _mm512_mask_mov_epi32(t, sat, _mm512_set1_epi32(INT32_MAX));
+    }
     const __m512i mask = _mm512_sub_epi32(_mm512_sllv_epi32(one, right), one);
     const __m512i half = _mm512_srli_epi32(mask, 1);
     const __m512i thr = _mm512_mask_add_epi32(half, _mm512_cmplt_epi32_mask(t, zero), half, one);
@@ -81,34 +84,42 @@ policy_avx512_requant(__m512i a, int32_t mp, int32_t ep, int32_t mn, int32_t en,
 #define POLICY_AVX512_MAC_VNNI(acc, x, w) _mm512_dpwssd_epi32((acc), (x), (w))
 #define POLICY_AVX512_MAC_BW(acc, x, w) _mm512_add_epi32((acc), _mm512_madd_epi16((x), (w)))
 
+/* The multiply-adds of one block: K (<= 8) outputs from o0 over all input pairs, accumulators in
+ * named registers (arrays of vectors make GCC copy and spill them around vpdpwssd). */
+#define POLICY_AVX512_MAC2(MAC, K, k)                                                                                    \
+    if ((k) < K) {                                                                                                \
+        int32_t wp;                                                                                               \
+        memcpy(&wp, w + (k) * np2 + 2 * i, sizeof wp);                                                            \
+        const __m512i wv = _mm512_set1_epi32(wp);                                                                 \
+        a0##k = MAC(a0##k, x0, wv);                                                                               \
+        a1##k = MAC(a1##k, x1, wv);                                                                               \
+    }
+#define POLICY_AVX512_INIT(K, k)                                                                                     \
+    __m512i a0##k = _mm512_set1_epi32((k) < K ? p->bias[o0 + ((k) < K ? (k) : 0)] : 0), a1##k = a0##k;
+
 /* One block of K outputs from o0 over the whole tile: act (pairs) -> nxt (pairs) or out. */
 #define POLICY_AVX512_BLOCK(NAME, TARGET, MAC, K)                                                                 \
     __attribute__((target(TARGET))) static inline __attribute__((always_inline)) void NAME##_block##K(            \
         const policy_fc_q_params_t *p, const int16_t *wbuf, int32_t np2, const int32_t *act, int32_t o0,          \
         int32_t *nxt, int32_t *out, int32_t ldo, int32_t nr)                                                      \
     {                                                                                                             \
-        __m512i a0[K], a1[K];                                                                                     \
-        for (int k = 0; k < K; k++) {                                                                             \
-            a0[k] = a1[k] = _mm512_set1_epi32(p->bias[o0 + k]);                                                   \
-        }                                                                                                         \
+        POLICY_AVX512_INIT(K, 0) POLICY_AVX512_INIT(K, 1) POLICY_AVX512_INIT(K, 2) POLICY_AVX512_INIT(K, 3)                   \
+        POLICY_AVX512_INIT(K, 4) POLICY_AVX512_INIT(K, 5) POLICY_AVX512_INIT(K, 6) POLICY_AVX512_INIT(K, 7)                   \
         const int32_t np = np2 / 2;                                                                               \
         const int16_t *w = wbuf + o0 * np2;                                                                       \
         for (int32_t i = 0; i < np; i++) {                                                                        \
             const __m512i x0 = _mm512_loadu_si512((const void *)(act + i * POLICY_WIDE_ROWS));                   \
             const __m512i x1 = _mm512_loadu_si512((const void *)(act + i * POLICY_WIDE_ROWS + 16));              \
-            for (int k = 0; k < K; k++) {                                                                         \
-                int32_t wp;                                                                                       \
-                memcpy(&wp, w + k * np2 + 2 * i, sizeof wp);                                                      \
-                const __m512i wv = _mm512_set1_epi32(wp);                                                         \
-                a0[k] = MAC(a0[k], x0, wv);                                                                       \
-                a1[k] = MAC(a1[k], x1, wv);                                                                       \
-            }                                                                                                     \
+            POLICY_AVX512_MAC2(MAC, K, 0) POLICY_AVX512_MAC2(MAC, K, 1) POLICY_AVX512_MAC2(MAC, K, 2) POLICY_AVX512_MAC2(MAC, K, 3)               \
+            POLICY_AVX512_MAC2(MAC, K, 4) POLICY_AVX512_MAC2(MAC, K, 5) POLICY_AVX512_MAC2(MAC, K, 6) POLICY_AVX512_MAC2(MAC, K, 7)               \
         }                                                                                                         \
+        const __m512i r0[8] = {a00, a01, a02, a03, a04, a05, a06, a07};                                           \
+        const __m512i r1[8] = {a10, a11, a12, a13, a14, a15, a16, a17};                                           \
         if (!nxt) { /* last layer: int32 accumulators, rows < nr */                                              \
             int32_t tmp[POLICY_WIDE_ROWS];                                                                        \
             for (int k = 0; k < K; k++) {                                                                         \
-                _mm512_storeu_si512((void *)tmp, a0[k]);                                                          \
-                _mm512_storeu_si512((void *)(tmp + 16), a1[k]);                                                   \
+                _mm512_storeu_si512((void *)tmp, r0[k]);                                                          \
+                _mm512_storeu_si512((void *)(tmp + 16), r1[k]);                                                   \
                 for (int32_t r = 0; r < nr; r++) {                                                                \
                     out[r * ldo + o0 + k] = tmp[r];                                                               \
                 }                                                                                                 \
@@ -119,8 +130,8 @@ policy_avx512_requant(__m512i a, int32_t mp, int32_t ep, int32_t mn, int32_t en,
         for (int k = 0; k < K; k++) {                                                                             \
             const int32_t o = o0 + k;                                                                             \
             const int32_t mp = policy_mult(p->m_pos[o]), mn = policy_mult(p->m_neg[o]);                           \
-            y0[k] = policy_avx512_requant(a0[k], mp, p->e_pos[o], mn, p->e_neg[o], p->z_out);                     \
-            y1[k] = policy_avx512_requant(a1[k], mp, p->e_pos[o], mn, p->e_neg[o], p->z_out);                     \
+            y0[k] = policy_avx512_requant(r0[k], mp, p->e_pos[o], mn, p->e_neg[o], p->z_out);                     \
+            y1[k] = policy_avx512_requant(r1[k], mp, p->e_pos[o], mn, p->e_neg[o], p->z_out);                     \
         }                                                                                                         \
         if (K == 1) { /* the last, odd output: high half 0 */                                                    \
             const __m512i zz = _mm512_setzero_si512();                                                            \
@@ -166,7 +177,12 @@ policy_avx512_requant(__m512i a, int32_t mp, int32_t ep, int32_t mn, int32_t en,
                     memcpy(d, p->w16 + o * n, (size_t)n * sizeof *d);                                             \
                 } else {                                                                                          \
                     const int8_t *s = p->w + o * n;                                                               \
-                    for (int32_t i = 0; i < n; i++) {                                                             \
+                    int32_t i = 0;                                                                                \
+                    for (; i + 16 <= n; i += 16) { /* 16 int8 -> 16 int16 */                                     \
+                        _mm256_storeu_si256((__m256i *)(void *)(d + i),                                           \
+                                            _mm256_cvtepi8_epi16(_mm_loadu_si128((const __m128i *)(const void *)(s + i)))); \
+                    }                                                                                             \
+                    for (; i < n; i++) {                                                                          \
                         d[i] = s[i];                                                                              \
                     }                                                                                             \
                 }                                                                                                 \
