@@ -95,7 +95,7 @@ policy_avx512_requant(__m512i a, int32_t mp, int32_t ep, int32_t mn, int32_t en,
         a1##k = MAC(a1##k, x1, wv);                                                                               \
     }
 #define POLICY_AVX512_INIT(K, k)                                                                                     \
-    __m512i a0##k = _mm512_set1_epi32((k) < K ? p->bias[o0 + ((k) < K ? (k) : 0)] : 0), a1##k = a0##k;
+    __m512i a0##k = _mm512_set1_epi32(p->bias[o0 + ((k) < K ? (k) : K - 1)]), a1##k = a0##k; /* unused if k >= K */
 
 /* One block of K outputs from o0 over the whole tile: act (pairs) -> nxt (pairs) or out. */
 #define POLICY_AVX512_BLOCK(NAME, TARGET, MAC, K)                                                                 \
