@@ -499,13 +499,12 @@ policy_status_t policy_step_shielded_raw(policy_memory_t *mem, const policy_shie
         return POLICY_ERR_NULL;
     }
     int16_t obs[POLICY_N_INPUTS];
-    int bad = 0;
     for (int i = 0; i < POLICY_N_SENSORS; i++) {
         obs[i] = sensors[i];
     }
 #if POLICY_N_PREV > 0
     uint8_t onehot[3 * POLICY_N_PREV];
-    bad = policy_memory_onehot(mem, onehot);
+    const int bad = policy_memory_onehot(mem, onehot);
     for (int i = 0; i < 3 * POLICY_N_PREV; i++) {
         obs[POLICY_N_SENSORS + i] = onehot[i];
     }
@@ -520,7 +519,11 @@ policy_status_t policy_step_shielded_raw(policy_memory_t *mem, const policy_shie
     mem->prev[0] = a;
 #endif
     *action = a;
+#if POLICY_N_PREV > 0
     return bad ? POLICY_OK_SANITIZED : st;
+#else
+    return st; /* memoryless: no one-hots to sanitize */
+#endif
 }
 #endif
 
