@@ -133,8 +133,10 @@ class MemoryPolicy:
     reset(B) before each batch of episodes (evaluate() and collect_on_policy() call it).
     """
 
-    def __init__(self, model: MemoryPolicyNet, mode: str = "argmax", seed: int = 0) -> None:
+    def __init__(self, model: MemoryPolicyNet, mode: str = "argmax", seed: int = 0,
+                 shield: dict | None = None) -> None:
         self.model, self.mode, self.k = model.eval(), mode, model.cfg.n_prev
+        self.shield = shield  # export.shield arguments (step_px, radius_px, margin_px): veto unsafe "ahead"
         self.gen = torch.Generator().manual_seed(seed)
         self.prev = np.full((1, max(1, self.k)), -1, dtype=np.int64)
 
@@ -151,7 +153,12 @@ class MemoryPolicy:
                 a = logits.argmax(1).numpy()
             else:
                 a = torch.multinomial(torch.softmax(logits.double(), 1), 1, generator=self.gen)[:, 0].numpy()
-        self.prev = np.concatenate([a[:, None], self.prev[:, :-1]], axis=1)
+        if self.shield is not None:
+            from export.shield import ranges_px, shield_action
+
+            z = logits.numpy()
+            a = shield_action(ranges_px(obs), a, z[:, 1] >= z[:, 2], **self.shield)
+        self.prev = np.concatenate([a[:, None], self.prev[:, :-1]], axis=1)  # the executed action
         return a
 
 
@@ -388,8 +395,10 @@ def run(a: argparse.Namespace) -> dict[str, Any]:
         model = train_memory(model, memory_features(X[~test], H[~test], k), y[~test], a.epochs, 2e-3, a.seed)
         hist = []
 
+        shield = {"step_px": 10, "radius_px": 12, "margin_px": a.shield_margin} if a.shield_margin >= 0 else None
+
         def record(it: int, new_rows: int) -> None:
-            r = evaluate(ev, MemoryPolicy(model), robot)
+            r = evaluate(ev, MemoryPolicy(model, shield=shield), robot)
             hist.append({"iter": it, "rows": int(len(y)), "new_rows": new_rows,
                          "test_accuracy": accuracy(model, memory_features(X[test], H[test], k), y[test]),
                          **{kk: v for kk, v in r.items() if kk != "episodes"}})
@@ -398,7 +407,8 @@ def run(a: argparse.Namespace) -> dict[str, Any]:
         record(0, 0)
         best = ((hist[-1]["success"], -hist[-1]["collision"]), 0, copy.deepcopy(model))
         for it in range(1, a.dagger_iters + 1):
-            dd = closed_loop_rows(train_worlds(a.dagger_maps, a.seed * 1000 + 600 + it, robot), MemoryPolicy(model),
+            dd = closed_loop_rows(train_worlds(a.dagger_maps, a.seed * 1000 + 600 + it, robot),
+                                  MemoryPolicy(model, shield=shield),
                                   rng, teacher, 0.0, robot, a.starts_per_map, a.per_episode)
             X = np.concatenate([X, dd.X]); y = np.concatenate([y, dd.y]); H = np.concatenate([H, dd.prev_actions])
             test = np.concatenate([test, rng.random(len(dd.y)) < 0.1])
@@ -453,6 +463,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--epochs", type=int, default=30, help="epochs from scratch on the start data")
     ap.add_argument("--ft-epochs", type=int, default=12, help="fine-tuning epochs per DAgger round (all rows)")
     ap.add_argument("--dagger-iters", type=int, default=4, help="DAgger rounds with the variant driving")
+    ap.add_argument("--shield-margin", type=int, default=-1,
+                    help="px: roll out and evaluate the net with the ahead shield (export.shield, radius 12, step 10; "
+                         "the deployed policy of c-<dtype>-mem+shield); -1 = without (default)")
     ap.add_argument("--select", choices=("best", "last"), default="best",
                     help="final model: the best iteration on the --eval-maps suite (success, then fewest collisions; "
                          "it then acts as a validation set, so judge the result on make eval's seed-0 suite) or the last")
