@@ -412,7 +412,7 @@ def run(a: argparse.Namespace) -> dict[str, Any]:
                                   rng, teacher, 0.0, robot, a.starts_per_map, a.per_episode)
             X = np.concatenate([X, dd.X]); y = np.concatenate([y, dd.y]); H = np.concatenate([H, dd.prev_actions])
             test = np.concatenate([test, rng.random(len(dd.y)) < 0.1])
-            model = train_memory(model, memory_features(X[~test], H[~test], k), y[~test], a.ft_epochs, 1e-3, a.seed + it)
+            model = train_memory(model, memory_features(X[~test], H[~test], k), y[~test], a.ft_epochs, a.ft_lr, a.seed + it)
             record(it, int(len(dd.y)))
             score = (hist[-1]["success"], -hist[-1]["collision"])
             if score >= best[0]:  # ties -> the later iteration (more data)
@@ -462,6 +462,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stateless-teacher", action="store_true", help="label k > 0 variants with the stateless rule too")
     ap.add_argument("--epochs", type=int, default=30, help="epochs from scratch on the start data")
     ap.add_argument("--ft-epochs", type=int, default=12, help="fine-tuning epochs per DAgger round (all rows)")
+    ap.add_argument("--ft-lr", type=float, default=1e-3, help="fine-tuning Adam learning rate per DAgger round (cosine)")
     ap.add_argument("--dagger-iters", type=int, default=4, help="DAgger rounds with the variant driving")
     ap.add_argument("--shield-margin", type=int, default=-1,
                     help="px: roll out and evaluate the net with the ahead shield (export.shield, radius 12, step 10; "
