@@ -58,7 +58,7 @@ bench-sim: setup  ## simulator throughput: labeled samples/s and sensed robot-st
 TRAIN_DIR  ?= $(BUILD)/model$(if $(filter default,$(PRESET)),,-$(PRESET))
 
 .PHONY: train
-train: setup      ## train the policy + export ONNX -> build/model/ (PRESET=paper: build/model-paper/); DATA=, SEED=
+train: setup      ## train the policy + export ONNX + its closed-loop states visited.csv -> build/model/ (PRESET=paper: build/model-paper/); DATA=, SEED=
 	$(PY) -m training.train --preset $(PRESET) --data $(DATA) --seed $(SEED) --out-dir $(TRAIN_DIR)
 	$(PY) -m training.onnx_export --model $(TRAIN_DIR)/policy.pt --out $(TRAIN_DIR)/policy.onnx
 	$(PY) -m training.visited --model $(TRAIN_DIR)/policy.pt --out $(TRAIN_DIR)/visited.csv --seed $(SEED)
@@ -87,7 +87,7 @@ POLICY_CFLAGS = -std=c99 -O3 -Wall -Wextra -Wpedantic -Wconversion -Wshadow -Wvl
 BENCH_FAST_CFLAGS ?= -DPOLICY_FAST_DOT -march=native
 
 .PHONY: export policy_eval policy_bench
-export: setup     ## ONNX -> build/firmware/<DTYPE>/ (+ int8 in build/firmware/): header, json, libpolicy.so, policy_eval; MODEL= DTYPE=int8|int16|float32|all ROUNDING= CALIB=
+export: setup     ## ONNX -> build/firmware/<DTYPE>/ (+ int8 in build/firmware/): header, json, libpolicy.so, policy_eval; MODEL= DTYPE=int8|int16|float32|all ROUNDING= CALIB= (default: dataset + the model's visited.csv)
 	$(PY) -m export --model $(MODEL) --dtype $(DTYPE) --rounding $(ROUNDING) --calib $(CALIB) --build $(BUILD) --cc "$(CC)"
 
 policy_eval: export ## ./policy_eval for DTYPE: CSV rows (d1..d17,phi) on stdin -> action,raw outputs per row
