@@ -56,9 +56,9 @@ from host_sim.config import D_MAX, LABELS, N_ACTIONS, N_BEAMS, PHI_SCALE
 from host_sim.expert import Expert
 from host_sim.sim import STATUS_NAMES, BatchSim
 from host_sim.world import RobotConfig, World, clearance
-from training.dagger import (OnPolicyData, accuracy, collect_on_policy, eval_worlds, evaluate, fmt_row, random_starts,
+from training.dagger import (OnPolicyData, accuracy, eval_worlds, evaluate, fmt_row, random_starts,
                              train_worlds)
-from training.dataset import atomic_write_text, read_csv
+from training.dataset import atomic_write_text
 
 MEMORY_FORMAT = "navpolicy-memory-policy"
 MEMORY_VERSION = 1
@@ -196,8 +196,6 @@ def closed_loop_rows(worlds: Sequence[tuple[str, World]], driver, rng: np.random
     teacher's label given that history; each distinct (pose rounded to 1 px / 1 deg, history)
     is kept once per episode, at most per_episode of them (a seeded subsample).
     """
-    from host_sim.sensors import observe
-
     rb = RobotConfig(robot.radius, robot.v_m, robot.v_r, robot.epsilon, max_steps)
     Xs, ys, Ps, Ws, As, sts = [], [], [], [], [], []
     for wi, (_, w) in enumerate(worlds):
