@@ -25,16 +25,15 @@
 #define POLICY_AVX512_VNNI_TARGET "avx512f,avx512bw,avx512vl,avx512vnni"
 #define POLICY_WIDE_PAIRS ((POLICY_MAX_WIDTH + 1) / 2)
 
-/* The contract's requantization of 16 accumulators of one output: clamp(z + mbqm(a, M, e)), M and e
- * those of acc >= 0 (mp, ep) or acc < 0 (mn, en), lane by lane. == policy_tile_requant. */
-__attribute__((target(POLICY_AVX512_TARGET))) static inline __m512i
-policy_avx512_requant(__m512i a, int32_t mp, int32_t ep, int32_t mn, int32_t en, int32_t z)
+/* The contract's requantization of 16 accumulators: clamp(z + mbqm(a, M, e)) lane by lane, M and e
+ * the lane's multiplier and exponent already selected by the sign of a. any_left / any_sat: whether
+ * some lane can have e > 0 / M == INT32_MIN (the left shift and the INT32_MIN^2 case are skipped
+ * when not). == policy_tile_requant. */
+__attribute__((target(POLICY_AVX512_TARGET))) static inline __attribute__((always_inline)) __m512i
+policy_avx512_requant_v(__m512i a, __m512i m, __m512i e, int32_t z, int any_left, int any_sat)
 {
-    const __m512i zero = _mm512_setzero_si512();
-    const __mmask16 neg = _mm512_cmplt_epi32_mask(a, zero);
-    const __m512i m = _mm512_mask_blend_epi32(neg, _mm512_set1_epi32(mp), _mm512_set1_epi32(mn));
-    const __m512i e = _mm512_mask_blend_epi32(neg, _mm512_set1_epi32(ep), _mm512_set1_epi32(en));
 #if POLICY_ROUNDING_SINGLE
+    (void)any_left, (void)any_sat;
     /* (a * M + 2^(30 - e)) >> (31 - e) in int64 (the generator proves e <= 30 and an int32 result):
      * even lanes, then odd lanes (vpmuldq takes the low half of each 64-bit lane). */
     const __m512i s = _mm512_sub_epi32(_mm512_set1_epi32(31), e);
@@ -50,18 +49,17 @@ policy_avx512_requant(__m512i a, int32_t mp, int32_t ep, int32_t mn, int32_t en,
         so);
     const __m512i v = _mm512_mask_blend_epi32((__mmask16)0xAAAA, pe, _mm512_slli_epi64(po, 32));
 #else
+    const __m512i zero = _mm512_setzero_si512();
     /* double rounding: x = a << left; t = bits 31..62 of x * M + 2^30 (INT32_MIN^2 -> INT32_MAX);
      * v = rdbpot(t, right), ties away from zero */
-    /* the output's two (M, e) are scalars: the left shift (e > 0) and the INT32_MIN^2 case
-     * (M == INT32_MIN) are only computed where one of them can occur */
     const __m512i one = _mm512_set1_epi32(1);
     const __m512i right = _mm512_max_epi32(_mm512_sub_epi32(zero, e), zero);
-    const __m512i x = (ep > 0 || en > 0) ? _mm512_sllv_epi32(a, _mm512_max_epi32(e, zero)) : a;
+    const __m512i x = any_left ? _mm512_sllv_epi32(a, _mm512_max_epi32(e, zero)) : a;
     const __m512i nudge = _mm512_set1_epi64((long long)1 << 30);
     const __m512i pe = _mm512_add_epi64(_mm512_mul_epi32(x, m), nudge);
     const __m512i po = _mm512_add_epi64(_mm512_mul_epi32(_mm512_srli_epi64(x, 32), _mm512_srli_epi64(m, 32)), nudge);
     __m512i t = _mm512_mask_blend_epi32((__mmask16)0xAAAA, _mm512_srli_epi64(pe, 31), _mm512_slli_epi64(po, 1));
-    if (mp == INT32_MIN || mn == INT32_MIN) {
+    if (any_sat) {
         const __m512i imin = _mm512_set1_epi32(INT32_MIN);
         const __mmask16 sat = (__mmask16)(_mm512_cmpeq_epi32_mask(x, imin) & _mm512_cmpeq_epi32_mask(m, imin));
         t = _mm512_mask_mov_epi32(t, sat, _mm512_set1_epi32(INT32_MAX));
@@ -75,6 +73,16 @@ policy_avx512_requant(__m512i a, int32_t mp, int32_t ep, int32_t mn, int32_t en,
 #endif
     const __m512i q = _mm512_add_epi32(_mm512_set1_epi32(z), v);
     return _mm512_min_epi32(_mm512_max_epi32(q, _mm512_set1_epi32(POLICY_QMIN)), _mm512_set1_epi32(POLICY_QMAX));
+}
+
+/* 16 accumulators of one output: M and e those of acc >= 0 (mp, ep) or acc < 0 (mn, en). */
+__attribute__((target(POLICY_AVX512_TARGET))) static inline __m512i
+policy_avx512_requant(__m512i a, int32_t mp, int32_t ep, int32_t mn, int32_t en, int32_t z)
+{
+    const __mmask16 neg = _mm512_cmplt_epi32_mask(a, _mm512_setzero_si512());
+    const __m512i m = _mm512_mask_blend_epi32(neg, _mm512_set1_epi32(mp), _mm512_set1_epi32(mn));
+    const __m512i e = _mm512_mask_blend_epi32(neg, _mm512_set1_epi32(ep), _mm512_set1_epi32(en));
+    return policy_avx512_requant_v(a, m, e, z, ep > 0 || en > 0, mp == INT32_MIN || mn == INT32_MIN);
 }
 
 /* Requantized int32 y0 (output o, even) and y1 (output o + 1) -> the next layer's pairs. */
