@@ -233,8 +233,17 @@ static int policy_forward_rows(const int16_t *obs, int32_t nr, policy_out_t *out
     return changed;
 }
 
+/* One row: the one-row AVX-512 kernel when it runs (policy_net_one), else a tile of one row. */
 static int policy_forward_one(const int16_t obs[POLICY_N_INPUTS], policy_out_t out[POLICY_N_OUTPUTS])
 {
+    if (policy_net_one(policy_layers, POLICY_N_LAYERS, 0, 0)) {
+        int32_t raw[POLICY_N_INPUTS];
+        int16_t q[POLICY_N_INPUTS];
+        const int changed = policy_sanitize_raw(obs, raw);
+        policy_quantize_input(raw, q);
+        (void)policy_net_one(policy_layers, POLICY_N_LAYERS, q, out);
+        return changed;
+    }
     return policy_forward_rows(obs, 1, out);
 }
 

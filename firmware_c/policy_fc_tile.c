@@ -140,6 +140,7 @@ POLICY_TILE_INLINE void policy_tile_requant(const policy_fc_q_params_t *p, const
 #include "policy_fc_tile_avx2.h"
 #if POLICY_TILE_AVX512
 #include "policy_fc_tile_avx512.h"
+#include "policy_fc_one_avx512.h"
 #endif
 #endif
 
@@ -162,6 +163,28 @@ int policy_net_wide(const policy_fc_q_params_t *layers, int32_t n_layers, const 
     }
 #else
     (void)layers, (void)n_layers, (void)q, (void)ldq, (void)nr, (void)out, (void)ldo;
+#endif
+    return 0;
+}
+
+int policy_net_one(const policy_fc_q_params_t *layers, int32_t n_layers, const int16_t *q, int32_t *out)
+{
+#if POLICY_TILE_SIMD && POLICY_TILE_AVX512
+    if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512vl")) {
+        if (!out) {
+            return 1; /* the query */
+        }
+#if !defined(POLICY_TILE_VNNI) || POLICY_TILE_VNNI
+        if (__builtin_cpu_supports("avx512vnni")) {
+            policy_one_avx512vnni(layers, n_layers, q, out);
+            return 1;
+        }
+#endif
+        policy_one_avx512bw(layers, n_layers, q, out);
+        return 1;
+    }
+#else
+    (void)layers, (void)n_layers, (void)q, (void)out;
 #endif
     return 0;
 }

@@ -93,6 +93,12 @@ void policy_fc_tile_acc(const policy_fc_q_params_t *p, const int16_t *x, int32_t
 #define POLICY_WIDE_ROWS 32
 int policy_net_wide(const policy_fc_q_params_t *layers, int32_t n_layers, const int16_t *q, int32_t ldq, int32_t nr,
                     int32_t *out, int32_t ldo);
+/* The one-row host path (policy_fc_one_avx512.h): the whole network on one row when the CPU has
+ * AVX-512F/BW/VL (vpdpwssd with AVX512-VNNI), outputs in lanes: q (n_in) int16 layer-0 inputs
+ * (no padding) -> out (n_out of the last layer) int32 accumulators. Returns 0 (nothing done) when
+ * the CPU or the build lacks it (the same switches as policy_net_wide); out == NULL only asks.
+ * Bit-identical to the one-row kernels. */
+int policy_net_one(const policy_fc_q_params_t *layers, int32_t n_layers, const int16_t *q, int32_t *out);
 #endif
 
 #if defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32

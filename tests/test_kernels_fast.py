@@ -124,3 +124,45 @@ def test_avx512_kernel_is_taken_when_the_cpu_has_it(models, tmp_path):
     for v, want in (("tile", 1), ("tile_avx512bw", 1), ("tile_avx2", 0), ("tile_c", 0)):
         lib = _lib(fw, tmp_path / f"lib_{v}.so", VARIANTS[v])
         assert lib.policy_net_wide(None, 0, None, 0, 0, None, 0) == want, v
+
+
+@pytest.mark.parametrize("model,dtype,rounding,first", [("a", "int8", "double", "auto"), ("b", "int8", "single", "auto"),
+                                                        ("b", "int8", "double", "int16"), ("a", "int16", "single", "auto"),
+                                                        ("b", "int16", "double", "auto")])
+def test_one_row_paths_equal_reference(models, tmp_path, model, dtype, rounding, first):
+    """The one-row entry (policy_forward_raw: the AVX-512 one-row kernel of policy_fc_one_avx512.h when
+    the CPU has AVX-512BW/VL, words and, with VNNI in the int8 build, bytes; else a tile of one row) on
+    many vectors, bit for bit against the reference path, in every build variant."""
+    d, ms = models
+    onnx, calib = ms[model]
+    fw = tmp_path / "fw"
+    qm = export(onnx, dtype, rounding, calib, fw, compile_c_too=False, first_weights=first)
+    raw = check.make_raw_vectors(1200, None, seed=11)
+    raw16 = np.ascontiguousarray(np.clip(raw, -32768, 32767).astype(np.int16))
+    libs = {v: _lib(fw, tmp_path / f"lib_{v}.so", f) for v, f in VARIANTS.items()}
+    ref = _batch(libs["reference"], raw16, qm["n_out"], len(raw16))
+    one = np.zeros(qm["n_out"], np.int32)
+    act = C.c_uint8()
+    for v, lib in libs.items():
+        for r in range(len(raw16)):
+            st = lib.policy_forward_raw(raw16[r].ctypes.data, C.addressof(act), one.ctypes.data)
+            assert np.array_equal(one, ref[1][r]) and act.value == ref[0][r], (
+                f"{v} single row {r} {raw16[r].tolist()}: {one.tolist()} vs reference {ref[1][r].tolist()}")
+            assert st in (0, 1), f"{v} single row {r}: status {st}"
+
+
+def test_one_row_kernel_is_taken_when_the_cpu_has_it(models, tmp_path):
+    """policy_net_one answers its query (out == NULL) with 1 exactly when it runs: on an AVX-512BW/VL CPU
+    in the default and the no-VNNI builds (so test_one_row_paths_equal_reference checked it there),
+    never with -DPOLICY_TILE_AVX512=0 or the portable kernel."""
+    flags = _cpu_flags()
+    if not {"avx512f", "avx512bw", "avx512vl"} <= flags:
+        pytest.skip("CPU without AVX-512F/BW/VL: the one-row AVX-512 kernel is not run here (AVX2/portable kernels are)")
+    d, ms = models
+    onnx, calib = ms["a"]
+    fw = tmp_path / "fw"
+    export(onnx, "int8", "double", calib, fw, compile_c_too=False)
+    for v, want in (("tile", 1), ("tile_avx512bw", 1), ("tile_avx2", 0), ("tile_c", 0)):
+        lib = _lib(fw, tmp_path / f"lib_{v}.so", VARIANTS[v])
+        lib.policy_net_one.argtypes = [C.c_void_p, C.c_int32, C.c_void_p, C.c_void_p]
+        assert lib.policy_net_one(None, 0, None, None) == want, v
