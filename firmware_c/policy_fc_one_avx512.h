@@ -69,7 +69,7 @@ policy_one_reduce16(const __m512i a[16])
     ((WIDE) ? _mm512_maskz_loadu_epi16((mask), (const void *)((p)->w16 + (at)))                                  \
             : _mm512_cvtepi8_epi16(_mm256_maskz_loadu_epi8((mask), (const void *)((p)->w + (at)))))
 #define POLICY_ONE_MACW(MAC, j) a[j] = MAC(a[j], xv, POLICY_ONE_W(wide, p, o * n + off[j] + i, mask))
-/* 64 weights of a row from i as unsigned w + 128 (LOAD: plain, or masked: lanes past n 128, times x = 0). */
+/* 64 weights of a row from i as unsigned w + 128 (LOAD masked: lanes past n 128, times x = 0). */
 #define POLICY_ONE_MASKED8(ptr) _mm512_maskz_loadu_epi8(mask, (ptr))
 #define POLICY_ONE_MACB(LOAD, j) \
     a[j] = _mm512_dpbusd_epi32(a[j], _mm512_xor_si512(LOAD((const void *)(w8 + off[j] + i)), c80), xv)
@@ -150,13 +150,8 @@ policy_one_bytes(const policy_fc_q_params_t *p, const int8_t *x, int8_t *y8, int
     for (int32_t o = 0; o < p->n_out; o += 16) {
         POLICY_ONE_GROUP(p, o, n, k, lanes, off)
         const int8_t *w8 = p->w + o * n;
-        int32_t i = 0;
-        for (; i + 64 <= n; i += 64) { /* full chunks: plain loads (folded into vpxord) */
-            const __m512i xv = _mm512_loadu_si512((const void *)(x + i));
-            POLICY_ONE_16(POLICY_ONE_MACB, _mm512_loadu_si512);
-        }
-        if (i < n) {
-            const __mmask64 mask = ((__mmask64)1 << (n - i)) - 1u;
+        for (int32_t i = 0; i < n; i += 64) { /* masked loads only: nothing past a row is read */
+            const __mmask64 mask = n - i >= 64 ? ~(__mmask64)0 : (((__mmask64)1 << (n - i)) - 1u);
             const __m512i xv = _mm512_maskz_loadu_epi8(mask, (const void *)(x + i));
             POLICY_ONE_16(POLICY_ONE_MACB, POLICY_ONE_MASKED8);
         }
