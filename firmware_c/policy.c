@@ -455,58 +455,12 @@ void policy_memory_push(policy_memory_t *mem, uint8_t action)
 }
 #endif
 
-policy_status_t policy_step_raw(policy_memory_t *mem, const int16_t sensors[POLICY_N_SENSORS], uint8_t *action)
+/* One step of the raw step entries: sensors + the one-hots of mem -> the network; then, with a
+ * shield (3-output models), the ahead shield on the network's action and preference; the
+ * executed action goes into mem. Pointers are checked by the callers. */
+static policy_status_t policy_step_raw_one(policy_memory_t *mem, const policy_shield_t *shield,
+                                           const int16_t sensors[POLICY_N_SENSORS], uint8_t *action)
 {
-    if (!mem || !sensors || !action) {
-        return POLICY_ERR_NULL;
-    }
-#if POLICY_N_PREV > 0
-    int16_t obs[POLICY_N_INPUTS];
-    uint8_t onehot[3 * POLICY_N_PREV];
-    for (int i = 0; i < POLICY_N_SENSORS; i++) {
-        obs[i] = sensors[i];
-    }
-    const int bad = policy_memory_onehot(mem, onehot);
-    for (int i = 0; i < 3 * POLICY_N_PREV; i++) {
-        obs[POLICY_N_SENSORS + i] = onehot[i];
-    }
-    uint8_t a = 0;
-    const policy_status_t st = policy_decide_raw(obs, &a);
-    policy_memory_push(mem, a);
-    *action = a;
-    return bad ? POLICY_OK_SANITIZED : st;
-#else
-    const policy_status_t st = policy_decide_raw(sensors, action);
-    mem->prev[0] = *action; /* the last action, recorded (not an input of a memoryless model) */
-    return st;
-#endif
-}
-
-policy_status_t policy_step_raw_batch(policy_memory_t *mem, const int16_t *sensors, size_t n, uint8_t *actions)
-{
-    policy_status_t st = POLICY_OK;
-    if (n == 0) {
-        return POLICY_OK;
-    }
-    if (!mem || !sensors || !actions) {
-        return POLICY_ERR_NULL;
-    }
-    for (size_t r = 0; r < n; r++) {
-        const policy_status_t s = policy_step_raw(mem + r, sensors + r * POLICY_N_SENSORS, actions + r);
-        if (s != POLICY_OK) {
-            st = s;
-        }
-    }
-    return st;
-}
-
-#if POLICY_N_OUTPUTS == 3
-policy_status_t policy_step_shielded_raw(policy_memory_t *mem, const policy_shield_t *shield,
-                                         const int16_t sensors[POLICY_N_SENSORS], uint8_t *action)
-{
-    if (!mem || !shield || !sensors || !action) {
-        return POLICY_ERR_NULL;
-    }
     int16_t obs[POLICY_N_INPUTS];
     for (int i = 0; i < POLICY_N_SENSORS; i++) {
         obs[i] = sensors[i];
@@ -521,7 +475,13 @@ policy_status_t policy_step_shielded_raw(policy_memory_t *mem, const policy_shie
     uint8_t a = 0;
     policy_out_t out[POLICY_N_OUTPUTS];
     const policy_status_t st = policy_forward_raw(obs, &a, out);
-    a = policy_shield_apply(shield, sensors, a, out[1] >= out[2]);
+#if POLICY_N_OUTPUTS == 3
+    if (shield) {
+        a = policy_shield_apply(shield, sensors, a, out[1] >= out[2]);
+    }
+#else
+    (void)shield;
+#endif
     *action = a;
 #if POLICY_N_PREV > 0
     policy_memory_push(mem, a);
@@ -530,6 +490,42 @@ policy_status_t policy_step_shielded_raw(policy_memory_t *mem, const policy_shie
     mem->prev[0] = a; /* the last action, recorded (not an input of a memoryless model) */
     return st;
 #endif
+}
+
+policy_status_t policy_step_raw(policy_memory_t *mem, const int16_t sensors[POLICY_N_SENSORS], uint8_t *action)
+{
+    if (!mem || !sensors || !action) {
+        return POLICY_ERR_NULL;
+    }
+    return policy_step_raw_one(mem, 0, sensors, action);
+}
+
+policy_status_t policy_step_raw_batch(policy_memory_t *mem, const int16_t *sensors, size_t n, uint8_t *actions)
+{
+    policy_status_t st = POLICY_OK;
+    if (n == 0) {
+        return POLICY_OK;
+    }
+    if (!mem || !sensors || !actions) {
+        return POLICY_ERR_NULL;
+    }
+    for (size_t r = 0; r < n; r++) {
+        const policy_status_t s = policy_step_raw_one(mem + r, 0, sensors + r * POLICY_N_SENSORS, actions + r);
+        if (s != POLICY_OK) {
+            st = s;
+        }
+    }
+    return st;
+}
+
+#if POLICY_N_OUTPUTS == 3
+policy_status_t policy_step_shielded_raw(policy_memory_t *mem, const policy_shield_t *shield,
+                                         const int16_t sensors[POLICY_N_SENSORS], uint8_t *action)
+{
+    if (!mem || !shield || !sensors || !action) {
+        return POLICY_ERR_NULL;
+    }
+    return policy_step_raw_one(mem, shield, sensors, action);
 }
 #endif
 

@@ -192,58 +192,11 @@ int policy_memory_onehot(const policy_memory_t *mem, uint8_t onehot[3 * POLICY_N
 void policy_memory_push(policy_memory_t *mem, uint8_t action);
 #endif
 
-policy_status_t policy_step_f32(policy_memory_t *mem, const float sensors[POLICY_N_SENSORS], uint8_t *action)
+/* One step of the float step entries (as policy_step_raw_one in policy.c): the shield checks the
+ * ranges as the float entry rounds them (NaN / < 0 -> 0, > d_max -> d_max, (int)(x + 0.5f)). */
+static policy_status_t policy_step_f32_one(policy_memory_t *mem, const policy_shield_t *shield,
+                                           const float sensors[POLICY_N_SENSORS], uint8_t *action)
 {
-    if (!mem || !sensors || !action) {
-        return POLICY_ERR_NULL;
-    }
-#if POLICY_N_PREV > 0
-    float obs[POLICY_N_INPUTS];
-    uint8_t onehot[3 * POLICY_N_PREV];
-    for (int i = 0; i < POLICY_N_SENSORS; i++) {
-        obs[i] = sensors[i];
-    }
-    const int bad = policy_memory_onehot(mem, onehot);
-    for (int i = 0; i < 3 * POLICY_N_PREV; i++) {
-        obs[POLICY_N_SENSORS + i] = onehot[i] ? 1.0f : 0.0f;
-    }
-    uint8_t a = 0;
-    const policy_status_t st = policy_decide_f32(obs, &a);
-    policy_memory_push(mem, a);
-    *action = a;
-    return bad ? POLICY_OK_SANITIZED : st;
-#else
-    const policy_status_t st = policy_decide_f32(sensors, action);
-    mem->prev[0] = *action; /* the last action, recorded (not an input of a memoryless model) */
-    return st;
-#endif
-}
-
-policy_status_t policy_step_f32_batch(policy_memory_t *mem, const float *sensors, size_t n, uint8_t *actions)
-{
-    policy_status_t st = POLICY_OK;
-    if (n == 0) {
-        return POLICY_OK;
-    }
-    if (!mem || !sensors || !actions) {
-        return POLICY_ERR_NULL;
-    }
-    for (size_t r = 0; r < n; r++) {
-        const policy_status_t s = policy_step_f32(mem + r, sensors + r * POLICY_N_SENSORS, actions + r);
-        if (s != POLICY_OK) {
-            st = s;
-        }
-    }
-    return st;
-}
-
-#if POLICY_N_OUTPUTS == 3
-policy_status_t policy_step_shielded_f32(policy_memory_t *mem, const policy_shield_t *shield,
-                                         const float sensors[POLICY_N_SENSORS], uint8_t *action)
-{
-    if (!mem || !shield || !sensors || !action) {
-        return POLICY_ERR_NULL;
-    }
     float obs[POLICY_N_INPUTS];
     for (int i = 0; i < POLICY_N_SENSORS; i++) {
         obs[i] = sensors[i];
@@ -258,17 +211,23 @@ policy_status_t policy_step_shielded_f32(policy_memory_t *mem, const policy_shie
     uint8_t a = 0;
     policy_out_t out[POLICY_N_OUTPUTS];
     const policy_status_t st = policy_forward_f32(obs, &a, out);
-    int16_t ranges[POLICY_SHIELD_N_BEAMS];
-    for (int i = 0; i < POLICY_SHIELD_N_BEAMS; i++) {
-        float x = sensors[i];
-        if (!(x >= 0.0f)) { /* NaN or negative */
-            x = 0.0f;
-        } else if (x > (float)POLICY_D_MAX_PX) {
-            x = (float)POLICY_D_MAX_PX;
+#if POLICY_N_OUTPUTS == 3
+    if (shield) {
+        int16_t ranges[POLICY_SHIELD_N_BEAMS];
+        for (int i = 0; i < POLICY_SHIELD_N_BEAMS; i++) {
+            float x = sensors[i];
+            if (!(x >= 0.0f)) { /* NaN or negative */
+                x = 0.0f;
+            } else if (x > (float)POLICY_D_MAX_PX) {
+                x = (float)POLICY_D_MAX_PX;
+            }
+            ranges[i] = (int16_t)(x + 0.5f); /* in [0.5, d_max + 0.5]: truncation rounds half up */
         }
-        ranges[i] = (int16_t)(x + 0.5f); /* in [0.5, d_max + 0.5]: truncation rounds half up */
+        a = policy_shield_apply(shield, ranges, a, out[1] >= out[2]);
     }
-    a = policy_shield_apply(shield, ranges, a, out[1] >= out[2]);
+#else
+    (void)shield;
+#endif
     *action = a;
 #if POLICY_N_PREV > 0
     policy_memory_push(mem, a);
@@ -279,22 +238,57 @@ policy_status_t policy_step_shielded_f32(policy_memory_t *mem, const policy_shie
 #endif
 }
 
+static policy_status_t policy_step_f32_rows(policy_memory_t *mem, const policy_shield_t *shield, const float *sensors,
+                                            size_t n, uint8_t *actions)
+{
+    policy_status_t st = POLICY_OK;
+    for (size_t r = 0; r < n; r++) {
+        const policy_status_t s = policy_step_f32_one(mem + r, shield, sensors + r * POLICY_N_SENSORS, actions + r);
+        if (s != POLICY_OK) {
+            st = s;
+        }
+    }
+    return st;
+}
+
+policy_status_t policy_step_f32(policy_memory_t *mem, const float sensors[POLICY_N_SENSORS], uint8_t *action)
+{
+    if (!mem || !sensors || !action) {
+        return POLICY_ERR_NULL;
+    }
+    return policy_step_f32_one(mem, 0, sensors, action);
+}
+
+policy_status_t policy_step_f32_batch(policy_memory_t *mem, const float *sensors, size_t n, uint8_t *actions)
+{
+    if (n == 0) {
+        return POLICY_OK;
+    }
+    if (!mem || !sensors || !actions) {
+        return POLICY_ERR_NULL;
+    }
+    return policy_step_f32_rows(mem, 0, sensors, n, actions);
+}
+
+#if POLICY_N_OUTPUTS == 3
+policy_status_t policy_step_shielded_f32(policy_memory_t *mem, const policy_shield_t *shield,
+                                         const float sensors[POLICY_N_SENSORS], uint8_t *action)
+{
+    if (!mem || !shield || !sensors || !action) {
+        return POLICY_ERR_NULL;
+    }
+    return policy_step_f32_one(mem, shield, sensors, action);
+}
+
 policy_status_t policy_step_shielded_f32_batch(policy_memory_t *mem, const policy_shield_t *shield,
                                                const float *sensors, size_t n, uint8_t *actions)
 {
-    policy_status_t st = POLICY_OK;
     if (n == 0) {
         return POLICY_OK;
     }
     if (!mem || !shield || !sensors || !actions) {
         return POLICY_ERR_NULL;
     }
-    for (size_t r = 0; r < n; r++) {
-        const policy_status_t s = policy_step_shielded_f32(mem + r, shield, sensors + r * POLICY_N_SENSORS, actions + r);
-        if (s != POLICY_OK) {
-            st = s;
-        }
-    }
-    return st;
+    return policy_step_f32_rows(mem, shield, sensors, n, actions);
 }
 #endif

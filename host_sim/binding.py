@@ -435,24 +435,21 @@ class Policy:
             raise ValueError(f"{mem!r} for {n} sensor rows of a build with n_prev {self.n_prev}: use Policy.memory({n})")
         return mem
 
-    def step_f32_batch(self, mem: PolicyMemory, obs_sensors) -> np.ndarray:
+    def step_f32_batch(self, mem: PolicyMemory, obs_sensors, shield: "Shield | None" = None) -> np.ndarray:
         """Robot i decides on obs_sensors[i] (18: px / degrees, float32) + mem's one-hots (policy_step_f32_batch);
-        mem is shifted in place. -> actions (B,) int64."""
+        with a Shield, the ahead shield sits between the network and the memory (policy_step_shielded_f32_batch;
+        spec export.shield). mem is shifted in place. -> executed actions (B,) int64."""
         x = np.ascontiguousarray(self._sensors(obs_sensors, "obs_sensors"), dtype=np.float32)
         m = self._mem_arg(mem, x.shape[0])
         act = np.empty(x.shape[0], np.uint8)
-        s = self._step_f32_v(m.prev.ctypes.data, x.ctypes.data, x.shape[0], act.ctypes.data)
-        self._check("policy_step_f32_batch", s)
-        return act.astype(np.int64)
-
-    def step_shielded_f32_batch(self, mem: PolicyMemory, obs_sensors, shield: "Shield") -> np.ndarray:
-        """As step_f32_batch with the ahead shield between the network and the memory
-        (policy_step_shielded_f32_batch; spec export.shield) -> executed actions (B,) int64."""
-        x = np.ascontiguousarray(self._sensors(obs_sensors, "obs_sensors"), dtype=np.float32)
-        m = self._mem_arg(mem, x.shape[0])
-        act = np.empty(x.shape[0], np.uint8)
-        s = self._step_sh_f32_v(m.prev.ctypes.data, C.addressof(shield), x.ctypes.data, x.shape[0], act.ctypes.data)
-        self._check("policy_step_shielded_f32_batch", s)
+        if shield is None:
+            name = "policy_step_f32_batch"
+            s = self._step_f32_v(m.prev.ctypes.data, x.ctypes.data, x.shape[0], act.ctypes.data)
+        else:
+            name = "policy_step_shielded_f32_batch"
+            s = self._step_sh_f32_v(m.prev.ctypes.data, C.addressof(shield), x.ctypes.data, x.shape[0],
+                                    act.ctypes.data)
+        self._check(name, s)
         return act.astype(np.int64)
 
     def step_raw_batch(self, mem: PolicyMemory, raw_sensors) -> np.ndarray:
@@ -734,10 +731,8 @@ class CMemoryPolicy:
             idx = np.asarray(idx, dtype=np.int64)
             mem = PolicyMemory(len(idx), self.k)
             mem.prev[:] = self.mem.prev[idx]
-        if self.shield is not None:
-            a = self.policy.step_shielded_f32_batch(mem, obs, self.shield)
-        elif self.entry == "f32":
-            a = self.policy.step_f32_batch(mem, obs)
+        if self.entry == "f32":
+            a = self.policy.step_f32_batch(mem, obs, self.shield)
         else:
             a = self.policy.step_raw_batch(mem, raw_from_sim_obs(obs))
         if idx is not None:

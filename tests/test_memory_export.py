@@ -330,7 +330,7 @@ def test_shielded_step_is_network_then_shield_then_memory(mw, dtype, k):
     a_net, out = pol.forward_f32(x)
     sh = Shield(10, 12, 2)
     want = shield_action(ranges_px(sens), a_net, out[:, 1] >= out[:, 2], 10, 12, 2)
-    got = pol.step_shielded_f32_batch(mem, sens, sh)
+    got = pol.step_f32_batch(mem, sens, shield=sh)
     np.testing.assert_array_equal(got, want)
     assert (got != a_net).sum() > 50  # the shield acted on many rows, and only on "ahead" ones
     assert set(a_net[got != a_net].tolist()) == {0} and 0 not in set(got[got != a_net].tolist())
