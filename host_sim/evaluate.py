@@ -237,7 +237,7 @@ class MemoryTorch(BatchPolicy):
     """A short-memory torch model (training.memory, obs + one-hots of its own last k actions):
     keeps each robot's last actions per slot; reset() starts every episode with none."""
 
-    def __init__(self, model_path: Path, shield: bool = False) -> None:
+    def __init__(self, model_path: Path, shield: dict | None = None) -> None:
         import torch
 
         from training.memory import load_memory_model
@@ -245,9 +245,9 @@ class MemoryTorch(BatchPolicy):
         torch.set_num_threads(1)
         self.net = load_memory_model(model_path)
         self.k = self.net.cfg.n_prev
-        self.shield = shield
+        self.shield = shield  # export.shield arguments, or None
         self.name = "torch-mem" + ("+shield" if shield else "")
-        self.info = {"model": str(model_path), "n_prev": self.k, "shield": SHIELD_ARGS if shield else None}
+        self.info = {"model": str(model_path), "n_prev": self.k, "shield": shield}
         self.prev = np.full((1, max(1, self.k)), -1, dtype=np.int64)
 
     def reset(self, worlds, robot):
@@ -262,25 +262,25 @@ class MemoryTorch(BatchPolicy):
             z = self.net(torch.from_numpy(memory_features(obs, self.prev[idx], self.k))).numpy()
         a = z.argmax(1)
         if self.shield:
-            a = shielded(obs, a, z[:, 1] >= z[:, 2])
+            a = shielded(obs, a, z[:, 1] >= z[:, 2], self.shield)
         self.prev[idx] = np.concatenate([a[:, None], self.prev[idx, :-1]], axis=1)  # the executed action
         return a.astype(np.int64)
 
 
-SHIELD_ARGS = {"step_px": 10, "radius_px": 12, "margin_px": 4}  # the paper's robot (RobotConfig) + 4 px (chosen on the seed-1 suite)
+DEFAULT_SHIELD = {"step_px": 10, "radius_px": 12, "margin_px": 4}  # the paper's robot (RobotConfig) + 4 px (chosen on the seed-1 suite)
 
 
-def shielded(obs: np.ndarray, actions: np.ndarray, prefer_left: np.ndarray) -> np.ndarray:
+def shielded(obs: np.ndarray, actions: np.ndarray, prefer_left: np.ndarray, shield: dict) -> np.ndarray:
     """export.shield on float observations, rounded to px as the firmware's float entry does."""
     from export.shield import ranges_px, shield_action
 
-    return shield_action(ranges_px(obs), actions, prefer_left, **SHIELD_ARGS)
+    return shield_action(ranges_px(obs), actions, prefer_left, **shield)
 
 
 class TorchShielded(BatchPolicy):
     """The memoryless torch model with the ahead shield (the network's left/right preference picks the turn)."""
 
-    def __init__(self, model_path: Path) -> None:
+    def __init__(self, model_path: Path, shield: dict) -> None:
         import torch
 
         from training.model import load_checkpoint
@@ -289,14 +289,15 @@ class TorchShielded(BatchPolicy):
         self.net, ckpt = load_checkpoint(model_path)
         self.net.eval()
         self.name = "torch+shield"
-        self.info = {"model": str(model_path), "weights_sha256": ckpt.get("weights_sha256"), "shield": SHIELD_ARGS}
+        self.shield = shield
+        self.info = {"model": str(model_path), "weights_sha256": ckpt.get("weights_sha256"), "shield": shield}
 
     def __call__(self, poses, obs, idx):
         import torch
 
         with torch.no_grad():
             z = self.net(torch.from_numpy(np.asarray(obs, dtype=np.float32))).numpy()
-        return shielded(obs, z.argmax(1), z[:, 1] >= z[:, 2]).astype(np.int64)
+        return shielded(obs, z.argmax(1), z[:, 1] >= z[:, 2], self.shield).astype(np.int64)
 
 
 def _torch_policy(model_path: Path) -> Stateless:
@@ -316,7 +317,7 @@ def _torch_policy(model_path: Path) -> Stateless:
 
 
 def _c_policy(dtype: str, fw_root: Path, onnx: Path | None, name: str | None = None,
-              shield: bool = False) -> BatchPolicy:
+              shield: dict | None = None) -> BatchPolicy:
     from host_sim.binding import CMemoryPolicy, Policy, Shield
 
     pol = Policy(fw_root / dtype)
@@ -330,8 +331,8 @@ def _c_policy(dtype: str, fw_root: Path, onnx: Path | None, name: str | None = N
             info["model_check"] = f"MISMATCH with {onnx}: {e}"
             print(f"evaluate: warning: {name}: {e}", file=sys.stderr)
     if shield:  # the step API with the ahead shield (memoryless builds too: the memory is then unused)
-        info["n_prev"], info["shield"] = pol.n_prev, SHIELD_ARGS
-        b = Baseline(name, lambda robot: CMemoryPolicy(pol, "f32", Shield(**SHIELD_ARGS)))
+        info["n_prev"], info["shield"] = pol.n_prev, shield
+        b = Baseline(name, lambda robot: CMemoryPolicy(pol, "f32", Shield(**shield)))
         b.info = info
         return b
     if pol.n_prev:  # short-memory build: per-robot memories through the step API, fresh per batch
@@ -348,6 +349,7 @@ class PolicyArgs:
     firmware: Path = Path("build/firmware")
     onnx: Path | None = None
     memory_model: Path = Path("build/memory/k1/policy.pt")
+    shield: dict = field(default_factory=lambda: dict(DEFAULT_SHIELD))  # export.shield args of the +shield policies
 
 
 def build_policy(spec: str, args: PolicyArgs = PolicyArgs()) -> BatchPolicy:
@@ -377,11 +379,11 @@ def build_policy(spec: str, args: PolicyArgs = PolicyArgs()) -> BatchPolicy:
     if spec in ("torch-mem", "torch-mem+shield"):
         if not args.memory_model.is_file():
             raise FileNotFoundError(f"{args.memory_model} not found (run `make memory`)")
-        return MemoryTorch(args.memory_model, shield=spec.endswith("+shield"))
+        return MemoryTorch(args.memory_model, shield=args.shield if spec.endswith("+shield") else None)
     if spec == "torch+shield":
         if not args.model.is_file():
             raise FileNotFoundError(f"{args.model} not found (run `make train`)")
-        return TorchShielded(args.model)
+        return TorchShielded(args.model, args.shield)
     if spec.startswith("c-") and spec.endswith(("-mem", "-mem+shield")):  # the short-memory builds
         dtype = spec[2:].split("-mem")[0]
         if dtype not in ("int8", "int16", "float32"):
@@ -389,12 +391,13 @@ def build_policy(spec: str, args: PolicyArgs = PolicyArgs()) -> BatchPolicy:
         fw = args.memory_model.parent / "firmware"
         if not (fw / dtype / "libpolicy.so").is_file():
             raise FileNotFoundError(f"{fw / dtype}/libpolicy.so not found (run `make memory-firmware`)")
-        return _c_policy(dtype, fw, args.memory_model.with_suffix(".onnx"), spec, shield=spec.endswith("+shield"))
+        return _c_policy(dtype, fw, args.memory_model.with_suffix(".onnx"), spec,
+                         shield=args.shield if spec.endswith("+shield") else None)
     if spec.startswith("c-") and spec.endswith("+shield"):
         dtype = spec[2:-len("+shield")]
         if dtype not in ("int8", "int16", "float32"):
             raise ValueError(f"policy {spec!r}: C dtypes are int8, int16, float32")
-        return _c_policy(dtype, args.firmware, args.onnx, spec, shield=True)
+        return _c_policy(dtype, args.firmware, args.onnx, spec, shield=args.shield)
     if spec.startswith("c-"):
         dtype = spec[2:]
         if dtype not in ("int8", "int16", "float32"):
@@ -782,7 +785,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--onnx", type=Path, default=None,
                     help="ONNX the C builds should come from (checked, mismatch warned); default: --model with .onnx")
     ap.add_argument("--firmware", type=Path, default=Path("build/firmware"), help="folder of the <dtype>/ C builds")
-    ap.add_argument("--shield-margin", type=int, default=SHIELD_ARGS["margin_px"],
+    ap.add_argument("--shield-margin", type=int, default=DEFAULT_SHIELD["margin_px"],
                     help="the ahead shield's extra clearance in px for the +shield policies (radius 12, step 10 fixed)")
     ap.add_argument("--memory-model", type=Path, default=Path("build/memory/k1/policy.pt"),
                     help="short-memory checkpoint for torch-mem (make memory)")
@@ -802,7 +805,6 @@ def main(argv: list[str] | None = None) -> int:
 
     if not 0 <= a.shield_margin <= 100:
         ap.error(f"--shield-margin {a.shield_margin}: must be in [0, 100] px")
-    SHIELD_ARGS["margin_px"] = a.shield_margin
     robot = RobotConfig() if a.max_steps is None else RobotConfig(max_steps=a.max_steps)
     try:
         files = file_episodes(a.maps)
@@ -825,7 +827,7 @@ def main(argv: list[str] | None = None) -> int:
             save_map(a.save_maps / f"{e.label}.json", e.world, e.robot, e.d_max, name=e.label, tier=e.tier,
                      meta={k: v for k, v in e.info.items()} | {"suite_seed": a.seed, "suite_n": a.n})
     pargs = PolicyArgs(a.model, a.firmware, a.onnx if a.onnx is not None else a.model.with_suffix(".onnx"),
-                       a.memory_model)
+                       a.memory_model, dict(DEFAULT_SHIELD, margin_px=a.shield_margin))
     policies, skipped = [], {}
     for spec in [s.strip() for s in a.policies.split(",") if s.strip()]:
         try:

@@ -159,7 +159,7 @@ def test_saved_suite_maps_replay_identically(tmp_path):
 def test_memory_policy_keeps_per_slot_history_and_the_shield_vetoes(tmp_path):
     import torch
 
-    from host_sim.evaluate import MemoryTorch, run_policy, suite_episodes
+    from host_sim.evaluate import DEFAULT_SHIELD, MemoryTorch, run_policy, suite_episodes
     from training.memory import MemoryConfig, MemoryPolicyNet, memory_features, save_memory_model
 
     torch.manual_seed(0)
@@ -177,7 +177,7 @@ def test_memory_policy_keeps_per_slot_history_and_the_shield_vetoes(tmp_path):
         want = net(torch.from_numpy(memory_features(obs[1:2], a1[1:2, None], 1))).argmax(1).numpy()
     assert a2.tolist() == want.tolist() and pol.prev[1, 0] == a2[0] and pol.prev[0, 0] == a1[0]
     # the shield: with a wall 15 px ahead, "ahead" is never executed (nor remembered)
-    sh = MemoryTorch(tmp_path / "m.pt", shield=True)
+    sh = MemoryTorch(tmp_path / "m.pt", shield=DEFAULT_SHIELD)
     sh.reset([e.world for e in eps], RobotConfig(max_steps=30))
     close = np.full((3, 18), 15.0)
     close[:, 17] = 0.0
