@@ -55,9 +55,9 @@ from torch import nn
 from host_sim.config import D_MAX, LABELS, N_ACTIONS, N_BEAMS, PHI_SCALE
 from host_sim.expert import Expert
 from host_sim.sim import STATUS_NAMES, BatchSim
-from host_sim.world import RobotConfig, World, clearance
-from training.dagger import (OnPolicyData, accuracy, eval_worlds, evaluate, fmt_row, random_starts,
-                             train_worlds)
+from host_sim.world import RobotConfig, World, clearance, wrap_deg
+from training.dagger import (DAGGER_VERSION, OnPolicyData, accuracy, eval_worlds, evaluate, fmt_row,
+                             random_starts, train_worlds)
 from training.dataset import atomic_write_text
 
 MEMORY_FORMAT = "navpolicy-memory-policy"
@@ -185,10 +185,71 @@ class TeacherConfig:
         return ex.label_after(poses, prev, self.stop_band or None)
 
 
+MAP_KINDS = ("random", "open", "cluttered", "traps", "U", "L", "passage")
+
+
+def parse_map_mix(spec: str) -> dict[str, float]:
+    """'random:2,traps:1,U:1' -> {kind: weight}; kinds: random (host_sim.world.generate_world), a
+    suite tier (open, cluttered, traps) or a trap kind (U, L, passage)."""
+    mix: dict[str, float] = {}
+    for part in [p.strip() for p in str(spec).split(",") if p.strip()]:
+        kind, _, w = part.partition(":")
+        if kind not in MAP_KINDS:
+            raise MemoryError_(f"--map-mix: unknown map kind {kind!r}; supported: {', '.join(MAP_KINDS)}")
+        try:
+            wf = float(w) if w else 1.0
+        except ValueError:
+            raise MemoryError_(f"--map-mix: weight {w!r} of {kind} is not a number") from None
+        if not (np.isfinite(wf) and wf >= 0):
+            raise MemoryError_(f"--map-mix: weight {wf} of {kind} must be finite and >= 0")
+        mix[kind] = mix.get(kind, 0.0) + wf
+    if not mix or sum(mix.values()) <= 0:
+        raise MemoryError_(f"--map-mix {spec!r}: no kind with a positive weight")
+    return mix
+
+
+def mixed_worlds(n: int, seed: int, mix: dict[str, float], robot: RobotConfig = RobotConfig()) -> list[tuple[str, World]]:
+    """n training maps split over the kinds of `mix` by weight (largest remainder); the maps of a
+    kind come from SeedSequence([DAGGER_VERSION, seed, 0x313, kind index]), so they do not depend
+    on the other kinds' counts, and never from the evaluation suite's seeds."""
+    from host_sim.suite import make_tier_world
+    from host_sim.world import generate_world
+
+    kinds = list(mix)
+    w = np.array([mix[k] for k in kinds], dtype=np.float64)
+    q = n * w / w.sum()
+    cnt = np.floor(q).astype(int)
+    for i in np.argsort(-(q - cnt), kind="stable")[: n - int(cnt.sum())]:
+        cnt[i] += 1
+    out: list[tuple[str, World]] = []
+    for k, c in zip(kinds, cnt):
+        for sq in np.random.SeedSequence([DAGGER_VERSION, seed, 0x313, MAP_KINDS.index(k)]).spawn(int(c)):
+            rng = np.random.default_rng(sq)
+            out.append((k, generate_world(rng, robot=robot) if k == "random" else make_tier_world(k, rng, robot)[0]))
+    return out
+
+
+def near_starts(world: World, field, rng: np.random.Generator, k: int, robot: RobotConfig,
+                pos_px: float = 40.0, heading_deg: float = 45.0) -> np.ndarray:
+    """k poses around the map's start (position uniform in +-pos_px, heading +-heading_deg), free
+    and connected to the goal -> (<= k, 3): more episodes that meet the map's trap the way the
+    start does."""
+    if k <= 0:
+        return np.zeros((0, 3))
+    s = np.asarray(world.start, dtype=np.float64)
+    xy = s[None, :2] + rng.uniform(-pos_px, pos_px, (8 * k + 8, 2))
+    ok = (clearance(world, xy) > robot.radius + 5.0) & field.reachable(xy)
+    xy = xy[ok][:k]
+    th = wrap_deg(s[2] + rng.uniform(-heading_deg, heading_deg, xy.shape[0]))
+    return np.concatenate([xy, th[:, None]], axis=1)
+
+
 def closed_loop_rows(worlds: Sequence[tuple[str, World]], driver, rng: np.random.Generator,
                      teacher: TeacherConfig = TeacherConfig(), noise: float = 0.0, robot: RobotConfig = RobotConfig(),
-                     starts_per_map: int = 4, per_episode: int = 200, max_steps: int = 600) -> OnPolicyData:
-    """Drive each world from its start + random starts and label every visited state.
+                     starts_per_map: int = 4, per_episode: int = 200, max_steps: int = 600,
+                     near_per_map: int = 0) -> OnPolicyData:
+    """Drive each world from its start + near_per_map poses around it + random starts and label
+    every visited state.
 
     driver: None (the teacher drives) or a MemoryPolicy-like callable (reset(B), (poses, obs) ->
     actions; the learner drives: DAgger). With noise > 0 a share of the executed actions is
@@ -200,7 +261,8 @@ def closed_loop_rows(worlds: Sequence[tuple[str, World]], driver, rng: np.random
     Xs, ys, Ps, Ws, As, sts = [], [], [], [], [], []
     for wi, (_, w) in enumerate(worlds):
         ex = teacher.expert(w, robot)
-        starts = np.concatenate([w.start[None, :], random_starts(w, ex.field, rng, starts_per_map - 1, robot)])
+        starts = np.concatenate([w.start[None, :], near_starts(w, ex.field, rng, near_per_map, robot),
+                                 random_starts(w, ex.field, rng, starts_per_map - 1, robot)])
         B = starts.shape[0]
         sim = BatchSim(w, starts, rb)
         if driver is not None and hasattr(driver, "reset"):
@@ -240,10 +302,12 @@ def closed_loop_rows(worlds: Sequence[tuple[str, World]], driver, rng: np.random
 
 def noisy_expert_rollouts(worlds: Sequence[tuple[str, World]], rng: np.random.Generator, noise: float,
                           robot: RobotConfig = RobotConfig(), starts_per_map: int = 4, per_episode: int = 150,
-                          max_steps: int = 600, teacher: TeacherConfig = TeacherConfig()) -> OnPolicyData:
+                          max_steps: int = 600, teacher: TeacherConfig = TeacherConfig(),
+                          near_per_map: int = 0) -> OnPolicyData:
     """The teacher drives, a share `noise` of the executed actions is random; rows keep the executed
     history (prev_actions, last first) and the teacher's label of each visited state."""
-    return closed_loop_rows(worlds, None, rng, teacher, noise, robot, starts_per_map, per_episode, max_steps)
+    return closed_loop_rows(worlds, None, rng, teacher, noise, robot, starts_per_map, per_episode, max_steps,
+                            near_per_map)
 
 
 def train_memory(model: MemoryPolicyNet, Xf: np.ndarray, y: np.ndarray, epochs: int, lr: float, seed: int,
@@ -382,8 +446,11 @@ def run(a: argparse.Namespace) -> dict[str, Any]:
         t = time.perf_counter()
         teacher = TeacherConfig(a.band, a.stop_band, a.safety, memory=k > 0 and not a.stateless_teacher)
         rng = np.random.default_rng([7, a.seed, k])  # each variant its own stream: adding one changes no other
-        tw = train_worlds(a.maps, a.seed * 1000 + 500, robot)
-        d = noisy_expert_rollouts(tw, rng, a.noise, robot, a.starts_per_map, a.per_episode, teacher=teacher)
+        mix = parse_map_mix(a.map_mix) if a.map_mix else None
+        worlds = (lambda n, s: train_worlds(n, s, robot)) if mix is None else (lambda n, s: mixed_worlds(n, s, mix, robot))
+        tw = worlds(a.maps, a.seed * 1000 + 500)
+        d = noisy_expert_rollouts(tw, rng, a.noise, robot, a.starts_per_map, a.per_episode, teacher=teacher,
+                                  near_per_map=a.near_starts)
         X, y, H = d.X, d.y, d.prev_actions
         print(f"memory k={k}: {len(y)} closed-loop rows (teacher {teacher}, noise {a.noise}) on {len(tw)} maps "
               f"[{time.perf_counter() - t:.0f} s]", flush=True)
@@ -405,9 +472,9 @@ def run(a: argparse.Namespace) -> dict[str, Any]:
         record(0, 0)
         best = ((hist[-1]["success"], -hist[-1]["collision"]), 0, copy.deepcopy(model))
         for it in range(1, a.dagger_iters + 1):
-            dd = closed_loop_rows(train_worlds(a.dagger_maps, a.seed * 1000 + 600 + it, robot),
+            dd = closed_loop_rows(worlds(a.dagger_maps, a.seed * 1000 + 600 + it),
                                   MemoryPolicy(model, shield=shield),
-                                  rng, teacher, 0.0, robot, a.starts_per_map, a.per_episode)
+                                  rng, teacher, 0.0, robot, a.starts_per_map, a.per_episode, near_per_map=a.near_starts)
             X = np.concatenate([X, dd.X]); y = np.concatenate([y, dd.y]); H = np.concatenate([H, dd.prev_actions])
             test = np.concatenate([test, rng.random(len(dd.y)) < 0.1])
             model = train_memory(model, memory_features(X[~test], H[~test], k), y[~test], a.ft_epochs, a.ft_lr, a.seed + it)
@@ -451,7 +518,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--maps", type=int, default=40, help="maps of the teacher's noisy rollouts (the start data)")
     ap.add_argument("--dagger-maps", type=int, default=60, help="new maps per DAgger round")
-    ap.add_argument("--starts-per-map", type=int, default=4)
+    ap.add_argument("--starts-per-map", type=int, default=4, help="episodes per map: its start + this - 1 random free poses")
+    ap.add_argument("--near-starts", type=int, default=0,
+                    help="extra episodes per map from poses around its start (+-40 px, +-45 deg): the trap maps' "
+                         "start faces the trap")
+    ap.add_argument("--map-mix", default="",
+                    help="training maps by kind and weight, e.g. random:1,cluttered:1,traps:1,U:1 (kinds: "
+                         f"{', '.join(MAP_KINDS)}); empty = half random maps, half the suite's three tiers")
     ap.add_argument("--per-episode", type=int, default=200, help="max labeled states kept per episode")
     ap.add_argument("--noise", type=float, default=0.15, help="share of random executed actions in the teacher's rollouts")
     ap.add_argument("--band", type=float, default=20.0, help="teacher: ahead band of the stateless rule (deg)")
