@@ -161,8 +161,8 @@ memory-firmware: setup ## the short-memory model (make memory) to C: build/memor
 	  $(PY) -m export --model $(BUILD)/memory/k1/policy.onnx --dtype $$d --calib $(DATA) --out-dir $(BUILD)/memory/k1/firmware/$$d --cc "$(CC)" || exit 1; done
 
 .PHONY: memory
-memory: setup     ## short-memory policy (last action as input) vs memoryless, DAgger ITER= rounds (4) -> build/memory/ (k1/policy.onnx)
-	$(PY) -m training.memory --seed $(SEED) --out-dir $(BUILD)/memory --dagger-iters $(or $(ITER),4)
+memory: setup     ## short-memory policy (last action as input) vs memoryless, DAgger ITER= rounds (5) -> build/memory/ (k1/policy.onnx)
+	$(PY) -m training.memory --seed $(SEED) --out-dir $(BUILD)/memory --dagger-iters $(or $(ITER),5)
 
 # evaluation suite (host_sim/evaluate.py): EVAL_N= maps (open/cluttered/traps), MAPS= glob or folder of map JSON, POLICIES=
 .PHONY: eval

@@ -73,3 +73,60 @@ def test_closed_loop_rows_label_with_the_learners_history():
     d0 = closed_loop_rows([("random", w)], MemoryPolicy(net), np.random.default_rng(0),
                           TeacherConfig(memory=False), starts_per_map=2, per_episode=60, max_steps=40)
     np.testing.assert_array_equal(d0.y, Expert(w, RobotConfig(), safety=3.0, dead_band=20.0)(d0.poses))
+
+
+def test_map_mix_parses_weights_and_names_bad_entries():
+    from training.memory import parse_map_mix
+
+    assert parse_map_mix("random:2,U:1,U:0.5,traps") == {"random": 2.0, "U": 1.5, "traps": 1.0}
+    for bad, word in [("cave:1", "'cave'"), ("U:x", "'x'"), ("U:-1", "-1"), ("U:0", "positive"), ("", "positive"),
+                      ("U:nan", "nan")]:
+        with pytest.raises(MemoryError_, match=word):
+            parse_map_mix(bad)
+
+
+def test_mixed_worlds_follow_the_weights_and_a_kind_does_not_move_the_others():
+    from training.memory import mixed_worlds
+
+    a = mixed_worlds(6, 3, {"random": 1.0, "U": 2.0})
+    assert [k for k, _ in a] == ["random"] * 2 + ["U"] * 4
+    assert all(any(s == "U" for s in w.shapes) for k, w in a if k == "U")
+    b = mixed_worlds(9, 3, {"random": 1.0, "U": 2.0})  # more maps: the first ones of each kind stay
+    for (k, w), (k2, w2) in zip([x for x in a if x[0] == "U"], [x for x in b if x[0] == "U"]):
+        np.testing.assert_array_equal(w.start, w2.start)
+    assert not np.array_equal(mixed_worlds(1, 4, {"U": 1.0})[0][1].start, a[2][1].start)  # another seed, another map
+
+
+def test_near_starts_are_free_reachable_and_around_the_start():
+    from host_sim.expert import Expert
+    from host_sim.world import clearance, wrap_deg
+    from training.memory import mixed_worlds, near_starts
+
+    w = mixed_worlds(1, 0, {"U": 1.0})[0][1]
+    ex = Expert(w)
+    p = near_starts(w, ex.field, np.random.default_rng(0), 5, RobotConfig())
+    assert p.shape == (5, 3)
+    assert (np.abs(p[:, :2] - w.start[None, :2]) <= 40.0).all()
+    assert (np.abs(wrap_deg(p[:, 2] - w.start[2])) <= 45.0).all()
+    assert (clearance(w, p[:, :2]) > RobotConfig().radius).all() and ex.field.reachable(p[:, :2]).all()
+    assert near_starts(w, ex.field, np.random.default_rng(0), 0, RobotConfig()).shape == (0, 3)
+
+
+def test_memory_cli_end_to_end_small(tmp_path, capsys):
+    import json
+
+    from training.memory import main
+
+    out = tmp_path / "mem"
+    args = ["--n-prev", "1", "--maps", "2", "--dagger-maps", "2", "--dagger-iters", "1", "--starts-per-map", "2",
+            "--near-starts", "1", "--per-episode", "30", "--epochs", "1", "--ft-epochs", "1", "--eval-maps", "3",
+            "--out-dir", str(out)]
+    assert main(args) == 0
+    doc = json.loads((out / "memory.json").read_text())
+    v = doc["variants"]["k1"]
+    assert [h["iter"] for h in v["history"]] == [0, 1] and v["selected_iter"] in (0, 1)
+    assert v["history"][1]["rows"] > v["history"][0]["rows"]  # DAgger added rows
+    assert v["onnx"]["n_inputs"] == 21 and (out / "k1" / "policy.onnx").is_file() and (out / "iterations.png").is_file()
+    assert doc["args"]["map_mix"] == "random:1,cluttered:1,traps:1,U:1"
+    assert main(args[:-2] + ["--map-mix", "U:1,cave:2", "--out-dir", str(tmp_path / "bad")]) == 2
+    assert "'cave'" in capsys.readouterr().err and not (tmp_path / "bad").exists()

@@ -23,6 +23,11 @@ Data, all closed loop (the previous action exists only there):
     2. --dagger-iters rounds of DAgger on --dagger-maps new maps each: the variant drives (its own
        previous actions), the teacher labels every visited state, all rows are aggregated and
        the net is fine-tuned on them (--ft-epochs).
+The training maps (--map-mix, default random:1,cluttered:1,traps:1,U:1: a quarter each of
+generate_world maps, the suite's cluttered tier, its trap tier and U cups; never the evaluation
+seeds) and the episodes per map (its start, --near-starts poses around it, random free poses):
+a trap map's start faces its trap, and a U cup seen from its opening is the state a learner
+has to meet often enough to learn to turn away before it enters (training/README.md).
 Each iteration is evaluated on the fixed suite host_sim.suite.make_suite(--eval-maps, --eval-seed)
 (success, collisions, timeouts, spinning: the table, memory.json, iterations.png); --select best
 keeps the best iteration there, which makes that suite a validation set: the figures to quote are
@@ -186,6 +191,7 @@ class TeacherConfig:
 
 
 MAP_KINDS = ("random", "open", "cluttered", "traps", "U", "L", "passage")
+DEFAULT_MAP_MIX = "random:1,cluttered:1,traps:1,U:1"
 
 
 def parse_map_mix(spec: str) -> dict[str, float]:
@@ -234,7 +240,9 @@ def near_starts(world: World, field, rng: np.random.Generator, k: int, robot: Ro
     """k poses around the map's start (position uniform in +-pos_px, heading +-heading_deg), free
     and connected to the goal -> (<= k, 3): more episodes that meet the map's trap the way the
     start does."""
-    if k <= 0:
+    if k < 0:
+        raise MemoryError_(f"--near-starts {k}: must be >= 0")
+    if k == 0:
         return np.zeros((0, 3))
     s = np.asarray(world.start, dtype=np.float64)
     xy = s[None, :2] + rng.uniform(-pos_px, pos_px, (8 * k + 8, 2))
@@ -435,18 +443,20 @@ def run(a: argparse.Namespace) -> dict[str, Any]:
     torch.set_num_threads(1)
     robot = RobotConfig()
     out = Path(a.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     ks = [int(k) for k in str(a.n_prev).split(",")]
     for k in ks:
         if not 0 <= k <= MAX_PREV:
             raise MemoryError_(f"--n-prev {k}: supported 0..{MAX_PREV}")
+    mix = None if a.map_mix == "half" else parse_map_mix(a.map_mix)
+    if a.near_starts < 0:
+        raise MemoryError_(f"--near-starts {a.near_starts}: must be >= 0")
+    out.mkdir(parents=True, exist_ok=True)
     ev = eval_worlds(a.eval_maps, a.eval_seed, robot)
     results: dict[str, Any] = {}
     for k in ks:
         t = time.perf_counter()
         teacher = TeacherConfig(a.band, a.stop_band, a.safety, memory=k > 0 and not a.stateless_teacher)
         rng = np.random.default_rng([7, a.seed, k])  # each variant its own stream: adding one changes no other
-        mix = parse_map_mix(a.map_mix) if a.map_mix else None
         worlds = (lambda n, s: train_worlds(n, s, robot)) if mix is None else (lambda n, s: mixed_worlds(n, s, mix, robot))
         tw = worlds(a.maps, a.seed * 1000 + 500)
         d = noisy_expert_rollouts(tw, rng, a.noise, robot, a.starts_per_map, a.per_episode, teacher=teacher,
@@ -519,12 +529,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--maps", type=int, default=40, help="maps of the teacher's noisy rollouts (the start data)")
     ap.add_argument("--dagger-maps", type=int, default=60, help="new maps per DAgger round")
     ap.add_argument("--starts-per-map", type=int, default=4, help="episodes per map: its start + this - 1 random free poses")
-    ap.add_argument("--near-starts", type=int, default=0,
+    ap.add_argument("--near-starts", type=int, default=3,
                     help="extra episodes per map from poses around its start (+-40 px, +-45 deg): the trap maps' "
                          "start faces the trap")
-    ap.add_argument("--map-mix", default="",
-                    help="training maps by kind and weight, e.g. random:1,cluttered:1,traps:1,U:1 (kinds: "
-                         f"{', '.join(MAP_KINDS)}); empty = half random maps, half the suite's three tiers")
+    ap.add_argument("--map-mix", default=DEFAULT_MAP_MIX,
+                    help="training maps by kind and weight (kinds: "
+                         f"{', '.join(MAP_KINDS)}); 'half' = session 2's maps: half random, half the suite's three "
+                         "tiers (with --near-starts 0: its model)")
     ap.add_argument("--per-episode", type=int, default=200, help="max labeled states kept per episode")
     ap.add_argument("--noise", type=float, default=0.15, help="share of random executed actions in the teacher's rollouts")
     ap.add_argument("--band", type=float, default=20.0, help="teacher: ahead band of the stateless rule (deg)")
