@@ -18,6 +18,22 @@ def random_inputs(n: int, seed: int = 0) -> np.ndarray:
     return np.concatenate([d, phi[:, None]], axis=1).astype(np.float32)
 
 
+def memory_mlp(path, k: int, seed: int = 0):
+    """A small random-weight short-memory model (training.memory.MemoryPolicyNet, n_prev k, hidden 24-16),
+    its memory-input weights scaled up so that they matter, exported to ONNX -> (path str, net in eval mode)."""
+    import torch
+
+    from training.memory import MemoryConfig, MemoryPolicyNet, export_onnx, memory_features
+
+    torch.manual_seed(seed)
+    net = MemoryPolicyNet(MemoryConfig(n_prev=k, hidden=(24, 16)))
+    with torch.no_grad():
+        net.layers[0].weight[:, 18:] *= 4.0
+    X = memory_features(random_inputs(200, 5), np.random.default_rng(1).integers(-1, 3, (200, max(k, 1))), k)
+    export_onnx(net, path, X)
+    return str(path), net.eval()
+
+
 def write_calib_csv(path, n: int = 2000, seed: int = 1) -> str:
     X = random_inputs(n, seed)
     y = np.zeros(n, dtype=int)

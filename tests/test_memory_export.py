@@ -24,17 +24,7 @@ from export.quantize import QuantizationError  # noqa: E402
 from host_sim.binding import MEM_NONE, BindingError, CMemoryPolicy, Policy  # noqa: E402
 
 torch = pytest.importorskip("torch")
-from training.memory import MemoryConfig, MemoryPolicy, MemoryPolicyNet, export_onnx, memory_features  # noqa: E402
-
-
-def _memory_model(path: Path, k: int, seed: int = 0) -> tuple[str, MemoryPolicyNet]:
-    torch.manual_seed(seed)
-    net = MemoryPolicyNet(MemoryConfig(n_prev=k, hidden=(24, 16)))
-    with torch.no_grad():  # larger weights on the memory inputs so that they matter to the decision
-        net.layers[0].weight[:, 18:] *= 4.0
-    X = memory_features(em.random_inputs(200, 5), np.random.default_rng(1).integers(-1, 3, (200, max(k, 1))), k)
-    export_onnx(net, path, X)
-    return str(path), net.eval()
+from training.memory import MemoryPolicy  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +33,7 @@ def mw(tmp_path_factory):
     calib = em.write_calib_csv(d / "calib.csv", n=600)
     out = {"dir": d, "calib": calib}
     for k in (1, 2):
-        out[f"k{k}"], out[f"net{k}"] = _memory_model(d / f"k{k}.onnx", k, seed=k)
+        out[f"k{k}"], out[f"net{k}"] = em.memory_mlp(d / f"k{k}.onnx", k, seed=k)
     return out
 
 
