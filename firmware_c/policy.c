@@ -400,6 +400,14 @@ policy_status_t policy_decide_raw_batch(const int16_t *obs, size_t n, uint8_t *a
     return policy_forward_raw_batch(obs, n, actions, 0);
 }
 
+/* The stochastic head on computed outputs (policy_kernels.h): one xorshift32 step, then the build's
+ * softmax draw. Every stochastic entry (policy_sample_*, policy_step_sample_*) goes through it. */
+uint8_t policy_sample_head(const policy_out_t out[POLICY_N_OUTPUTS], uint32_t *rng_state,
+                           uint32_t probs_q16[POLICY_N_OUTPUTS])
+{
+    return policy_sample_out(out, policy_xorshift32(rng_state), probs_q16);
+}
+
 policy_status_t policy_sample_raw(const int16_t obs[POLICY_N_INPUTS], uint32_t *rng_state,
                                   uint8_t *action, uint32_t probs_q16[POLICY_N_OUTPUTS])
 {
@@ -411,7 +419,7 @@ policy_status_t policy_sample_raw(const int16_t obs[POLICY_N_INPUTS], uint32_t *
         return POLICY_ERR_RNG_STATE;
     }
     const int changed = policy_forward_one(obs, out);
-    *action = policy_sample_out(out, policy_xorshift32(rng_state), probs_q16);
+    *action = policy_sample_head(out, rng_state, probs_q16);
     return changed ? POLICY_OK_SANITIZED : POLICY_OK;
 }
 
@@ -455,10 +463,12 @@ void policy_memory_push(policy_memory_t *mem, uint8_t action)
 }
 #endif
 
-/* One step of the raw step entries: sensors + the one-hots of mem -> the network; then, with a
- * shield (3-output models), the ahead shield on the network's action and preference; the
- * executed action goes into mem. Pointers are checked by the callers. */
-static policy_status_t policy_step_raw_one(policy_memory_t *mem, const policy_shield_t *shield,
+/* One step of the raw step entries: sensors + the one-hots of mem -> the network -> the argmax, or
+ * with rng_state (nonzero, checked by the callers) the sampled action of policy_sample_raw (probs_q16
+ * may be NULL); then, with a shield (3-output models), the ahead shield on that action and the
+ * network's preference; the executed action goes into mem. Pointers are checked by the callers. */
+static policy_status_t policy_step_raw_one(policy_memory_t *mem, const policy_shield_t *shield, uint32_t *rng_state,
+                                           uint32_t probs_q16[POLICY_N_OUTPUTS],
                                            const int16_t sensors[POLICY_N_SENSORS], uint8_t *action)
 {
     int16_t obs[POLICY_N_INPUTS];
@@ -475,6 +485,9 @@ static policy_status_t policy_step_raw_one(policy_memory_t *mem, const policy_sh
     uint8_t a = 0;
     policy_out_t out[POLICY_N_OUTPUTS];
     const policy_status_t st = policy_forward_raw(obs, &a, out);
+    if (rng_state) {
+        a = policy_sample_head(out, rng_state, probs_q16);
+    }
 #if POLICY_N_OUTPUTS == 3
     if (shield) {
         a = policy_shield_apply(shield, sensors, a, out[1] >= out[2]);
@@ -497,7 +510,7 @@ policy_status_t policy_step_raw(policy_memory_t *mem, const int16_t sensors[POLI
     if (!mem || !sensors || !action) {
         return POLICY_ERR_NULL;
     }
-    return policy_step_raw_one(mem, 0, sensors, action);
+    return policy_step_raw_one(mem, 0, 0, 0, sensors, action);
 }
 
 policy_status_t policy_step_raw_batch(policy_memory_t *mem, const int16_t *sensors, size_t n, uint8_t *actions)
@@ -510,7 +523,7 @@ policy_status_t policy_step_raw_batch(policy_memory_t *mem, const int16_t *senso
         return POLICY_ERR_NULL;
     }
     for (size_t r = 0; r < n; r++) {
-        const policy_status_t s = policy_step_raw_one(mem + r, 0, sensors + r * POLICY_N_SENSORS, actions + r);
+        const policy_status_t s = policy_step_raw_one(mem + r, 0, 0, 0, sensors + r * POLICY_N_SENSORS, actions + r);
         if (s != POLICY_OK) {
             st = s;
         }
@@ -525,17 +538,23 @@ policy_status_t policy_step_shielded_raw(policy_memory_t *mem, const policy_shie
     if (!mem || !shield || !sensors || !action) {
         return POLICY_ERR_NULL;
     }
-    return policy_step_raw_one(mem, shield, sensors, action);
+    return policy_step_raw_one(mem, shield, 0, 0, sensors, action);
 }
-#endif
 
-/* For policy_f32.c: the stochastic head on already computed outputs (float32 build). */
-#if defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32
-uint8_t policy_sample_logits_f32(const float out[POLICY_N_OUTPUTS], uint32_t *rng_state,
-                                 uint32_t probs_q16[POLICY_N_OUTPUTS]);
-uint8_t policy_sample_logits_f32(const float out[POLICY_N_OUTPUTS], uint32_t *rng_state,
-                                 uint32_t probs_q16[POLICY_N_OUTPUTS])
+policy_status_t policy_step_sample_args(const policy_memory_t *mem, const void *sensors, const uint32_t *rng_state,
+                                        const uint8_t *action)
 {
-    return policy_sample_out(out, policy_xorshift32(rng_state), probs_q16);
+    if (!mem || !sensors || !rng_state || !action) {
+        return POLICY_ERR_NULL;
+    }
+    return *rng_state == 0 ? POLICY_ERR_RNG_STATE : POLICY_OK;
+}
+
+policy_status_t policy_step_sample_raw(policy_memory_t *mem, const policy_shield_t *shield,
+                                       const int16_t sensors[POLICY_N_SENSORS], uint32_t *rng_state,
+                                       uint8_t *action, uint32_t probs_q16[POLICY_N_OUTPUTS])
+{
+    const policy_status_t e = policy_step_sample_args(mem, sensors, rng_state, action);
+    return e != POLICY_OK ? e : policy_step_raw_one(mem, shield, rng_state, probs_q16, sensors, action);
 }
 #endif

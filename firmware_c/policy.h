@@ -39,7 +39,7 @@
 #include <stdint.h>
 
 #include "policy_weights.h" /* generated: shapes, dtype, rounding, contract version, weights */
-#include "policy_shield.h"  /* the ahead shield (header-only, integer) of policy_step_shielded_* */
+#include "policy_shield.h"  /* the ahead shield (header-only, integer) of policy_step_shielded_* / _sample_* */
 
 /* The arithmetic contract this API and its kernels implement. */
 #define POLICY_API_CONTRACT_VERSION 2
@@ -157,6 +157,20 @@ policy_status_t policy_step_raw_batch(policy_memory_t *mem, const int16_t *senso
  * NULL shield -> POLICY_ERR_NULL. */
 policy_status_t policy_step_shielded_raw(policy_memory_t *mem, const policy_shield_t *shield,
                                          const int16_t sensors[POLICY_N_SENSORS], uint8_t *action);
+
+/* Stochastic step (3-output builds, as the shielded step): as policy_step_raw / _shielded_raw, but
+ * the network's action is drawn from its softmax exactly as policy_sample_raw draws it on the full
+ * vector (sensors + the one-hots of mem): one xorshift32 step of *rng_state (caller-held, nonzero;
+ * one state per robot), the same integer softmax (float32 build: expf); probs_q16 (may be NULL)
+ * receives its sampling probabilities. Then, with a shield (NULL = none), a drawn "ahead" the
+ * shield finds not clear becomes the rotation the network prefers (left if out[1] >= out[2], else
+ * right), as in the argmax step; that executed action is what *action receives and mem records.
+ * Memoryless builds: the draw is on the sensors, mem only records the action. NULL mem / sensors /
+ * rng_state / action -> POLICY_ERR_NULL, *rng_state == 0 -> POLICY_ERR_RNG_STATE; nothing written
+ * in either case. Integer builds: integer arithmetic only on this path (as policy_sample_raw). */
+policy_status_t policy_step_sample_raw(policy_memory_t *mem, const policy_shield_t *shield,
+                                       const int16_t sensors[POLICY_N_SENSORS], uint32_t *rng_state,
+                                       uint8_t *action, uint32_t probs_q16[POLICY_N_OUTPUTS]);
 #endif
 
 /* --- float entries (policy_f32.c; px and degrees) ---------------------------------
@@ -186,6 +200,18 @@ policy_status_t policy_step_shielded_f32(policy_memory_t *mem, const policy_shie
                                          const float sensors[POLICY_N_SENSORS], uint8_t *action);
 policy_status_t policy_step_shielded_f32_batch(policy_memory_t *mem, const policy_shield_t *shield,
                                                const float *sensors, size_t n, uint8_t *actions);
+/* The stochastic step of the float units (as policy_step_sample_raw; the draw is policy_sample_f32's,
+ * the shield's ranges those of policy_step_shielded_f32). */
+policy_status_t policy_step_sample_f32(policy_memory_t *mem, const policy_shield_t *shield,
+                                       const float sensors[POLICY_N_SENSORS], uint32_t *rng_state,
+                                       uint8_t *action, uint32_t probs_q16[POLICY_N_OUTPUTS]);
+/* n independent robots: mem (n,), sensors (n, POLICY_N_SENSORS), rng_states (n,) one state per robot
+ * (each advanced by one step), actions (n,), probs_q16 (n, POLICY_N_OUTPUTS) or NULL; shield NULL or
+ * one for all rows. Any rng_states[r] == 0 -> POLICY_ERR_RNG_STATE before any row is computed
+ * (nothing written). POLICY_OK_SANITIZED if any row was. n == 0 is a no-op returning POLICY_OK. */
+policy_status_t policy_step_sample_f32_batch(policy_memory_t *mem, const policy_shield_t *shield,
+                                             const float *sensors, size_t n, uint32_t *rng_states,
+                                             uint8_t *actions, uint32_t *probs_q16);
 #endif
 #endif /* POLICY_NO_FLOAT_API */
 

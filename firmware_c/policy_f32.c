@@ -91,9 +91,6 @@ policy_status_t policy_raw_from_f32(const float obs[POLICY_N_INPUTS], int16_t ra
 }
 
 #if defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32
-uint8_t policy_sample_logits_f32(const float out[POLICY_N_OUTPUTS], uint32_t *rng_state,
-                                 uint32_t probs_q16[POLICY_N_OUTPUTS]);
-
 policy_status_t policy_forward_f32(const float obs[POLICY_N_INPUTS], uint8_t *action,
                                    policy_out_t out[POLICY_N_OUTPUTS])
 {
@@ -122,7 +119,7 @@ policy_status_t policy_sample_f32(const float obs[POLICY_N_INPUTS], uint32_t *rn
         return POLICY_ERR_RNG_STATE;
     }
     const policy_status_t st = policy_forward_f32(obs, 0, out);
-    *action = policy_sample_logits_f32(out, rng_state, probs_q16);
+    *action = policy_sample_head(out, rng_state, probs_q16);
     return st;
 }
 #else
@@ -192,9 +189,11 @@ int policy_memory_onehot(const policy_memory_t *mem, uint8_t onehot[3 * POLICY_N
 void policy_memory_push(policy_memory_t *mem, uint8_t action);
 #endif
 
-/* One step of the float step entries (as policy_step_raw_one in policy.c): the shield checks the
- * ranges as the float entry rounds them (NaN / < 0 -> 0, > d_max -> d_max, (int)(x + 0.5f)). */
-static policy_status_t policy_step_f32_one(policy_memory_t *mem, const policy_shield_t *shield,
+/* One step of the float step entries (as policy_step_raw_one in policy.c; with rng_state the action
+ * is drawn as policy_sample_f32 draws it): the shield checks the ranges as the float entry rounds
+ * them (NaN / < 0 -> 0, > d_max -> d_max, (int)(x + 0.5f)). */
+static policy_status_t policy_step_f32_one(policy_memory_t *mem, const policy_shield_t *shield, uint32_t *rng_state,
+                                           uint32_t probs_q16[POLICY_N_OUTPUTS],
                                            const float sensors[POLICY_N_SENSORS], uint8_t *action)
 {
     float obs[POLICY_N_INPUTS];
@@ -211,6 +210,9 @@ static policy_status_t policy_step_f32_one(policy_memory_t *mem, const policy_sh
     uint8_t a = 0;
     policy_out_t out[POLICY_N_OUTPUTS];
     const policy_status_t st = policy_forward_f32(obs, &a, out);
+    if (rng_state) {
+        a = policy_sample_head(out, rng_state, probs_q16);
+    }
 #if POLICY_N_OUTPUTS == 3
     if (shield) {
         int16_t ranges[POLICY_SHIELD_N_BEAMS];
@@ -238,12 +240,15 @@ static policy_status_t policy_step_f32_one(policy_memory_t *mem, const policy_sh
 #endif
 }
 
+/* n rows; rng_states NULL: argmax, else row r draws with rng_states[r] (all nonzero, checked by the caller). */
 static policy_status_t policy_step_f32_rows(policy_memory_t *mem, const policy_shield_t *shield, const float *sensors,
-                                            size_t n, uint8_t *actions)
+                                            size_t n, uint32_t *rng_states, uint8_t *actions, uint32_t *probs_q16)
 {
     policy_status_t st = POLICY_OK;
     for (size_t r = 0; r < n; r++) {
-        const policy_status_t s = policy_step_f32_one(mem + r, shield, sensors + r * POLICY_N_SENSORS, actions + r);
+        const policy_status_t s = policy_step_f32_one(mem + r, shield, rng_states ? rng_states + r : 0,
+                                                      probs_q16 ? probs_q16 + r * POLICY_N_OUTPUTS : 0,
+                                                      sensors + r * POLICY_N_SENSORS, actions + r);
         if (s != POLICY_OK) {
             st = s;
         }
@@ -256,7 +261,7 @@ policy_status_t policy_step_f32(policy_memory_t *mem, const float sensors[POLICY
     if (!mem || !sensors || !action) {
         return POLICY_ERR_NULL;
     }
-    return policy_step_f32_one(mem, 0, sensors, action);
+    return policy_step_f32_one(mem, 0, 0, 0, sensors, action);
 }
 
 policy_status_t policy_step_f32_batch(policy_memory_t *mem, const float *sensors, size_t n, uint8_t *actions)
@@ -267,7 +272,7 @@ policy_status_t policy_step_f32_batch(policy_memory_t *mem, const float *sensors
     if (!mem || !sensors || !actions) {
         return POLICY_ERR_NULL;
     }
-    return policy_step_f32_rows(mem, 0, sensors, n, actions);
+    return policy_step_f32_rows(mem, 0, sensors, n, 0, actions, 0);
 }
 
 #if POLICY_N_OUTPUTS == 3
@@ -277,7 +282,7 @@ policy_status_t policy_step_shielded_f32(policy_memory_t *mem, const policy_shie
     if (!mem || !shield || !sensors || !action) {
         return POLICY_ERR_NULL;
     }
-    return policy_step_f32_one(mem, shield, sensors, action);
+    return policy_step_f32_one(mem, shield, 0, 0, sensors, action);
 }
 
 policy_status_t policy_step_shielded_f32_batch(policy_memory_t *mem, const policy_shield_t *shield,
@@ -289,6 +294,32 @@ policy_status_t policy_step_shielded_f32_batch(policy_memory_t *mem, const polic
     if (!mem || !shield || !sensors || !actions) {
         return POLICY_ERR_NULL;
     }
-    return policy_step_f32_rows(mem, shield, sensors, n, actions);
+    return policy_step_f32_rows(mem, shield, sensors, n, 0, actions, 0);
+}
+
+policy_status_t policy_step_sample_f32(policy_memory_t *mem, const policy_shield_t *shield,
+                                       const float sensors[POLICY_N_SENSORS], uint32_t *rng_state,
+                                       uint8_t *action, uint32_t probs_q16[POLICY_N_OUTPUTS])
+{
+    const policy_status_t e = policy_step_sample_args(mem, sensors, rng_state, action);
+    return e != POLICY_OK ? e : policy_step_f32_one(mem, shield, rng_state, probs_q16, sensors, action);
+}
+
+policy_status_t policy_step_sample_f32_batch(policy_memory_t *mem, const policy_shield_t *shield,
+                                             const float *sensors, size_t n, uint32_t *rng_states,
+                                             uint8_t *actions, uint32_t *probs_q16)
+{
+    if (n == 0) {
+        return POLICY_OK;
+    }
+    if (!mem || !sensors || !rng_states || !actions) {
+        return POLICY_ERR_NULL;
+    }
+    for (size_t r = 0; r < n; r++) { /* every state first: on a zero one nothing is written */
+        if (rng_states[r] == 0) {
+            return POLICY_ERR_RNG_STATE;
+        }
+    }
+    return policy_step_f32_rows(mem, shield, sensors, n, rng_states, actions, probs_q16);
 }
 #endif

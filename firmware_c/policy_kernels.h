@@ -112,4 +112,16 @@ void policy_net_f32(const float x[POLICY_N_INPUTS], float out[POLICY_N_OUTPUTS])
 /* Argmax over the outputs, ties -> lowest index. */
 uint8_t policy_argmax(const policy_out_t out[POLICY_N_OUTPUTS]);
 
+/* The stochastic head on computed outputs (policy.c): one xorshift32 step of *rng_state (nonzero),
+ * then the build's softmax draw (integer Q16 weights, or expf in the float32 build); probs_q16 may
+ * be NULL. Shared by policy_sample_* and policy_step_sample_*. */
+uint8_t policy_sample_head(const policy_out_t out[POLICY_N_OUTPUTS], uint32_t *rng_state,
+                           uint32_t probs_q16[POLICY_N_OUTPUTS]);
+#if POLICY_N_OUTPUTS == 3
+/* The argument check of policy_step_sample_raw / _f32 (policy.c): POLICY_ERR_NULL if a pointer is
+ * NULL, POLICY_ERR_RNG_STATE if *rng_state is 0, else POLICY_OK. */
+policy_status_t policy_step_sample_args(const policy_memory_t *mem, const void *sensors, const uint32_t *rng_state,
+                                        const uint8_t *action);
+#endif
+
 #endif /* POLICY_KERNELS_H */

@@ -236,12 +236,15 @@ int main(void)
 {
     static const int16_t s[POLICY_N_SENSORS] = {500, 0, 500, 250, 500, 500, 500, 500, 500, 500, 500, 500, 500,
                                                 500, 500, 500, 500, -9000};
+    static const policy_shield_t shield = {10, 12, 4};
     policy_memory_t mem[2];
     uint8_t a[2] = {0, 0};
+    uint32_t rng = 12345u, probs[POLICY_N_OUTPUTS];
     policy_memory_reset(&mem[0]);
     policy_memory_reset(&mem[1]);
     (void)policy_step_raw(&mem[0], s, &a[0]);
-    return (int)policy_step_raw_batch(mem, s, 1, a) + a[0] + mem[0].prev[0];
+    (void)policy_step_sample_raw(&mem[1], &shield, s, &rng, &a[1], probs);
+    return (int)policy_step_raw_batch(mem, s, 1, a) + a[0] + a[1] + mem[0].prev[0] + (int)(probs[0] & 1u);
 }
 """
 
@@ -251,7 +254,7 @@ int main(void)
 @pytest.mark.parametrize("dtype", ["int8", "int16", "float32"])
 def test_arm_strict_and_m0_step_api_links_no_float_helper(mw, tmp_path, k, dtype):
     """Memory and memoryless headers compile warning-free for Cortex-M4F/M0 with the step API, and the
-    integer M0 image with the step API links no soft-float helper."""
+    integer M0 image with the step API (argmax and sampled, with the shield) links no soft-float helper."""
     import subprocess
 
     from export.build import CORE_SRCS, FIRMWARE_C, WARN
@@ -278,7 +281,7 @@ def test_arm_strict_and_m0_step_api_links_no_float_helper(mw, tmp_path, k, dtype
     assert r.returncode == 0, r.stderr
     nm = subprocess.run([ARM.replace("gcc", "nm"), str(elf)], capture_output=True, text=True, check=True).stdout
     syms = [line.split()[-1] for line in nm.splitlines() if line.strip()]
-    assert "policy_step_raw" in syms
+    assert "policy_step_raw" in syms and "policy_step_sample_raw" in syms
     bad = [s for s in syms if s.startswith(("__aeabi_f", "__aeabi_d", "__addsf", "__mulsf", "__adddf", "__muldf"))]
     assert not bad, f"floating-point helpers linked into the {dtype} n_prev {k} Cortex-M0 build: {bad}"
 
