@@ -25,6 +25,9 @@ the full (B, 18 + 3k) vectors; the step API takes the 18 sensors and a caller-he
     a = pol.step_f32_batch(mem, obs)             # obs (B, 18) -> actions (B,); mem shifted in place
     a = pol.step_raw_batch(mem, raw)             # raw (B, 18) int16
     act = pol.sim_policy()                       # CMemoryPolicy: reset(n) + __call__(poses, obs (B,18)[, idx])
+    states = prng_states(7, range(B))            # uint32 (B,): one xorshift32 state per robot
+    a = pol.step_sample_f32_batch(mem, obs, states, shield=None)   # drawn actions; mem and states advanced
+    act = CSampledPolicy(pol, shield=None, seed=7)                 # the same, stateful, for closed loop
 Memoryless builds have the same step API (it just decides; mem.prev[:, 0] records the last action).
 
 Shape/version constants: the library exports no query function for them, so they are read from
@@ -121,6 +124,19 @@ class PRNGState:
 
     def __repr__(self) -> str:
         return f"PRNGState(0x{self.value:08x})"
+
+
+def prng_seed(seed: int, index: int) -> int:
+    """The seed rule of the sampled closed-loop policies (CSampledPolicy, host_sim.evaluate's ~sample):
+    robot / episode `index` under base `seed` starts from the xorshift32 state
+    np.random.SeedSequence([seed, index]).generate_state(1)[0] (uint32), 0 replaced by 1."""
+    v = int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1, np.uint32)[0])
+    return v or 1
+
+
+def prng_states(seed: int, indices) -> np.ndarray:
+    """uint32 (len(indices),) states, prng_seed(seed, i) for each i: the rng_states of the step_sample_* entries."""
+    return np.array([prng_seed(seed, i) for i in indices], dtype=np.uint32)
 
 
 def parse_header(path: str | Path) -> dict[str, int | float | str]:
@@ -282,6 +298,9 @@ class Policy:
             "policy_step_f32": ([_U8P, _F32P, _U8P], st),
             "policy_step_f32_batch": ([_U8P, _F32P, sz, _U8P], st),
             "policy_step_shielded_f32_batch": ([_U8P, C.POINTER(Shield), _F32P, sz, _U8P], st),
+            "policy_step_sample_raw": ([_U8P, C.POINTER(Shield), _I16P, _U32P, _U8P, _U32P], st),
+            "policy_step_sample_f32": ([_U8P, C.POINTER(Shield), _F32P, _U32P, _U8P, _U32P], st),
+            "policy_step_sample_f32_batch": ([_U8P, C.POINTER(Shield), _F32P, sz, _U32P, _U8P, _U32P], st),
         }
         for name, (args, res) in protos.items():
             try:
@@ -304,6 +323,8 @@ class Policy:
         self._step_raw_v = C.CFUNCTYPE(C.c_int, V, V, Z, V)(("policy_step_raw_batch", L))
         self._step_f32_v = C.CFUNCTYPE(C.c_int, V, V, Z, V)(("policy_step_f32_batch", L))
         self._step_sh_f32_v = C.CFUNCTYPE(C.c_int, V, V, V, Z, V)(("policy_step_shielded_f32_batch", L))
+        self._step_smp_raw_v = C.CFUNCTYPE(C.c_int, V, V, V, V, V, V)(("policy_step_sample_raw", L))
+        self._step_smp_f32_v = C.CFUNCTYPE(C.c_int, V, V, V, Z, V, V, V)(("policy_step_sample_f32_batch", L))
         names = [L.policy_status_str(i).decode() for i in range(len(STATUS_NAMES) + 1)]
         if tuple(names[:-1]) != STATUS_NAMES or names[-1] != "POLICY_STATUS_UNKNOWN":
             raise BindingError(f"{self.so_path}: policy_status_str gives {names}, this binding expects "
@@ -460,6 +481,55 @@ class Policy:
         s = self._step_raw_v(m.prev.ctypes.data, r.ctypes.data, r.shape[0], act.ctypes.data)
         self._check("policy_step_raw_batch", s)
         return act.astype(np.int64)
+
+    # --- stochastic step (sensors + memory + one PRNG state per robot) -----------------------
+    @staticmethod
+    def _states_arg(rng_states, n: int) -> np.ndarray:
+        if not isinstance(rng_states, np.ndarray) or rng_states.dtype != np.uint32:
+            raise TypeError("rng_states must be a numpy uint32 array (B,) (advanced in place; host_sim.binding."
+                            f"prng_states makes one), not {type(rng_states).__name__} "
+                            f"{getattr(rng_states, 'dtype', '')}".rstrip())
+        if rng_states.shape != (n,) or not rng_states.flags.c_contiguous or not rng_states.flags.writeable:
+            raise ValueError(f"rng_states: shape {rng_states.shape}, expected a writeable C-contiguous ({n},): one "
+                             "xorshift32 state per sensor row")
+        return rng_states
+
+    def step_sample_f32_batch(self, mem: PolicyMemory, obs_sensors, rng_states: np.ndarray,
+                              shield: "Shield | None" = None, probs: bool = False):
+        """As step_f32_batch, the action drawn from the softmax as policy_sample_f32 draws it on the full input
+        (policy_step_sample_f32_batch): robot i uses rng_states[i] (uint32, nonzero; one xorshift32 step, in
+        place); with a Shield, a drawn blocked ahead becomes the network's preferred turn. mem is shifted
+        by the executed actions. -> actions (B,) int64 [, probs_q16 (B, n_out) int64 if probs]."""
+        x = np.ascontiguousarray(self._sensors(obs_sensors, "obs_sensors"), dtype=np.float32)
+        n = x.shape[0]
+        m, st = self._mem_arg(mem, n), self._states_arg(rng_states, n)
+        act = np.empty(n, np.uint8)
+        pq = np.empty((n, self.n_outputs), np.uint32)
+        s = self._step_smp_f32_v(m.prev.ctypes.data, None if shield is None else C.addressof(shield), x.ctypes.data,
+                                 n, st.ctypes.data, act.ctypes.data, pq.ctypes.data)
+        self._check("policy_step_sample_f32_batch", s)
+        return (act.astype(np.int64), pq.astype(np.int64)) if probs else act.astype(np.int64)
+
+    def step_sample_raw(self, mem: PolicyMemory, raw_sensors, rng_states: np.ndarray,
+                        shield: "Shield | None" = None, probs: bool = False):
+        """As step_sample_f32_batch on raw sensors (B, 18) int16 (px, centidegrees): policy_step_sample_raw,
+        one C call per robot (the library has no raw batch form of it)."""
+        r = self._raw_arg_w(raw_sensors, self.n_sensors)
+        n = r.shape[0]
+        m, st = self._mem_arg(mem, n), self._states_arg(rng_states, n)
+        act = np.empty(n, np.uint8)
+        pq = np.empty((n, self.n_outputs), np.uint32)
+        fn, sh = self._step_smp_raw_v, None if shield is None else C.addressof(shield)
+        ma, ms, ra, rs = m.prev.ctypes.data, m.prev.strides[0], r.ctypes.data, r.strides[0]
+        sa, aa, pa, ps = st.ctypes.data, act.ctypes.data, pq.ctypes.data, pq.strides[0]
+        worst = POLICY_OK
+        for i in range(n):
+            s = fn(ma + i * ms, sh, ra + i * rs, sa + 4 * i, aa + i, pa + i * ps)
+            if s > POLICY_OK_SANITIZED:
+                raise PolicyStatusError("policy_step_sample_raw", s, self.status_str(s))
+            worst = max(worst, s)
+        self._check("policy_step_sample_raw", worst)
+        return (act.astype(np.int64), pq.astype(np.int64)) if probs else act.astype(np.int64)
 
     def memory_inputs(self, mem: PolicyMemory) -> np.ndarray:
         """The one-hot inputs (B, 3 n_prev) float32 the step entries add for mem (export.emulator.memory_onehot)."""
@@ -731,12 +801,50 @@ class CMemoryPolicy:
             idx = np.asarray(idx, dtype=np.int64)
             mem = PolicyMemory(len(idx), self.k)
             mem.prev[:] = self.mem.prev[idx]
-        if self.entry == "f32":
-            a = self.policy.step_f32_batch(mem, obs, self.shield)
-        else:
-            a = self.policy.step_raw_batch(mem, raw_from_sim_obs(obs))
+        a = self._step(mem, obs, idx)
         if idx is not None:
             self.mem.prev[idx] = mem.prev
+        return a
+
+    def _step(self, mem: PolicyMemory, obs: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
+        if self.entry == "f32":
+            return self.policy.step_f32_batch(mem, obs, self.shield)
+        return self.policy.step_raw_batch(mem, raw_from_sim_obs(obs))
+
+
+class CSampledPolicy(CMemoryPolicy):
+    """CMemoryPolicy drawing its actions (policy_step_sample_f32_batch; float entry): one xorshift32 state
+    per robot slot, set at every reset to prng_seed(seed, slot), or to the given seeds (host_sim.evaluate
+    passes the episode indices' seeds), then advanced one step per decision of that slot.
+
+        pol = CSampledPolicy(Policy("build/firmware/int8"), shield=Shield(10, 12, 4), seed=0)
+        pol.reset(B)                  # fresh memories and states prng_seed(0, 0..B-1)
+        a = pol(poses, obs[, idx])    # as CMemoryPolicy
+
+    Memoryless builds too (their memory only records the last action).
+    """
+
+    def __init__(self, policy: Policy, shield: Shield | None = None, seed: int = 0) -> None:
+        super().__init__(policy, "f32", shield)
+        self.seed = int(seed)
+        self.states = prng_states(self.seed, range(1))
+        self.__name__ += "_sampled"
+
+    def reset(self, n: int = 1, robot=None, seeds=None) -> None:
+        """As CMemoryPolicy.reset, and the states: prng_seed(seed, i) for slot i, or seeds (one per slot, nonzero)."""
+        super().reset(n, robot)
+        if seeds is None:
+            self.states = prng_states(self.seed, range(len(self.mem)))
+        else:
+            self.states = np.array(seeds, dtype=np.uint32).reshape(-1)
+            if len(self.states) != len(self.mem):
+                raise ValueError(f"reset: {len(self.states)} seeds for {len(self.mem)} robots")
+
+    def _step(self, mem: PolicyMemory, obs: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
+        st = self.states if idx is None else self.states[idx]  # a copy for a subset: written back
+        a = self.policy.step_sample_f32_batch(mem, obs, st, self.shield)
+        if idx is not None:
+            self.states[idx] = st
         return a
 
 
