@@ -298,11 +298,14 @@ class Policy:
             "policy_step_f32": ([_U8P, _F32P, _U8P], st),
             "policy_step_f32_batch": ([_U8P, _F32P, sz, _U8P], st),
             "policy_step_shielded_f32_batch": ([_U8P, C.POINTER(Shield), _F32P, sz, _U8P], st),
+        }
+        newer = {  # the stochastic step: libraries built before it still load; its methods then say to rebuild
             "policy_step_sample_raw": ([_U8P, C.POINTER(Shield), _I16P, _U32P, _U8P, _U32P], st),
             "policy_step_sample_f32": ([_U8P, C.POINTER(Shield), _F32P, _U32P, _U8P, _U32P], st),
             "policy_step_sample_f32_batch": ([_U8P, C.POINTER(Shield), _F32P, sz, _U32P, _U8P, _U32P], st),
         }
-        for name, (args, res) in protos.items():
+        self._missing = [name for name in newer if not hasattr(L, name)]
+        for name, (args, res) in {**protos, **{k: v for k, v in newer.items() if k not in self._missing}}.items():
             try:
                 fn = getattr(L, name)
             except AttributeError:
@@ -323,8 +326,9 @@ class Policy:
         self._step_raw_v = C.CFUNCTYPE(C.c_int, V, V, Z, V)(("policy_step_raw_batch", L))
         self._step_f32_v = C.CFUNCTYPE(C.c_int, V, V, Z, V)(("policy_step_f32_batch", L))
         self._step_sh_f32_v = C.CFUNCTYPE(C.c_int, V, V, V, Z, V)(("policy_step_shielded_f32_batch", L))
-        self._step_smp_raw_v = C.CFUNCTYPE(C.c_int, V, V, V, V, V, V)(("policy_step_sample_raw", L))
-        self._step_smp_f32_v = C.CFUNCTYPE(C.c_int, V, V, V, Z, V, V, V)(("policy_step_sample_f32_batch", L))
+        if not self._missing:
+            self._step_smp_raw_v = C.CFUNCTYPE(C.c_int, V, V, V, V, V, V)(("policy_step_sample_raw", L))
+            self._step_smp_f32_v = C.CFUNCTYPE(C.c_int, V, V, V, Z, V, V, V)(("policy_step_sample_f32_batch", L))
         names = [L.policy_status_str(i).decode() for i in range(len(STATUS_NAMES) + 1)]
         if tuple(names[:-1]) != STATUS_NAMES or names[-1] != "POLICY_STATUS_UNKNOWN":
             raise BindingError(f"{self.so_path}: policy_status_str gives {names}, this binding expects "
@@ -483,8 +487,14 @@ class Policy:
         return act.astype(np.int64)
 
     # --- stochastic step (sensors + memory + one PRNG state per robot) -----------------------
-    @staticmethod
-    def _states_arg(rng_states, n: int) -> np.ndarray:
+    def check_step_sample(self) -> None:
+        """BindingError unless the library has the stochastic step (libraries built before it lack it)."""
+        if self._missing:
+            raise BindingError(f"{self.so_path} predates the stochastic step ({', '.join(self._missing)} missing): "
+                               "rebuild it with `make export` / `make memory-firmware`")
+
+    def _states_arg(self, rng_states, n: int) -> np.ndarray:
+        self.check_step_sample()
         if not isinstance(rng_states, np.ndarray) or rng_states.dtype != np.uint32:
             raise TypeError("rng_states must be a numpy uint32 array (B,) (advanced in place; host_sim.binding."
                             f"prng_states makes one), not {type(rng_states).__name__} "
@@ -825,6 +835,7 @@ class CSampledPolicy(CMemoryPolicy):
     """
 
     def __init__(self, policy: Policy, shield: Shield | None = None, seed: int = 0) -> None:
+        policy.check_step_sample()
         super().__init__(policy, "f32", shield)
         self.seed = int(seed)
         self.states = prng_states(self.seed, range(1))

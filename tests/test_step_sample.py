@@ -15,11 +15,11 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import export_models as em  # noqa: E402
 
-from export import check, emulator as emu  # noqa: E402
+from export import emulator as emu  # noqa: E402
 from export.build import export  # noqa: E402
 from export.shield import ranges_px, shield_action  # noqa: E402
-from host_sim.binding import (MEM_NONE, CSampledPolicy, Policy, PolicyStatusError, PRNGState, Shield,  # noqa: E402
-                              prng_seed, prng_states)
+from host_sim.binding import (MEM_NONE, BindingError, CSampledPolicy, Policy, PolicyStatusError,  # noqa: E402
+                              PRNGState, Shield, prng_seed, prng_states)
 
 pytest.importorskip("torch")
 
@@ -206,6 +206,15 @@ def test_single_row_entries_errors_and_nothing_written(fw, k):
         pol.step_sample_f32_batch(pol.memory(2), x[:2], [1, 2])
     with pytest.raises(ValueError, match=r"\(3,\)"):
         pol.step_sample_f32_batch(pol.memory(3), x[:3], prng_states(0, range(2)))
+    # a library built before the stochastic step still loads; its sampled step says to rebuild
+    pol._missing = ["policy_step_sample_f32_batch"]
+    try:
+        with pytest.raises(BindingError, match="predates the stochastic step"):
+            CSampledPolicy(pol)
+        with pytest.raises(BindingError, match="make export"):
+            pol.step_sample_f32_batch(pol.memory(1), x[:1], prng_states(0, range(1)))
+    finally:
+        pol._missing = []
 
 
 def test_seed_rule_and_closed_loop_policy(fw):
