@@ -7,6 +7,8 @@
 
 Policies (`--policies`, comma separated): expert (privileged planner), torch (build/model/policy.pt),
 c-int8 / c-int16 / c-float32 (the generated C through host_sim.binding, build/firmware/<dtype>/),
++shield / -mem / -mem+shield variants (the ahead shield, the short-memory model), any network policy
+with ~sample (the action drawn from the softmax with a seeded PRNG per episode, --sample-seed),
 apf, dwa (host_sim.baselines), or NAME=module:factory (factory() -> callable(poses, obs) -> actions, or a
 BatchPolicy for a policy with per-episode state).
 A policy whose artefact is missing is skipped with the reason printed. Every policy runs every
@@ -37,7 +39,12 @@ from host_sim.planner import GeodesicField, PlannerConfig
 from host_sim.sim import COLLISION, RUNNING, STATUS_NAMES, SUCCESS, TIMEOUT
 from host_sim.world import RobotConfig, World, apply_actions, clearance, wrap_deg
 
-DEFAULT_POLICIES = ("expert", "torch", "c-int8", "torch-mem", "c-int8-mem", "c-int8-mem+shield", "apf", "dwa")
+DEFAULT_POLICIES = ("expert", "torch", "c-int8", "c-int8~sample", "torch-mem", "c-int8-mem", "c-int8-mem+shield",
+                    "c-int8-mem+shield~sample", "apf", "dwa")
+SUPPORTED = ("expert, torch, c-int8, c-int16, c-float32, c-<dtype>+shield, torch+shield, torch-mem, torch-mem+shield, "
+             "c-<dtype>-mem, c-<dtype>-mem+shield, any of these network policies + ~sample (e.g. c-int8~sample, "
+             "torch-mem+shield~sample), apf, dwa, NAME=module:factory")
+SAMPLE = "~sample"
 EVAL_FORMAT, EVAL_VERSION = "navpolicy-eval", 1
 _FAR = 1.0e6  # padding geometry lives here: never hit, never near
 
@@ -175,12 +182,17 @@ class MultiSim:
 class BatchPolicy:
     """The evaluation's policy interface: __call__(poses (b,3), obs (b,18), idx (b,)) -> actions (b,);
     idx are the robots' slots (0..B-1) in the batch, so stateful policies keep per-episode state.
-    reset(worlds) is called once before a batch of episodes (robot i on worlds[i])."""
+    reset(worlds) is called once before a batch of episodes (robot i on worlds[i]); run_policy calls it
+    through reset_episodes(worlds, robot, episode_ids), which also says which episodes the slots run
+    (the ~sample policies seed their PRNGs by them)."""
 
     name = "policy"
 
     def reset(self, worlds: list[World], robot: RobotConfig) -> None:
         pass
+
+    def reset_episodes(self, worlds: list[World], robot: RobotConfig, episode_ids: np.ndarray) -> None:
+        self.reset(worlds, robot)
 
     def __call__(self, poses: np.ndarray, obs: np.ndarray, idx: np.ndarray) -> np.ndarray:
         raise NotImplementedError
@@ -233,11 +245,59 @@ class Baseline(BatchPolicy):
         return self.impl(poses, obs, idx)
 
 
-class MemoryTorch(BatchPolicy):
-    """A short-memory torch model (training.memory, obs + one-hots of its own last k actions):
-    keeps each robot's last actions per slot; reset() starts every episode with none."""
+def sample_logits(z: np.ndarray, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The float32 firmware's sampling head (firmware_c/policy.c) in float64 on logits z (b, n): per row one
+    xorshift32 step of its state, t = ((draw >> 8) / 2^24) * sum(e), e = exp(z - max z); the action is the
+    first o with t < cumsum(e)[o] (else the last). -> actions (b,) int64, new states (b,) uint32."""
+    from export.emulator import xorshift32
 
-    def __init__(self, model_path: Path, shield: dict | None = None) -> None:
+    new = xorshift32(states)
+    z = np.asarray(z, dtype=np.float64)
+    cum = np.cumsum(np.exp(z - z.max(axis=1, keepdims=True)), axis=1)
+    t = (new >> np.uint64(8)).astype(np.float64) / 16777216.0 * cum[:, -1]
+    below = t[:, None] < cum
+    a = np.where(below.any(axis=1), below.argmax(axis=1), z.shape[1] - 1)
+    return a.astype(np.int64), new.astype(np.uint32)
+
+
+class NetPolicy(BatchPolicy):
+    """The head of the torch policies: argmax, or (sample_seed given: ~sample) a draw by sample_logits with
+    one PRNG state per slot, the state of episode i prng_seed(sample_seed, i) (host_sim.binding); then the
+    optional ahead shield on that action (the network's left >= right preference picks the turn)."""
+
+    def __init__(self, name: str, shield: dict | None, sample_seed: int | None) -> None:
+        self.shield, self.sample_seed = shield, sample_seed  # export.shield arguments or None; int or None
+        self.name = name + ("+shield" if shield else "") + (SAMPLE if sample_seed is not None else "")
+        self.states = np.ones(1, np.uint32)
+
+    def reset(self, worlds, robot):
+        self.reset_states(np.arange(len(worlds)))
+
+    def reset_episodes(self, worlds, robot, episode_ids):
+        self.reset(worlds, robot)
+        self.reset_states(episode_ids)
+
+    def reset_states(self, episode_ids) -> None:
+        if self.sample_seed is not None:
+            from host_sim.binding import prng_states
+
+            self.states = prng_states(self.sample_seed, episode_ids)
+
+    def head(self, z: np.ndarray, obs: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        if self.sample_seed is None:
+            a = z.argmax(1)
+        else:
+            a, self.states[idx] = sample_logits(z, self.states[idx])
+        if self.shield:
+            a = shielded(obs, a, z[:, 1] >= z[:, 2], self.shield)
+        return a.astype(np.int64)
+
+
+class MemoryTorch(NetPolicy):
+    """A short-memory torch model (training.memory, obs + one-hots of its own last k actions):
+    keeps each robot's last (executed) actions per slot; reset() starts every episode with none."""
+
+    def __init__(self, model_path: Path, shield: dict | None = None, sample_seed: int | None = None) -> None:
         import torch
 
         from training.memory import load_memory_model
@@ -245,12 +305,12 @@ class MemoryTorch(BatchPolicy):
         torch.set_num_threads(1)
         self.net = load_memory_model(model_path)
         self.k = self.net.cfg.n_prev
-        self.shield = shield  # export.shield arguments, or None
-        self.name = "torch-mem" + ("+shield" if shield else "")
-        self.info = {"model": str(model_path), "n_prev": self.k, "shield": shield}
+        super().__init__("torch-mem", shield, sample_seed)
+        self.info = {"model": str(model_path), "n_prev": self.k, "shield": shield, "sample_seed": sample_seed}
         self.prev = np.full((1, max(1, self.k)), -1, dtype=np.int64)
 
     def reset(self, worlds, robot):
+        super().reset(worlds, robot)
         self.prev = np.full((len(worlds), max(1, self.k)), -1, dtype=np.int64)
 
     def __call__(self, poses, obs, idx):
@@ -260,11 +320,9 @@ class MemoryTorch(BatchPolicy):
 
         with torch.no_grad():
             z = self.net(torch.from_numpy(memory_features(obs, self.prev[idx], self.k))).numpy()
-        a = z.argmax(1)
-        if self.shield:
-            a = shielded(obs, a, z[:, 1] >= z[:, 2], self.shield)
+        a = self.head(z, obs, idx)
         self.prev[idx] = np.concatenate([a[:, None], self.prev[idx, :-1]], axis=1)  # the executed action
-        return a.astype(np.int64)
+        return a
 
 
 DEFAULT_SHIELD = {"step_px": 10, "radius_px": 12, "margin_px": 4}  # the paper's robot (RobotConfig) + 4 px (chosen on the seed-1 suite)
@@ -277,10 +335,10 @@ def shielded(obs: np.ndarray, actions: np.ndarray, prefer_left: np.ndarray, shie
     return shield_action(ranges_px(obs), actions, prefer_left, **shield)
 
 
-class TorchShielded(BatchPolicy):
-    """The memoryless torch model with the ahead shield (the network's left/right preference picks the turn)."""
+class TorchNet(NetPolicy):
+    """The memoryless torch model with the ahead shield (torch+shield) and/or sampled (torch~sample, ...)."""
 
-    def __init__(self, model_path: Path, shield: dict) -> None:
+    def __init__(self, model_path: Path, shield: dict | None = None, sample_seed: int | None = None) -> None:
         import torch
 
         from training.model import load_checkpoint
@@ -288,16 +346,16 @@ class TorchShielded(BatchPolicy):
         torch.set_num_threads(1)
         self.net, ckpt = load_checkpoint(model_path)
         self.net.eval()
-        self.name = "torch+shield"
-        self.shield = shield
-        self.info = {"model": str(model_path), "weights_sha256": ckpt.get("weights_sha256"), "shield": shield}
+        super().__init__("torch", shield, sample_seed)
+        self.info = {"model": str(model_path), "weights_sha256": ckpt.get("weights_sha256"), "shield": shield,
+                     "sample_seed": sample_seed}
 
     def __call__(self, poses, obs, idx):
         import torch
 
         with torch.no_grad():
             z = self.net(torch.from_numpy(np.asarray(obs, dtype=np.float32))).numpy()
-        return shielded(obs, z.argmax(1), z[:, 1] >= z[:, 2], self.shield).astype(np.int64)
+        return self.head(z, obs, idx)
 
 
 def _torch_policy(model_path: Path) -> Stateless:
@@ -316,8 +374,25 @@ def _torch_policy(model_path: Path) -> Stateless:
     return Stateless("torch", act, {"model": str(model_path), "weights_sha256": ckpt.get("weights_sha256")})
 
 
+class CSampled(Baseline):
+    """A ~sample C policy: host_sim.binding.CSampledPolicy (policy_step_sample_f32_batch, memoryless builds
+    too), fresh memories per batch and the PRNG state of episode i prng_seed(sample_seed, i)."""
+
+    def __init__(self, name: str, pol: Any, shield: dict | None, sample_seed: int) -> None:
+        from host_sim.binding import CSampledPolicy, Shield
+
+        pol.check_step_sample()  # an older library: skipped with the reason, before the run
+        super().__init__(name, lambda robot: CSampledPolicy(pol, Shield(**shield) if shield else None, sample_seed))
+
+    def reset_episodes(self, worlds, robot, episode_ids):
+        from host_sim.binding import prng_states
+
+        self.impl = self.make(robot)
+        self.impl.reset(len(worlds), seeds=prng_states(self.impl.seed, episode_ids))
+
+
 def _c_policy(dtype: str, fw_root: Path, onnx: Path | None, name: str | None = None,
-              shield: dict | None = None) -> BatchPolicy:
+              shield: dict | None = None, sample_seed: int | None = None) -> BatchPolicy:
     from host_sim.binding import CMemoryPolicy, Policy, Shield
 
     pol = Policy(fw_root / dtype)
@@ -330,6 +405,11 @@ def _c_policy(dtype: str, fw_root: Path, onnx: Path | None, name: str | None = N
         except Exception as e:  # reported, not fatal: the C is still evaluated as built
             info["model_check"] = f"MISMATCH with {onnx}: {e}"
             print(f"evaluate: warning: {name}: {e}", file=sys.stderr)
+    if sample_seed is not None:  # the sampled step API (memoryless builds too: the memory is then unused)
+        info["n_prev"], info["shield"], info["sample_seed"] = pol.n_prev, shield, sample_seed
+        b = CSampled(name, pol, shield, sample_seed)
+        b.info = info
+        return b
     if shield:  # the step API with the ahead shield (memoryless builds too: the memory is then unused)
         info["n_prev"], info["shield"] = pol.n_prev, shield
         b = Baseline(name, lambda robot: CMemoryPolicy(pol, "f32", Shield(**shield)))
@@ -350,6 +430,7 @@ class PolicyArgs:
     onnx: Path | None = None
     memory_model: Path = Path("build/memory/k1/policy.pt")
     shield: dict = field(default_factory=lambda: dict(DEFAULT_SHIELD))  # export.shield args of the +shield policies
+    sample_seed: int = 0  # the ~sample policies: episode i starts from binding.prng_seed(sample_seed, i)
 
 
 def build_policy(spec: str, args: PolicyArgs = PolicyArgs()) -> BatchPolicy:
@@ -366,47 +447,46 @@ def build_policy(spec: str, args: PolicyArgs = PolicyArgs()) -> BatchPolicy:
             fn.name = name
             return fn
         return Stateless(name, fn, {"factory": target})
+    if spec.endswith(SAMPLE):
+        return _network_policy(spec[:-len(SAMPLE)], args, args.sample_seed, spec)
     if spec == "expert":
         return ExpertPolicy()
     if spec == "apf":
         return Baseline("apf", lambda robot: APF(robot=robot))
     if spec == "dwa":
         return Baseline("dwa", lambda robot: DWA(robot=robot))
-    if spec == "torch":
+    if spec.startswith(("torch", "c-")):
+        return _network_policy(spec, args, None, spec)
+    raise ValueError(f"unknown policy {spec!r}; supported: {SUPPORTED}")
+
+
+def _network_policy(spec: str, args: PolicyArgs, sample_seed: int | None, full: str) -> BatchPolicy:
+    """torch / c-<dtype> with their +shield / -mem variants; sample_seed not None: the ~sample form (full: the spec)."""
+    shield = args.shield if spec.endswith("+shield") else None
+    if spec in ("torch", "torch+shield"):
         if not args.model.is_file():
             raise FileNotFoundError(f"{args.model} not found (run `make train`)")
-        return _torch_policy(args.model)
+        if spec == "torch" and sample_seed is None:
+            return _torch_policy(args.model)
+        return TorchNet(args.model, shield, sample_seed)
     if spec in ("torch-mem", "torch-mem+shield"):
         if not args.memory_model.is_file():
             raise FileNotFoundError(f"{args.memory_model} not found (run `make memory`)")
-        return MemoryTorch(args.memory_model, shield=args.shield if spec.endswith("+shield") else None)
-    if spec == "torch+shield":
-        if not args.model.is_file():
-            raise FileNotFoundError(f"{args.model} not found (run `make train`)")
-        return TorchShielded(args.model, args.shield)
-    if spec.startswith("c-") and spec.endswith(("-mem", "-mem+shield")):  # the short-memory builds
-        dtype = spec[2:].split("-mem")[0]
-        if dtype not in ("int8", "int16", "float32"):
-            raise ValueError(f"policy {spec!r}: C dtypes are int8, int16, float32")
-        fw = args.memory_model.parent / "firmware"
-        if not (fw / dtype / "libpolicy.so").is_file():
-            raise FileNotFoundError(f"{fw / dtype}/libpolicy.so not found (run `make memory-firmware`)")
-        return _c_policy(dtype, fw, args.memory_model.with_suffix(".onnx"), spec,
-                         shield=args.shield if spec.endswith("+shield") else None)
-    if spec.startswith("c-") and spec.endswith("+shield"):
-        dtype = spec[2:-len("+shield")]
-        if dtype not in ("int8", "int16", "float32"):
-            raise ValueError(f"policy {spec!r}: C dtypes are int8, int16, float32")
-        return _c_policy(dtype, args.firmware, args.onnx, spec, shield=args.shield)
-    if spec.startswith("c-"):
-        dtype = spec[2:]
-        if dtype not in ("int8", "int16", "float32"):
-            raise ValueError(f"policy {spec!r}: C dtypes are int8, int16, float32")
-        if not (args.firmware / dtype / "libpolicy.so").is_file():
-            raise FileNotFoundError(f"{args.firmware / dtype}/libpolicy.so not found (run `make export DTYPE={dtype}`)")
-        return _c_policy(dtype, args.firmware, args.onnx)
-    raise ValueError(f"unknown policy {spec!r}; supported: expert, torch, c-int8, c-int16, c-float32, c-<dtype>+shield, torch+shield, torch-mem, torch-mem+shield, c-<dtype>-mem, c-<dtype>-mem+shield, apf, dwa, "
-                     f"NAME=module:factory")
+        return MemoryTorch(args.memory_model, shield, sample_seed)
+    if not spec.startswith("c-"):
+        raise ValueError(f"unknown policy {full!r}; supported: {SUPPORTED}")
+    mem = spec.endswith(("-mem", "-mem+shield"))  # the short-memory builds
+    dtype = spec[2:].split("-mem")[0].split("+shield")[0]
+    if dtype not in ("int8", "int16", "float32") or spec != f"c-{dtype}" + "-mem" * mem + "+shield" * bool(shield):
+        raise ValueError(f"policy {full!r}: C dtypes are int8, int16, float32 (c-<dtype>[-mem][+shield][{SAMPLE}])")
+    if mem:
+        fw, onnx = args.memory_model.parent / "firmware", args.memory_model.with_suffix(".onnx")
+        make = "make memory-firmware"
+    else:
+        fw, onnx, make = args.firmware, args.onnx, f"make export DTYPE={dtype}"
+    if not (fw / dtype / "libpolicy.so").is_file():
+        raise FileNotFoundError(f"{fw / dtype}/libpolicy.so not found (run `{make}`)")
+    return _c_policy(dtype, fw, onnx, full, shield=shield, sample_seed=sample_seed)
 
 
 # ----------------------------------------------------------------------------- metrics
@@ -542,7 +622,10 @@ def run_policy(policy: BatchPolicy, episodes: list[Episode]) -> dict[str, Any]:
     for (robot, d_max), ids in groups.items():
         worlds = [episodes[i].world for i in ids]
         sim = MultiSim(worlds, np.stack([w.start for w in worlds]), robot, d_max)
-        policy.reset(worlds, robot)
+        if hasattr(policy, "reset_episodes"):  # with the episode indices: the ~sample policies' seeds
+            policy.reset_episodes(worlds, robot, np.asarray(ids))
+        else:
+            policy.reset(worlds, robot)
         hist = [sim.poses.copy()]
         while sim.running.any():
             idx = np.nonzero(sim.running)[0]
@@ -780,13 +863,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--maps", action="append", default=[], metavar="GLOB",
                     help="map files (navpolicy-map JSON): a file, a folder or a glob; repeatable; tier 'files'")
     ap.add_argument("--policies", default=",".join(DEFAULT_POLICIES),
-                    help="comma-separated: expert, torch, c-int8, c-int16, c-float32, c-<dtype>+shield, torch+shield, torch-mem, torch-mem+shield, c-<dtype>-mem, c-<dtype>-mem+shield, apf, dwa, NAME=module:factory")
+                    help=f"comma-separated: {SUPPORTED}")
     ap.add_argument("--model", type=Path, default=Path("build/model/policy.pt"), help="torch checkpoint")
     ap.add_argument("--onnx", type=Path, default=None,
                     help="ONNX the C builds should come from (checked, mismatch warned); default: --model with .onnx")
     ap.add_argument("--firmware", type=Path, default=Path("build/firmware"), help="folder of the <dtype>/ C builds")
     ap.add_argument("--shield-margin", type=int, default=DEFAULT_SHIELD["margin_px"],
                     help="the ahead shield's extra clearance in px for the +shield policies (radius 12, step 10 fixed)")
+    ap.add_argument("--sample-seed", type=int, default=0,
+                    help="the ~sample policies: episode i (its index in the run: suite maps, then map files) starts "
+                         "from the xorshift32 state host_sim.binding.prng_seed(SAMPLE_SEED, i), its own stream")
     ap.add_argument("--memory-model", type=Path, default=Path("build/memory/k1/policy.pt"),
                     help="short-memory checkpoint for torch-mem (make memory)")
     ap.add_argument("--out-dir", type=Path, default=Path("build/eval"), help="metrics.json and the pictures go here")
@@ -827,7 +913,7 @@ def main(argv: list[str] | None = None) -> int:
             save_map(a.save_maps / f"{e.label}.json", e.world, e.robot, e.d_max, name=e.label, tier=e.tier,
                      meta={k: v for k, v in e.info.items()} | {"suite_seed": a.seed, "suite_n": a.n})
     pargs = PolicyArgs(a.model, a.firmware, a.onnx if a.onnx is not None else a.model.with_suffix(".onnx"),
-                       a.memory_model, dict(DEFAULT_SHIELD, margin_px=a.shield_margin))
+                       a.memory_model, dict(DEFAULT_SHIELD, margin_px=a.shield_margin), a.sample_seed)
     policies, skipped = [], {}
     for spec in [s.strip() for s in a.policies.split(",") if s.strip()]:
         try:
@@ -854,6 +940,7 @@ def main(argv: list[str] | None = None) -> int:
 
     doc = {
         "format": EVAL_FORMAT, "version": EVAL_VERSION, "seed": a.seed, "n_suite": a.n, "map_files": a.maps,
+        "sample_seed": a.sample_seed,
         "policies": [p.name for p in policies], "skipped": skipped,
         "policy_info": {p.name: getattr(p, "info", {}) for p in policies},
         "robot": asdict(robot), "metric_config": asdict(mcfg),

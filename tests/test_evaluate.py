@@ -185,3 +185,55 @@ def test_memory_policy_keeps_per_slot_history_and_the_shield_vetoes(tmp_path):
         assert 0 not in sh(np.zeros((3, 3)), close, np.arange(3)).tolist()
     r = run_policy(pol, eps)
     assert len(r["paths"]) == 3 and all(s in ("success", "collision", "timeout") for s in r["status"])
+
+
+def test_sampled_policies_run_and_reproduce(tmp_path, capsys):
+    """The ~sample policies (C memoryless and memory + shield through the sampled step, torch ones) run in
+    the suite, give the same episodes for the same --sample-seed and other ones for another seed."""
+    import sys
+    from pathlib import Path
+
+    pytest.importorskip("torch")
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import export_models as em
+
+    from export.build import export
+    from host_sim.evaluate import PolicyArgs, build_policy, run_policy, suite_episodes
+    from training.memory import save_memory_model
+    from training.model import build_model, save_checkpoint
+
+    calib = em.write_calib_csv(tmp_path / "calib.csv", n=400)
+    export(em.helper_mlp(tmp_path / "m.onnx", opset=13, sizes=(18, 24, 16, 3)), "int8", "double", calib,
+           tmp_path / "fw" / "int8", eval_tool=False)
+    (tmp_path / "mem").mkdir()
+    _, net = em.memory_mlp(tmp_path / "mem" / "policy.onnx", 1, seed=1)
+    save_memory_model(tmp_path / "mem" / "policy.pt", net, {})
+    export(str(tmp_path / "mem" / "policy.onnx"), "int8", "double", calib, tmp_path / "mem" / "firmware" / "int8",
+           eval_tool=False)
+    save_checkpoint(tmp_path / "policy.pt", build_model(seed=0))
+    robot = RobotConfig(max_steps=60)
+    eps = suite_episodes(3, 5, robot)
+
+    def args(seed):
+        return PolicyArgs(tmp_path / "policy.pt", tmp_path / "fw", None, tmp_path / "mem" / "policy.pt",
+                          sample_seed=seed)
+
+    specs = ("c-int8~sample", "c-int8-mem+shield~sample", "torch~sample", "torch-mem~sample", "torch-mem+shield~sample")
+    for spec in specs:
+        runs = [run_policy(build_policy(spec, args(s)), eps)["paths"] for s in (0, 0, 1)]
+        assert build_policy(spec, args(0)).name == spec
+        same = lambda a, b: all(np.array_equal(x, y) for x, y in zip(a, b))  # noqa: E731
+        assert same(runs[0], runs[1]), spec
+        assert not same(runs[0], runs[2]), spec
+        argmax = run_policy(build_policy(spec[:-len("~sample")], args(0)), eps)["paths"]
+        assert not same(runs[0], argmax), spec
+    # seeds follow the episode index, not the batch: episode 2 alone in a later group draws the same
+    pol = build_policy("c-int8~sample", args(0))
+    r_all = run_policy(pol, eps)["paths"]
+    eps2 = eps[:2] + [type(eps[2])(eps[2].world, eps[2].tier, eps[2].label, RobotConfig(max_steps=61))]
+    r_grp = run_policy(pol, eps2)["paths"]
+    assert np.array_equal(r_all[2][:61], r_grp[2][:61]) and np.array_equal(r_all[0], r_grp[0])
+    assert main(["--n", "3", "--max-steps", "5", "--no-figures", "--out-dir", str(tmp_path / "e"),
+                 "--policies", "expert~sample"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown policy 'expert~sample'" in err and "~sample" in err.split("supported:")[1]
