@@ -166,5 +166,5 @@ memory: setup     ## short-memory policy (last action as input) vs memoryless, D
 
 # evaluation suite (host_sim/evaluate.py): EVAL_N= maps (open/cluttered/traps), MAPS= glob or folder of map JSON, POLICIES=
 .PHONY: eval
-eval: setup       ## expert, torch, int8 C, the memory policy (torch, int8 C, + shield), APF, DWA on EVAL_N=300 seeded maps (+MAPS=, POLICIES=) -> build/eval/
+eval: setup       ## expert, torch, int8 C (argmax, ~sample), the memory policy (torch, int8 C, + shield, + shield ~sample), APF, DWA on EVAL_N=300 seeded maps (+MAPS=, POLICIES=) -> build/eval/
 	$(PY) -m host_sim.evaluate --n $(or $(EVAL_N),300) --seed $(SEED) --model $(MODEL:.onnx=.pt) $(if $(filter %.onnx,$(MODEL)),--onnx $(MODEL)) --firmware $(BUILD)/firmware --out-dir $(BUILD)/eval $(if $(MAPS),--maps '$(MAPS)') $(if $(POLICIES),--policies $(POLICIES))
