@@ -13,77 +13,14 @@
  *         and the exit status: 0 when every call returned POLICY_OK or POLICY_OK_SANITIZED
  *         and decide agreed with forward, 1 otherwise, 2 when the stack window overflowed.
  *
- * Timing: SysTick (24-bit, counting down at the core clock, 25 MHz on qemu's mps2 boards)
- * is read right before and after each call. Under `qemu -icount shift=N` the virtual clock
- * advances 2^N ns per guest instruction, so ticks convert to instructions exactly
- * (run_target.py does the conversion and subtracts the empty measurement).
- * Stack: before each call the window below the caller's sp is painted with a pattern;
- * after it the lowest overwritten word gives the call's stack depth (harness-side check of
- * the static .su/call-graph figure).
+ * Timing and stack measurement: tv_harness.h.
  */
 #include <stdint.h>
 
 #include "policy.h"
 #include "semihost.h"
+#include "tv_harness.h"
 #include "vectors.h"
-
-#define SYST_CSR (*(volatile uint32_t *)0xE000E010u)
-#define SYST_RVR (*(volatile uint32_t *)0xE000E014u)
-#define SYST_CVR (*(volatile uint32_t *)0xE000E018u)
-
-#ifndef TV_STACK_WINDOW
-#define TV_STACK_WINDOW 8192u /* bytes painted below the caller's sp */
-#endif
-#define TV_STACK_GAP 64u      /* top bytes left for paint()/depth()'s own (empty) frames */
-#define TV_PATTERN 0xC0DEFACEu
-
-static inline uint32_t ticks_now(void) { return SYST_CVR; }
-
-/* Down-counter: elapsed = start - end modulo 2^24. */
-static inline uint32_t ticks_elapsed(uint32_t start, uint32_t end) { return (start - end) & 0xFFFFFFu; }
-
-static inline uint32_t sp_now(void)
-{
-    uint32_t sp;
-    __asm__ volatile("mov %0, sp" : "=r"(sp));
-    return sp;
-}
-
-/* Leaf functions without a frame (checked in their .su): they run inside the gap. */
-__attribute__((noinline)) static void paint(volatile uint32_t *lo, volatile uint32_t *hi)
-{
-    while (lo < hi) {
-        *lo++ = TV_PATTERN;
-    }
-}
-
-__attribute__((noinline)) static uint32_t lowest_dirty(volatile uint32_t *lo, volatile uint32_t *hi)
-{
-    while (lo < hi && *lo == TV_PATTERN) {
-        lo++;
-    }
-    return (uint32_t)(uintptr_t)lo;
-}
-
-static uint32_t fnv1a_word(uint32_t h, uint32_t w)
-{
-    for (int k = 0; k < 4; k++) {
-        h ^= (w >> (8 * k)) & 0xFFu;
-        h *= 16777619u;
-    }
-    return h;
-}
-
-static uint32_t out_bits(policy_out_t v)
-{
-    union {
-        policy_out_t v;
-        uint32_t u;
-    } pun;
-    pun.u = 0u;
-    pun.v = v;
-    return pun.u;
-}
 
 static void put_out(policy_out_t v)
 {
@@ -94,6 +31,8 @@ static void put_out(policy_out_t v)
 #endif
 }
 
+/* The calls are timed and painted in line, not through TV_MEASURE (step_main.c): that moves the
+ * argument setup into the timed window and shifts the published counts by a few instructions. */
 int main(void)
 {
     uint32_t sp = sp_now();
@@ -102,9 +41,7 @@ int main(void)
     uint32_t stack_fwd = 0u, stack_dec = 0u, h = 2166136261u;
     int status = 0;
 
-    SYST_RVR = 0xFFFFFFu;
-    SYST_CVR = 0u;
-    SYST_CSR = 5u; /* enable, core clock, no interrupt */
+    ticks_start();
 
     uint32_t c0 = ticks_now();
     uint32_t c1 = ticks_now();
@@ -153,21 +90,5 @@ int main(void)
         sh_put_u32(ticks_elapsed(t2, t3));
         sh_putc('\n');
     }
-    sh_puts("calib ");
-    sh_put_u32(ticks_elapsed(c0, c1));
-    sh_puts("\nstack ");
-    sh_put_u32(stack_fwd);
-    sh_putc(' ');
-    sh_put_u32(stack_dec);
-    sh_putc(' ');
-    sh_put_u32(TV_STACK_WINDOW);
-    sh_puts("\ndone ");
-    sh_put_u32(TV_N);
-    sh_putc(' ');
-    sh_put_hex32(h);
-    sh_putc('\n');
-    if (stack_fwd >= TV_STACK_WINDOW - TV_STACK_GAP || stack_dec >= TV_STACK_WINDOW - TV_STACK_GAP) {
-        status = 2;
-    }
-    return status;
+    return tv_finish(status, ticks_elapsed(c0, c1), stack_fwd, stack_dec, TV_N, h);
 }
