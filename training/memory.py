@@ -403,6 +403,32 @@ def export_onnx(model: MemoryPolicyNet, out: Path, X_check: np.ndarray) -> dict[
             "max_abs_probs_diff": dmax, "n_inputs": model.cfg.n_inputs, "input_columns": cols}
 
 
+def seeded_net(n_prev: int = 1, seed: int = 1, hidden: Sequence[int] | None = None) -> MemoryPolicyNet:
+    """An untrained short-memory net of the deployed shape (MemoryConfig's hidden unless given), for
+    the firmware's step images without `make memory` (firmware_c/target/run_target.py): He-normal
+    weights and N(0, 0.1) biases so that its decisions vary with the sensors and the memory (PyTorch's
+    default init of this deep RReLU net answers the same action everywhere), the memory inputs'
+    weights x4 as tests/test_memory_export.py does. Same seed, same weights."""
+    torch.manual_seed(seed)
+    cfg = MemoryConfig(n_prev=n_prev) if hidden is None else MemoryConfig(n_prev=n_prev, hidden=tuple(hidden))
+    net = MemoryPolicyNet(cfg)
+    with torch.no_grad():
+        for m in net.layers:
+            if isinstance(m, nn.Linear):
+                nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
+                nn.init.normal_(m.bias, std=0.1)
+        net.layers[0].weight[:, N_BEAMS + 1:] *= 4.0
+    return net.eval()
+
+
+def export_seeded(out: Path, n_prev: int = 1, seed: int = 1, hidden: Sequence[int] | None = None) -> dict[str, Any]:
+    """seeded_net -> ONNX at out (export_onnx, checked by onnxruntime on 500 random rows)."""
+    rng = np.random.default_rng(seed)
+    obs = np.c_[rng.uniform(0, D_MAX, (500, N_BEAMS)), rng.uniform(-180, 180, (500, 1))]
+    X = memory_features(obs, rng.integers(-1, N_ACTIONS, (500, max(n_prev, 1))), n_prev)
+    return export_onnx(seeded_net(n_prev, seed, hidden), Path(out), X)
+
+
 def plot_iterations(results: dict[str, Any], path: Path, n_maps: int) -> None:
     """Success / spinning / collisions per DAgger iteration, one line style per variant."""
     import matplotlib
