@@ -110,9 +110,9 @@ bench: policy_bench ## torch/onnxruntime/emulator/C (ctypes + native) ns per dec
 
 # Cortex-M under qemu (firmware_c/target/): needs arm-none-eabi-gcc + qemu-system-arm (.ci/run installs them)
 .PHONY: target
-target: setup     ## Cortex-M4F/M3/M0 images under qemu: bit-exact vs host C, footprint, instructions -> build/target/
+target: setup     ## Cortex-M4F/M3/M0 images under qemu (decide; step + shielded step of the memory model, MEMORY_MODEL=): bit-exact vs host C, footprint, instructions -> build/target/
 	$(MAKE) --no-print-directory export DTYPE=all
-	$(PY) firmware_c/target/run_target.py --seed $(SEED)
+	$(PY) firmware_c/target/run_target.py --seed $(SEED) --memory-model $(or $(MEMORY_MODEL),auto) --memory-calib $(DATA)
 
 clean:            ## remove build/ (keeps .venv)
 	rm -rf $(BUILD) policy_bench policy_eval

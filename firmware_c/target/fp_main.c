@@ -3,12 +3,17 @@
  * apart from this harness (startup, semihosting exit, this main). Run, it exits with
  * status = the call's status * 16 + action; run_target.py only links and measures it.
  * Built twice: as is (what a firmware that only decides links) and with -DFP_ALL_RAW
- * (policy_decide_raw + policy_forward_raw + policy_sample_raw, the raw API in full). */
+ * (policy_decide_raw + policy_forward_raw + policy_sample_raw, the raw API in full); for the step
+ * images of a short-memory model with -DFP_STEP (policy_memory_reset + one policy_step_raw) and
+ * -DFP_STEP_SHIELDED (the same with policy_step_shielded_raw and a shield) instead. */
 #include <stdint.h>
 
 #include "policy.h"
 
 static volatile int16_t fp_obs[POLICY_N_INPUTS];
+#if defined(FP_STEP_SHIELDED)
+static volatile int16_t fp_shield[3]; /* step, radius, margin: unknown to the compiler, as fp_obs */
+#endif
 
 int main(void)
 {
@@ -17,7 +22,18 @@ int main(void)
     for (uint32_t i = 0; i < POLICY_N_INPUTS; i++) {
         obs[i] = fp_obs[i];
     }
+#if defined(FP_STEP) || defined(FP_STEP_SHIELDED)
+    policy_memory_t mem;
+    policy_memory_reset(&mem);
+#if defined(FP_STEP_SHIELDED)
+    const policy_shield_t shield = {fp_shield[0], fp_shield[1], fp_shield[2]};
+    policy_status_t st = policy_step_shielded_raw(&mem, &shield, obs, &action);
+#else
+    policy_status_t st = policy_step_raw(&mem, obs, &action);
+#endif
+#else
     policy_status_t st = policy_decide_raw(obs, &action);
+#endif
 #if defined(FP_ALL_RAW)
     /* the whole raw API: forward (raw outputs) and the stochastic head too */
     policy_out_t out[POLICY_N_OUTPUTS];
