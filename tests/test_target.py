@@ -2,7 +2,9 @@
 
 Skipped, with the reason, when arm-none-eabi-gcc or qemu-system-arm is missing (.ci/run installs
 them). The firmware comes from a tiny model trained here (3 epochs on synthetic data) and exported
-with `python -m export --dtype all`, so the test does not depend on build/.
+with `python -m export --dtype all`, so the test does not depend on build/. The step images use
+the seeded short-memory stand-in (`--memory-model seeded`, what make target takes when
+build/memory/k1/policy.onnx is missing), exported by run_target.py itself.
 """
 from __future__ import annotations
 
@@ -107,10 +109,17 @@ def firmware(tmp_path_factory):
 
 
 def test_quick_target_run_is_bit_exact(firmware, tmp_path):
-    """run_target.py --quick: every dtype on the M4F and the M3, int8/int16 on the M0, -O2: zero mismatches, exit 0."""
+    """run_target.py --quick: every dtype on the M4F and the M3, int8/int16 on the M0, -O2: zero mismatches,
+    exit 0; and the step images of the seeded short-memory stand-in (what make target takes without make
+    memory), checked in the same run (one heavy test, so that pytest-xdist does not build the firmware
+    twice): policy_step_raw and policy_step_shielded_raw, int8/int16 on the M4F and the M0, every step's
+    status, action and memory and the final memories equal to the host C over episodes with resets and
+    invalid memory entries, and the sequences exercise the memory and the shield."""
     out = tmp_path / "target"
-    r = subprocess.run([*RUN, "--quick", "--n", "200", "--n-soft-float", "40", "--firmware", str(firmware),
-                        "--out", str(out)], capture_output=True, text=True, timeout=600, cwd=ROOT)
+    r = subprocess.run([*RUN, "--quick", "--n", "200", "--n-soft-float", "40", "--steps", "240",
+                        "--firmware", str(firmware), "--out", str(out), "--memory-model", "seeded",
+                        "--memory-calib", str(firmware.parent.parent / "syn.csv"), "--memory-cores", "m4f,m0"],
+                       capture_output=True, text=True, timeout=900, cwd=ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
     summary = json.loads((out / "target.json").read_text())
     assert summary["ok"] is True
@@ -125,22 +134,80 @@ def test_quick_target_run_is_bit_exact(firmware, tmp_path):
         assert v["instructions"]["decide_mean"] > 1000
     fp = json.loads((out / "footprint.json").read_text())
     for name, f in fp.items():
-        assert f["flash"] > f["header"]["POLICY_WEIGHT_BYTES"] // 2, name
-        assert f["ram"] == 0, name  # no global mutable state
-        assert f["stack"] >= f["header"]["POLICY_SCRATCH_BYTES"], name
+        for e in (f, f.get("shielded", f)):
+            assert e["flash"] > e["header"]["POLICY_WEIGHT_BYTES"] // 2, name
+            assert e["ram"] == 0, name  # no global mutable state
+            assert e["stack"] >= e["header"]["POLICY_SCRATCH_BYTES"], name
     assert "target {" in r.stdout and "not cycles" in r.stdout
+    # the step images
+    assert "seeded" in summary["memory_model"]["description"] and summary["memory_model"]["n_prev"] == 1
+    assert "Short-memory step images: seeded UNTRAINED stand-in" in r.stdout and "Instructions per step" in r.stdout
+    assert summary["steps"]["n"] == 240
+    assert summary["steps"]["shield"] == {"step_px": 10, "radius_px": 12, "margin_px": 4}
+    steps = summary["step_variants"]
+    assert {v["variant"] for v in steps} == {f"step-{d}-{c}-O2" for d in ("int8", "int16") for c in ("m4f", "m0")}
+    for v in steps:
+        c, e = v["compare"], v["exercised"]
+        assert v["exit_status"] == 0 and v["checksum_ok"], v
+        assert c["mismatches"] == 0 and c["n"] == 240, c
+        assert c["plain_final_memory_ok"] and c["shielded_final_memory_ok"], c
+        assert e["episodes"] > 5 and e["bad_memory_entries"] > 0, e
+        assert e["memory_changed_action"] > 0 and e["shield_vetoes"] > 0, e
+        assert e["host_shielded_vs_shield_spec_mismatches"] == 0, e
+        assert v["instructions"]["step_mean"] > 1000 and v["instructions"]["step_shielded_mean"] > 1000
+    assert fp["step-int8-m4f-O2"]["entry"] == "policy_step_raw"
+    assert fp["step-int8-m4f-O2"]["shielded"]["entry"] == "policy_step_shielded_raw"
 
 
-def test_a_wrong_host_reference_is_caught(firmware, tmp_path):
-    """The comparison is not vacuous: the int8 image against the int16 host library mismatches."""
-    bad = tmp_path / "fw" / "int8"
-    bad.mkdir(parents=True)
-    shutil.copy(firmware / "int8" / "policy_weights.h", bad)
-    shutil.copy(firmware / "int16" / "libpolicy.so", bad)
+@pytest.fixture(scope="module")
+def memory_firmware(tmp_path_factory):
+    """int8/int16 exports of a small seeded short-memory model (hidden 24, 16: seconds)."""
+    from export.build import export
+    from training.memory import export_seeded
+
+    sys.path.insert(0, str(ROOT / "tests"))
+    import export_models as em
+
+    d = tmp_path_factory.mktemp("target_mem")
+    calib = em.write_calib_csv(d / "calib.csv", n=600)
+    export_seeded(d / "k1.onnx", n_prev=1, seed=2, hidden=(24, 16))
+    for dtype in ("int8", "int16"):
+        export(d / "k1.onnx", dtype, calib=calib, out_dir=d / "firmware" / dtype, eval_tool=False)
+    return d / "firmware"
+
+
+def test_a_wrong_host_reference_is_caught(firmware, memory_firmware, tmp_path):
+    """The comparison is not vacuous: the int8 images (decide, and step of a memory model) against
+    the int16 host library mismatch."""
+    for src, dst in ((firmware, tmp_path / "fw"), (memory_firmware, tmp_path / "mem")):
+        bad = dst / "int8"
+        bad.mkdir(parents=True)
+        shutil.copy(src / "int8" / "policy_weights.h", bad)
+        shutil.copy(src / "int8" / "policy_model.json", bad)
+        shutil.copy(src / "int16" / "libpolicy.so", bad)
     out = tmp_path / "target"
     r = subprocess.run([*RUN, "--n", "40", "--dtypes", "int8", "--cores", "m3", "--opts", "O2",
-                        "--firmware", str(tmp_path / "fw"), "--out", str(out)],
+                        "--firmware", str(tmp_path / "fw"), "--out", str(out), "--steps", "300",
+                        "--memory-firmware", str(tmp_path / "mem"), "--memory-dtypes", "int8", "--memory-cores", "m3"],
                        capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert r.returncode == 1, r.stdout + r.stderr
-    v = json.loads((out / "target.json").read_text())["variants"][0]
+    summary = json.loads((out / "target.json").read_text())
+    v = summary["variants"][0]
     assert v["compare"]["mismatches"] > 0 and v["compare"]["first_mismatches"]
+    s = summary["step_variants"][0]
+    assert s["variant"] == "step-int8-m3-O2" and s["exit_status"] == 0 and s["checksum_ok"]
+    assert s["compare"]["mismatches"] > 0 and s["compare"]["first_mismatches"], s["compare"]
+    assert "NOT OK" in r.stdout and "steps.csv" in r.stdout
+
+
+def test_memory_model_auto_takes_the_deployed_model_else_the_stand_in(tmp_path, monkeypatch):
+    """make target on a fresh clone (no make memory): --memory-model auto means the seeded stand-in."""
+    monkeypatch.syspath_prepend(str(TARGET))
+    import run_target
+
+    monkeypatch.setattr(run_target, "DEPLOYED_MEMORY_MODEL", tmp_path / "k1" / "policy.onnx")
+    assert run_target.resolve_memory_model("auto") == "seeded"
+    (tmp_path / "k1").mkdir()
+    (tmp_path / "k1" / "policy.onnx").write_bytes(b"")
+    assert run_target.resolve_memory_model("auto") == str(tmp_path / "k1" / "policy.onnx")
+    assert run_target.resolve_memory_model("seeded") == "seeded"

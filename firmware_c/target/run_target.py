@@ -894,6 +894,13 @@ def _check_header(path: Path, want: dict[str, int], what: str) -> dict[str, int]
     return c
 
 
+def resolve_memory_model(model: str) -> str:
+    """--memory-model auto -> build/memory/k1/policy.onnx when make memory has written it, else "seeded"."""
+    if model != "auto":
+        return model
+    return str(DEPLOYED_MEMORY_MODEL) if DEPLOYED_MEMORY_MODEL.is_file() else "seeded"
+
+
 def prepare_memory(model: str, calib: Path, given_fw: Path | None, dtypes: list[str], out: Path,
                    jobs: int) -> dict:
     """The short-memory model's firmware for the step images; returns what was used.
@@ -901,15 +908,15 @@ def prepare_memory(model: str, calib: Path, given_fw: Path | None, dtypes: list[
     given_fw: an export folder (<dtype>/policy_weights.h, libpolicy.so) taken as it is. Else model:
     auto = build/memory/k1/policy.onnx when it exists (make memory), else the seeded stand-in;
     seeded = the stand-in; or an ONNX path. It is exported for each dtype as `make memory-firmware`
-    does (python -m export, calibration CSV calib) into out/memory/firmware/<dtype>/.
+    does (export.build.export with python -m export's defaults, calibration CSV calib) into
+    out/memory/firmware/<dtype>/.
     """
     global MEMORY_FIRMWARE_OUT
     if given_fw is not None:
         MEMORY_FIRMWARE_OUT = given_fw.resolve()
         model_path, desc = "(as exported)", f"the export given with --memory-firmware {given_fw}"
     else:
-        if model == "auto":
-            model = str(DEPLOYED_MEMORY_MODEL) if DEPLOYED_MEMORY_MODEL.is_file() else "seeded"
+        model = resolve_memory_model(model)
         if model == "seeded":
             from training.memory import export_seeded  # the project (installed in .venv): torch
             path = out / "memory" / f"seeded_k1_seed{SEEDED_MEMORY_SEED}.onnx"
@@ -929,12 +936,13 @@ def prepare_memory(model: str, calib: Path, given_fw: Path | None, dtypes: list[
         MEMORY_FIRMWARE_OUT = (out / "memory" / "firmware").resolve()
         model_path = str(path)
 
+        from export.build import export  # python -m export's defaults; no policy_eval (not needed here)
+
         def export_one(d: str) -> None:
-            cmd = [sys.executable, "-m", "export", "--model", str(path), "--dtype", d, "--calib", str(calib),
-                   "--out-dir", str(MEMORY_FIRMWARE_OUT / d)]
-            r = run(cmd, cwd=ROOT)
-            if r.returncode != 0:
-                raise TargetError(f"{' '.join(cmd)} failed:\n{r.stdout}{r.stderr}")
+            try:
+                export(path, d, calib=calib, out_dir=MEMORY_FIRMWARE_OUT / d, eval_tool=False)
+            except Exception as e:  # the generator's errors say what is wrong with the model
+                raise TargetError(f"export of {path} ({d}) failed: {type(e).__name__}: {e}") from e
 
         with cf.ThreadPoolExecutor(max_workers=jobs) as ex:
             list(ex.map(export_one, dtypes))
