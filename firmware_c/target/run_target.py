@@ -837,7 +837,8 @@ def print_step_tables(results: list[dict], memory: dict, steps: dict, out_dir: P
     sh = steps["shield"]
     print()
     print(f"Short-memory step images: {memory['description']}")
-    print(f"  model {_rel(memory['model'])} (onnx sha256 {memory['onnx_sha256'][:16]}, n_prev {memory['n_prev']}); "
+    model = f"model {_rel(memory['model'])} (" if memory["model"] else "("
+    print(f"  {model}onnx sha256 {memory['onnx_sha256'][:16]}, n_prev {memory['n_prev']}); "
           f"firmware {_rel(memory['firmware'])}/<dtype>/")
     print(f"  {steps['n']} steps in {steps['episodes']} episodes (reset at each start), {steps['bad_memory_entries']} "
           f"steps after an invalid memory entry; shield step {sh['step_px']}, radius {sh['radius_px']}, "
@@ -914,7 +915,7 @@ def prepare_memory(model: str, calib: Path, given_fw: Path | None, dtypes: list[
     global MEMORY_FIRMWARE_OUT
     if given_fw is not None:
         MEMORY_FIRMWARE_OUT = given_fw.resolve()
-        model_path, desc = "(as exported)", f"the export given with --memory-firmware {given_fw}"
+        model_path, desc = "", f"the export given with --memory-firmware {given_fw}"
     else:
         model = resolve_memory_model(model)
         if model == "seeded":
@@ -1090,7 +1091,7 @@ def main(argv: list[str] | None = None) -> int:
             "insns_per_decision": {r["variant"]: round(r["instructions"]["decide_mean"], 1)
                                    for r in results if "instructions" in r}}
     if step_results:
-        line.update(step_variants=len(step_results), memory_model=memory["model"],
+        line.update(step_variants=len(step_results), memory_model=memory["model"] or memory["firmware"],
                     step_mismatches=sum(r.get("compare", {}).get("mismatches", 1) for r in step_results),
                     insns_per_step={r["variant"]: [round(r["instructions"][f"{e}_mean"], 1)
                                                    for e in ("step", "step_shielded")]
