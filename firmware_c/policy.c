@@ -463,13 +463,10 @@ void policy_memory_push(policy_memory_t *mem, uint8_t action)
 }
 #endif
 
-/* One step of the raw step entries: sensors + the one-hots of mem -> the network -> the argmax, or
- * with rng_state (nonzero, checked by the callers) the sampled action of policy_sample_raw (probs_q16
- * may be NULL); then, with a shield (3-output models), the ahead shield on that action and the
- * network's preference; the executed action goes into mem. Pointers are checked by the callers. */
-static policy_status_t policy_step_raw_one(policy_memory_t *mem, const policy_shield_t *shield, uint32_t *rng_state,
-                                           uint32_t probs_q16[POLICY_N_OUTPUTS],
-                                           const int16_t sensors[POLICY_N_SENSORS], uint8_t *action)
+/* The first half of a raw step: sensors + the one-hots of mem -> the network's outputs and argmax
+ * (a memory entry that is neither an action nor POLICY_MEM_NONE makes it POLICY_OK_SANITIZED). */
+static policy_status_t policy_step_raw_forward(const policy_memory_t *mem, const int16_t sensors[POLICY_N_SENSORS],
+                                               uint8_t *a, policy_out_t out[POLICY_N_OUTPUTS])
 {
     int16_t obs[POLICY_N_INPUTS];
     for (int i = 0; i < POLICY_N_SENSORS; i++) {
@@ -481,28 +478,48 @@ static policy_status_t policy_step_raw_one(policy_memory_t *mem, const policy_sh
     for (int i = 0; i < 3 * POLICY_N_PREV; i++) {
         obs[POLICY_N_SENSORS + i] = onehot[i];
     }
+    const policy_status_t st = policy_forward_raw(obs, a, out);
+    return bad ? POLICY_OK_SANITIZED : st;
+#else
+    (void)mem;
+    return policy_forward_raw(obs, a, out);
 #endif
-    uint8_t a = 0;
-    policy_out_t out[POLICY_N_OUTPUTS];
-    const policy_status_t st = policy_forward_raw(obs, &a, out);
-    if (rng_state) {
-        a = policy_sample_head(out, rng_state, probs_q16);
-    }
+}
+
+/* The second half of every step (raw and float, argmax and drawn): with a shield (3-output models)
+ * the ahead shield on action a, given the ranges in px and the network's preference out[1] >= out[2];
+ * the executed action goes into mem and is returned. Kept apart from the draw so that the argmax
+ * entries never reference the sampling head (a decide/step-only link drops its exp tables). */
+uint8_t policy_step_commit(policy_memory_t *mem, const policy_shield_t *shield,
+                           const int16_t *ranges, uint8_t a,
+                           const policy_out_t out[POLICY_N_OUTPUTS])
+{
 #if POLICY_N_OUTPUTS == 3
     if (shield) {
-        a = policy_shield_apply(shield, sensors, a, out[1] >= out[2]);
+        a = policy_shield_apply(shield, ranges, a, out[1] >= out[2]);
     }
 #else
     (void)shield;
+    (void)ranges;
+    (void)out;
 #endif
-    *action = a;
 #if POLICY_N_PREV > 0
     policy_memory_push(mem, a);
-    return bad ? POLICY_OK_SANITIZED : st;
 #else
     mem->prev[0] = a; /* the last action, recorded (not an input of a memoryless model) */
-    return st;
 #endif
+    return a;
+}
+
+/* One argmax step of the raw entries (shield may be NULL). Pointers are checked by the callers. */
+static policy_status_t policy_step_raw_one(policy_memory_t *mem, const policy_shield_t *shield,
+                                           const int16_t sensors[POLICY_N_SENSORS], uint8_t *action)
+{
+    uint8_t a = 0;
+    policy_out_t out[POLICY_N_OUTPUTS];
+    const policy_status_t st = policy_step_raw_forward(mem, sensors, &a, out);
+    *action = policy_step_commit(mem, shield, sensors, a, out);
+    return st;
 }
 
 policy_status_t policy_step_raw(policy_memory_t *mem, const int16_t sensors[POLICY_N_SENSORS], uint8_t *action)
@@ -510,7 +527,7 @@ policy_status_t policy_step_raw(policy_memory_t *mem, const int16_t sensors[POLI
     if (!mem || !sensors || !action) {
         return POLICY_ERR_NULL;
     }
-    return policy_step_raw_one(mem, 0, 0, 0, sensors, action);
+    return policy_step_raw_one(mem, 0, sensors, action);
 }
 
 policy_status_t policy_step_raw_batch(policy_memory_t *mem, const int16_t *sensors, size_t n, uint8_t *actions)
@@ -523,7 +540,7 @@ policy_status_t policy_step_raw_batch(policy_memory_t *mem, const int16_t *senso
         return POLICY_ERR_NULL;
     }
     for (size_t r = 0; r < n; r++) {
-        const policy_status_t s = policy_step_raw_one(mem + r, 0, 0, 0, sensors + r * POLICY_N_SENSORS, actions + r);
+        const policy_status_t s = policy_step_raw_one(mem + r, 0, sensors + r * POLICY_N_SENSORS, actions + r);
         if (s != POLICY_OK) {
             st = s;
         }
@@ -538,7 +555,7 @@ policy_status_t policy_step_shielded_raw(policy_memory_t *mem, const policy_shie
     if (!mem || !shield || !sensors || !action) {
         return POLICY_ERR_NULL;
     }
-    return policy_step_raw_one(mem, shield, 0, 0, sensors, action);
+    return policy_step_raw_one(mem, shield, sensors, action);
 }
 
 policy_status_t policy_step_sample_args(const policy_memory_t *mem, const void *sensors, const uint32_t *rng_state,
@@ -555,6 +572,14 @@ policy_status_t policy_step_sample_raw(policy_memory_t *mem, const policy_shield
                                        uint8_t *action, uint32_t probs_q16[POLICY_N_OUTPUTS])
 {
     const policy_status_t e = policy_step_sample_args(mem, sensors, rng_state, action);
-    return e != POLICY_OK ? e : policy_step_raw_one(mem, shield, rng_state, probs_q16, sensors, action);
+    if (e != POLICY_OK) {
+        return e;
+    }
+    uint8_t a = 0;
+    policy_out_t out[POLICY_N_OUTPUTS];
+    const policy_status_t st = policy_step_raw_forward(mem, sensors, &a, out);
+    a = policy_sample_head(out, rng_state, probs_q16);
+    *action = policy_step_commit(mem, shield, sensors, a, out);
+    return st;
 }
 #endif

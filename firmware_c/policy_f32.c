@@ -189,12 +189,10 @@ int policy_memory_onehot(const policy_memory_t *mem, uint8_t onehot[3 * POLICY_N
 void policy_memory_push(policy_memory_t *mem, uint8_t action);
 #endif
 
-/* One step of the float step entries (as policy_step_raw_one in policy.c; with rng_state the action
- * is drawn as policy_sample_f32 draws it): the shield checks the ranges as the float entry rounds
- * them (NaN / < 0 -> 0, > d_max -> d_max, (int)(x + 0.5f)). */
-static policy_status_t policy_step_f32_one(policy_memory_t *mem, const policy_shield_t *shield, uint32_t *rng_state,
-                                           uint32_t probs_q16[POLICY_N_OUTPUTS],
-                                           const float sensors[POLICY_N_SENSORS], uint8_t *action)
+/* The first half of a float step (as policy_step_raw_forward in policy.c): sensors + the one-hots
+ * of mem -> the network's outputs and argmax. */
+static policy_status_t policy_step_f32_forward(const policy_memory_t *mem, const float sensors[POLICY_N_SENSORS],
+                                               uint8_t *a, policy_out_t out[POLICY_N_OUTPUTS])
 {
     float obs[POLICY_N_INPUTS];
     for (int i = 0; i < POLICY_N_SENSORS; i++) {
@@ -206,17 +204,23 @@ static policy_status_t policy_step_f32_one(policy_memory_t *mem, const policy_sh
     for (int i = 0; i < 3 * POLICY_N_PREV; i++) {
         obs[POLICY_N_SENSORS + i] = onehot[i] ? 1.0f : 0.0f;
     }
+    const policy_status_t st = policy_forward_f32(obs, a, out);
+    return bad ? POLICY_OK_SANITIZED : st;
+#else
+    (void)mem;
+    return policy_forward_f32(obs, a, out);
 #endif
-    uint8_t a = 0;
-    policy_out_t out[POLICY_N_OUTPUTS];
-    const policy_status_t st = policy_forward_f32(obs, &a, out);
-    if (rng_state) {
-        a = policy_sample_head(out, rng_state, probs_q16);
-    }
-#if POLICY_N_OUTPUTS == 3
+}
+
+/* The second half: policy_step_commit, the shield checking the ranges as the float entry rounds
+ * them (NaN / < 0 -> 0, > d_max -> d_max, (int)(x + 0.5f)). */
+static uint8_t policy_step_f32_commit(policy_memory_t *mem, const policy_shield_t *shield,
+                                      const float sensors[POLICY_N_SENSORS], uint8_t a,
+                                      const policy_out_t out[POLICY_N_OUTPUTS])
+{
+    int16_t ranges[POLICY_N_SENSORS - 1];
     if (shield) {
-        int16_t ranges[POLICY_SHIELD_N_BEAMS];
-        for (int i = 0; i < POLICY_SHIELD_N_BEAMS; i++) {
+        for (int i = 0; i < POLICY_N_SENSORS - 1; i++) {
             float x = sensors[i];
             if (!(x >= 0.0f)) { /* NaN or negative */
                 x = 0.0f;
@@ -225,30 +229,44 @@ static policy_status_t policy_step_f32_one(policy_memory_t *mem, const policy_sh
             }
             ranges[i] = (int16_t)(x + 0.5f); /* in [0.5, d_max + 0.5]: truncation rounds half up */
         }
-        a = policy_shield_apply(shield, ranges, a, out[1] >= out[2]);
     }
-#else
-    (void)shield;
-#endif
-    *action = a;
-#if POLICY_N_PREV > 0
-    policy_memory_push(mem, a);
-    return bad ? POLICY_OK_SANITIZED : st;
-#else
-    mem->prev[0] = a; /* the last action, recorded (not an input of a memoryless model) */
-    return st;
-#endif
+    return policy_step_commit(mem, shield, ranges, a, out);
 }
 
-/* n rows; rng_states NULL: argmax, else row r draws with rng_states[r] (all nonzero, checked by the caller). */
+/* One argmax float step (shield may be NULL). Pointers are checked by the callers. */
+static policy_status_t policy_step_f32_one(policy_memory_t *mem, const policy_shield_t *shield,
+                                           const float sensors[POLICY_N_SENSORS], uint8_t *action)
+{
+    uint8_t a = 0;
+    policy_out_t out[POLICY_N_OUTPUTS];
+    const policy_status_t st = policy_step_f32_forward(mem, sensors, &a, out);
+    *action = policy_step_f32_commit(mem, shield, sensors, a, out);
+    return st;
+}
+
+#if POLICY_N_OUTPUTS == 3
+/* One drawn float step: the action as policy_sample_f32 draws it (rng_state nonzero, checked by the
+ * callers; probs_q16 may be NULL). */
+static policy_status_t policy_step_f32_draw(policy_memory_t *mem, const policy_shield_t *shield,
+                                            const float sensors[POLICY_N_SENSORS], uint32_t *rng_state,
+                                            uint8_t *action, uint32_t probs_q16[POLICY_N_OUTPUTS])
+{
+    uint8_t a = 0;
+    policy_out_t out[POLICY_N_OUTPUTS];
+    const policy_status_t st = policy_step_f32_forward(mem, sensors, &a, out);
+    a = policy_sample_head(out, rng_state, probs_q16);
+    *action = policy_step_f32_commit(mem, shield, sensors, a, out);
+    return st;
+}
+#endif
+
+/* n argmax rows. */
 static policy_status_t policy_step_f32_rows(policy_memory_t *mem, const policy_shield_t *shield, const float *sensors,
-                                            size_t n, uint32_t *rng_states, uint8_t *actions, uint32_t *probs_q16)
+                                            size_t n, uint8_t *actions)
 {
     policy_status_t st = POLICY_OK;
     for (size_t r = 0; r < n; r++) {
-        const policy_status_t s = policy_step_f32_one(mem + r, shield, rng_states ? rng_states + r : 0,
-                                                      probs_q16 ? probs_q16 + r * POLICY_N_OUTPUTS : 0,
-                                                      sensors + r * POLICY_N_SENSORS, actions + r);
+        const policy_status_t s = policy_step_f32_one(mem + r, shield, sensors + r * POLICY_N_SENSORS, actions + r);
         if (s != POLICY_OK) {
             st = s;
         }
@@ -261,7 +279,7 @@ policy_status_t policy_step_f32(policy_memory_t *mem, const float sensors[POLICY
     if (!mem || !sensors || !action) {
         return POLICY_ERR_NULL;
     }
-    return policy_step_f32_one(mem, 0, 0, 0, sensors, action);
+    return policy_step_f32_one(mem, 0, sensors, action);
 }
 
 policy_status_t policy_step_f32_batch(policy_memory_t *mem, const float *sensors, size_t n, uint8_t *actions)
@@ -272,7 +290,7 @@ policy_status_t policy_step_f32_batch(policy_memory_t *mem, const float *sensors
     if (!mem || !sensors || !actions) {
         return POLICY_ERR_NULL;
     }
-    return policy_step_f32_rows(mem, 0, sensors, n, 0, actions, 0);
+    return policy_step_f32_rows(mem, 0, sensors, n, actions);
 }
 
 #if POLICY_N_OUTPUTS == 3
@@ -282,7 +300,7 @@ policy_status_t policy_step_shielded_f32(policy_memory_t *mem, const policy_shie
     if (!mem || !shield || !sensors || !action) {
         return POLICY_ERR_NULL;
     }
-    return policy_step_f32_one(mem, shield, 0, 0, sensors, action);
+    return policy_step_f32_one(mem, shield, sensors, action);
 }
 
 policy_status_t policy_step_shielded_f32_batch(policy_memory_t *mem, const policy_shield_t *shield,
@@ -294,7 +312,7 @@ policy_status_t policy_step_shielded_f32_batch(policy_memory_t *mem, const polic
     if (!mem || !shield || !sensors || !actions) {
         return POLICY_ERR_NULL;
     }
-    return policy_step_f32_rows(mem, shield, sensors, n, 0, actions, 0);
+    return policy_step_f32_rows(mem, shield, sensors, n, actions);
 }
 
 policy_status_t policy_step_sample_f32(policy_memory_t *mem, const policy_shield_t *shield,
@@ -302,7 +320,7 @@ policy_status_t policy_step_sample_f32(policy_memory_t *mem, const policy_shield
                                        uint8_t *action, uint32_t probs_q16[POLICY_N_OUTPUTS])
 {
     const policy_status_t e = policy_step_sample_args(mem, sensors, rng_state, action);
-    return e != POLICY_OK ? e : policy_step_f32_one(mem, shield, rng_state, probs_q16, sensors, action);
+    return e != POLICY_OK ? e : policy_step_f32_draw(mem, shield, sensors, rng_state, action, probs_q16);
 }
 
 policy_status_t policy_step_sample_f32_batch(policy_memory_t *mem, const policy_shield_t *shield,
@@ -320,6 +338,14 @@ policy_status_t policy_step_sample_f32_batch(policy_memory_t *mem, const policy_
             return POLICY_ERR_RNG_STATE;
         }
     }
-    return policy_step_f32_rows(mem, shield, sensors, n, rng_states, actions, probs_q16);
+    policy_status_t st = POLICY_OK;
+    for (size_t r = 0; r < n; r++) {
+        const policy_status_t s = policy_step_f32_draw(mem + r, shield, sensors + r * POLICY_N_SENSORS, rng_states + r,
+                                                       actions + r, probs_q16 ? probs_q16 + r * POLICY_N_OUTPUTS : 0);
+        if (s != POLICY_OK) {
+            st = s;
+        }
+    }
+    return st;
 }
 #endif

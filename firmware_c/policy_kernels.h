@@ -117,6 +117,12 @@ uint8_t policy_argmax(const policy_out_t out[POLICY_N_OUTPUTS]);
  * be NULL. Shared by policy_sample_* and policy_step_sample_*. */
 uint8_t policy_sample_head(const policy_out_t out[POLICY_N_OUTPUTS], uint32_t *rng_state,
                            uint32_t probs_q16[POLICY_N_OUTPUTS]);
+/* The second half of every step entry (policy.c): with a shield (3-output models) the ahead shield
+ * on action a given ranges (17 px values) and the preference out[1] >= out[2], then the memory push;
+ * returns the executed action. Separate from the draw, so the argmax entries never reference
+ * policy_sample_head and a step-only link leaves the sampling head and its tables out. */
+uint8_t policy_step_commit(policy_memory_t *mem, const policy_shield_t *shield, const int16_t *ranges, uint8_t a,
+                           const policy_out_t out[POLICY_N_OUTPUTS]);
 #if POLICY_N_OUTPUTS == 3
 /* The argument check of policy_step_sample_raw / _f32 (policy.c): POLICY_ERR_NULL if a pointer is
  * NULL, POLICY_ERR_RNG_STATE if *rng_state is 0, else POLICY_OK. */
