@@ -32,15 +32,18 @@ $(VENV)/.stamp: requirements.txt pyproject.toml
 	$(VENV)/bin/pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
 	@touch $@
 
-demo: setup       ## the main job end to end: data -> train -> ONNX -> firmware -> parity -> paths picture (minutes)
+demo: setup       ## the main job end to end: data -> train -> ONNX -> firmware -> parity -> a demo-size memory policy in C -> paths picture (minutes)
 	$(MAKE) --no-print-directory data
 	$(MAKE) --no-print-directory train
 	$(MAKE) --no-print-directory export DTYPE=all
 	$(MAKE) --no-print-directory test-parity N=20000
-	$(PY) -m host_sim.evaluate --n 30 --seed $(SEED) --policies expert,torch,c-int8,apf,dwa --out-dir $(BUILD)/demo
+	$(PY) -m training.memory --n-prev 1 --maps 20 --dagger-maps 30 --dagger-iters 2 --eval-maps 30 --seed $(SEED) --out-dir $(BUILD)/demo/memory
+	$(PY) -m export --model $(BUILD)/demo/memory/k1/policy.onnx --dtype int8 --calib $(DATA) --out-dir $(BUILD)/demo/memory/k1/firmware/int8 --cc "$(CC)"
+	$(PY) -m host_sim.evaluate --n 30 --seed $(SEED) --policies expert,torch,c-int8,c-int8-mem,c-int8-mem+shield,apf,dwa --memory-model $(BUILD)/demo/memory/k1/policy.pt --out-dir $(BUILD)/demo
 	$(PY) -m host_sim.render --seed $(SEED) --out $(BUILD)/demo/map.png
 	@echo "demo: dataset build/data/expert.csv, model build/model/policy.onnx, firmware build/firmware/,"
-	@echo "      parity build/parity.json, paths $(BUILD)/demo/paths.png, success $(BUILD)/demo/success.png"
+	@echo "      parity build/parity.json, a demo-size short-memory model + its int8 C $(BUILD)/demo/memory/k1/,"
+	@echo "      paths $(BUILD)/demo/paths.png, success $(BUILD)/demo/success.png"
 
 test: setup       ## the fast test suite (under ten minutes on two cores)
 	$(PY) -m pytest -q -n 2
