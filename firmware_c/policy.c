@@ -340,38 +340,19 @@ policy_status_t policy_decide_raw(const int16_t obs[POLICY_N_INPUTS], uint8_t *a
     return policy_forward_raw(obs, action, 0);
 }
 
-policy_status_t policy_forward_raw_batch(const int16_t *obs, size_t n, uint8_t *actions,
-                                         policy_out_t *out)
+#if POLICY_TILE_ROWS > 1 && !(defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32)
+/* The batch entry in chunks of `chunk` rows (at most POLICY_CHUNK_MAX) through `rows` (the tile or
+ * the wide path): outputs into out, or a scratch chunk when out is NULL; argmax into actions. */
+#define POLICY_CHUNK_MAX (POLICY_WIDE_ROWS > POLICY_TILE_ROWS ? POLICY_WIDE_ROWS : POLICY_TILE_ROWS)
+static policy_status_t policy_forward_chunks(const int16_t *obs, size_t n, uint8_t *actions, policy_out_t *out,
+                                             size_t chunk, int (*rows)(const int16_t *, int32_t, policy_out_t *))
 {
     policy_status_t st = POLICY_OK;
-    if (n == 0) {
-        return POLICY_OK;
-    }
-    if (!obs || (!actions && !out)) {
-        return POLICY_ERR_NULL;
-    }
-#if POLICY_TILE_ROWS > 1 && !(defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32)
-    if (n >= POLICY_TILE_ROWS && policy_net_wide(policy_layers, POLICY_N_LAYERS, 0, 0, 0, 0, 0)) {
-        for (size_t r0 = 0; r0 < n; r0 += POLICY_WIDE_ROWS) {
-            const int32_t nr = (int32_t)(n - r0 < POLICY_WIDE_ROWS ? n - r0 : POLICY_WIDE_ROWS);
-            policy_out_t tmp[POLICY_WIDE_ROWS * POLICY_N_OUTPUTS];
-            policy_out_t *dst = out ? out + r0 * POLICY_N_OUTPUTS : tmp;
-            if (policy_forward_rows_wide(obs + r0 * POLICY_N_INPUTS, nr, dst)) {
-                st = POLICY_OK_SANITIZED;
-            }
-            if (actions) {
-                for (int32_t r = 0; r < nr; r++) {
-                    actions[r0 + (size_t)r] = policy_argmax(dst + r * POLICY_N_OUTPUTS);
-                }
-            }
-        }
-        return st;
-    }
-    for (size_t r0 = 0; r0 < n; r0 += POLICY_TILE_ROWS) {
-        const int32_t nr = (int32_t)(n - r0 < POLICY_TILE_ROWS ? n - r0 : POLICY_TILE_ROWS);
-        policy_out_t tmp[POLICY_TILE_ROWS * POLICY_N_OUTPUTS];
+    for (size_t r0 = 0; r0 < n; r0 += chunk) {
+        const int32_t nr = (int32_t)(n - r0 < chunk ? n - r0 : chunk);
+        policy_out_t tmp[POLICY_CHUNK_MAX * POLICY_N_OUTPUTS];
         policy_out_t *dst = out ? out + r0 * POLICY_N_OUTPUTS : tmp;
-        if (policy_forward_rows(obs + r0 * POLICY_N_INPUTS, nr, dst)) {
+        if (rows(obs + r0 * POLICY_N_INPUTS, nr, dst)) {
             st = POLICY_OK_SANITIZED;
         }
         if (actions) {
@@ -380,7 +361,26 @@ policy_status_t policy_forward_raw_batch(const int16_t *obs, size_t n, uint8_t *
             }
         }
     }
+    return st;
+}
+#endif
+
+policy_status_t policy_forward_raw_batch(const int16_t *obs, size_t n, uint8_t *actions,
+                                         policy_out_t *out)
+{
+    if (n == 0) {
+        return POLICY_OK;
+    }
+    if (!obs || (!actions && !out)) {
+        return POLICY_ERR_NULL;
+    }
+#if POLICY_TILE_ROWS > 1 && !(defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32)
+    if (n >= POLICY_TILE_ROWS && policy_net_wide(policy_layers, POLICY_N_LAYERS, 0, 0, 0, 0, 0)) {
+        return policy_forward_chunks(obs, n, actions, out, POLICY_WIDE_ROWS, policy_forward_rows_wide);
+    }
+    return policy_forward_chunks(obs, n, actions, out, POLICY_TILE_ROWS, policy_forward_rows);
 #else
+    policy_status_t st = POLICY_OK;
     for (size_t r = 0; r < n; r++) {
         const policy_status_t s = policy_forward_raw(obs + r * POLICY_N_INPUTS, actions ? actions + r : 0,
                                                      out ? out + r * POLICY_N_OUTPUTS : 0);
@@ -388,8 +388,8 @@ policy_status_t policy_forward_raw_batch(const int16_t *obs, size_t n, uint8_t *
             st = s;
         }
     }
-#endif
     return st;
+#endif
 }
 
 policy_status_t policy_decide_raw_batch(const int16_t *obs, size_t n, uint8_t *actions)
