@@ -26,9 +26,14 @@ export PYTHONHASHSEED := 0
 
 # calibration: the dataset + the states the model visits in closed loop (training writes visited.csv
 # beside the model; a model from elsewhere gets its visited.csv only if one lies beside it)
-VISITED     = $(dir $(MODEL))visited.csv
-CALIB      ?= $(DATA)$(if $(or $(filter $(TRAIN_DIR)/policy.onnx,$(MODEL)),$(wildcard $(VISITED))),$(comma)$(VISITED))
-CALIB_FILES = $(subst $(comma), ,$(CALIB))
+# paths may hold spaces: $(call esc,P) is P as one make word (for prerequisites); recipes quote '$(P)'
+empty      :=
+sp         := $(empty) $(empty)
+esc         = $(subst $(sp),\$(sp),$(1))
+same        = $(if $(subst x$(1),,x$(2)),,y)
+VISITED     = $(shell dirname -- '$(MODEL)')/visited.csv
+CALIB      ?= $(DATA)$(if $(or $(call same,$(TRAIN_DIR)/policy.onnx,$(MODEL)),$(shell test -f '$(VISITED)' && echo y)),$(comma)$(VISITED))
+CALIB_FILES = $(subst $(comma), ,$(call esc,$(CALIB)))
 
 # the C sources and flags: one list, owned by export/csources.py
 POLICY_SRCS   = $(shell $(PYTHON3) -m export.csources srcs)
@@ -81,25 +86,25 @@ $(DATA): $(call args,data,$(N) $(SEED)) | setup
 	$(PY) -m training.collect --n $(N) --seed $(SEED) --out $(DATA) --workers 2
 endif
 
-train: $(TRAIN_DIR)/policy.onnx ## train the shipped policy (short memory + DAgger + shield) -> build/model/ policy.pt, policy.onnx, visited.csv, metrics.json; PRESET=paper: the paper's Algorithm 1 -> build/model-paper/
-$(TRAIN_DIR)/policy.pt $(TRAIN_DIR)/policy.onnx $(TRAIN_DIR)/visited.csv &: $(DATA) $(call args,train-$(PRESET),$(PRESET) $(SEED) $(DATA)) | setup
-	$(PY) -m training.train --preset $(PRESET) --data $(DATA) --seed $(SEED) --out-dir $(TRAIN_DIR)
+train: $(TRAIN_DIR)/policy.onnx ## train the shipped policy (short memory + DAgger + shield) -> build/model/ policy.pt, policy.onnx, visited.csv, metrics.json; PRESET=paper: the paper's Algorithm 1 -> build/model-paper/; TRAIN_ARGS= more options of python -m training.train
+$(TRAIN_DIR)/policy.pt $(TRAIN_DIR)/policy.onnx $(TRAIN_DIR)/visited.csv &: $(DATA) $(call args,train-$(PRESET),$(strip $(PRESET) $(SEED) $(DATA) $(TRAIN_ARGS))) | setup
+	$(PY) -m training.train --preset $(PRESET) --data $(DATA) --seed $(SEED) --out-dir $(TRAIN_DIR) $(TRAIN_ARGS)
 
 # firmware generator (export/ -> firmware_c/): ONNX -> bit-exact fixed-point C; see export/README.md
 export: $(foreach d,$(EXPORT_DTYPES),$(call fw_lib,$(d))) ## ONNX -> build/firmware/<DTYPE> (a symlink to one complete set, switched atomically): header, json, libpolicy.so, policy_eval, manifest; MODEL= DTYPE=int8|int16|float32|all ROUNDING= CALIB= (default: dataset + the model's visited.csv)
 .PHONY: export-all
 export-all: $(foreach d,$(DTYPES),$(call fw_lib,$(d)))
-$(FW)/%/libpolicy.so: $(MODEL) $(CALIB_FILES) $(C_INPUTS) $(call args,export,$(MODEL) $(ROUNDING) $(CALIB)) | setup
-	$(PY) -m export --model $(MODEL) --dtype $* --rounding $(ROUNDING) --calib $(CALIB) --build $(BUILD) --cc "$(CC)"
+$(FW)/%/libpolicy.so: $(call esc,$(MODEL)) $(CALIB_FILES) $(C_INPUTS) $(call args,export,$(MODEL) $(ROUNDING) $(CALIB)) | setup
+	$(PY) -m export --model '$(MODEL)' --dtype $* --rounding $(ROUNDING) --calib '$(CALIB)' --build '$(BUILD)' --cc "$(CC)"
 
 # parity (host_sim/parity.py): the host simulator proves the C decides what torch decides
-test-parity: setup $(MODEL) $(foreach d,$(EXPORT_DTYPES),$(call fw_lib,$(d))) ## parity tiers C vs emulator/torch/onnxruntime + closed loop through the firmware's step entry -> build/parity.json; MODEL= DTYPE= PARITY_N= (vectors, 100000) EPISODES= SEED= SUCCESS_GATE=fail|report
-	$(PY) -m host_sim.parity --model $(MODEL) --dtype $(DTYPE) --build $(BUILD) --seed $(SEED) --data $(DATA) --calib $(CALIB) \
+test-parity: setup $(call esc,$(MODEL)) $(foreach d,$(EXPORT_DTYPES),$(call fw_lib,$(d))) ## parity tiers C vs emulator/torch/onnxruntime + closed loop through the firmware's step entry -> build/parity.json; MODEL= DTYPE= PARITY_N= (vectors, 100000) EPISODES= SEED= SUCCESS_GATE=fail|report
+	$(PY) -m host_sim.parity --model '$(MODEL)' --dtype $(DTYPE) --build '$(BUILD)' --seed $(SEED) --data '$(DATA)' --calib '$(CALIB)' \
 	  --n $(or $(PARITY_N),100000) --episodes $(EPISODES) --success-gate $(or $(SUCCESS_GATE),fail)
 
 # evaluation suite (host_sim/evaluate.py): EVAL_N= maps (open/cluttered/traps), MAPS= glob or folder of map JSON, POLICIES=
-eval: setup $(MODEL) $(call fw_lib,int8) ## the shipped policy as int8 C (with and without the shield, argmax and sampled), expert, APF, DWA on EVAL_N=300 seeded maps (+MAPS=, FAMILIES=all|maze,... FAMILY_N=100, POLICIES= e.g. torch+shield) -> build/eval/
-	$(PY) -m host_sim.evaluate --n $(EVAL_N) --seed $(SEED) --model $(MODEL:.onnx=.pt) --onnx $(MODEL) --firmware $(FW) \
+eval: setup $(call esc,$(MODEL)) $(call fw_lib,int8) ## the shipped policy as int8 C (with and without the shield, argmax and sampled), expert, APF, DWA on EVAL_N=300 seeded maps (+MAPS=, FAMILIES=all|maze,... FAMILY_N=100, POLICIES= e.g. torch+shield) -> build/eval/
+	$(PY) -m host_sim.evaluate --n $(EVAL_N) --seed $(SEED) --model '$(MODEL:.onnx=.pt)' --onnx '$(MODEL)' --firmware '$(FW)' \
 	  --out-dir $(BUILD)/eval $(if $(MAPS),--maps '$(MAPS)') $(if $(POLICIES),--policies $(POLICIES)) \
 	  $(if $(FAMILIES),--families $(FAMILIES) --family-n $(or $(FAMILY_N),100))
 
@@ -132,10 +137,10 @@ policy_bench: $(foreach d,$(DTYPES),$(call fw_lib,$(d))) firmware_c/policy_bench
 
 # performance (host_sim/bench.py): the same fixed-seed inputs through torch, onnxruntime, the emulator, the C
 bench: policy_bench ## torch/onnxruntime/emulator/C (ctypes + native) ns per decision + agreement -> build/bench.json; N= SEED=
-	$(PY) -m host_sim.bench --build $(BUILD) --model $(MODEL) --seed $(SEED) --n $(if $(filter command line environment,$(origin N)),$(N),10000) --out $(BUILD)/bench.json
+	$(PY) -m host_sim.bench --build '$(BUILD)' --model '$(MODEL)' --seed $(SEED) --n $(if $(filter command line environment,$(origin N)),$(N),10000) --out $(BUILD)/bench.json
 
 # Cortex-M under qemu (host_sim/target.py, firmware_c/target/): needs arm-none-eabi-gcc + qemu-system-arm (.ci/run installs them)
-target: setup $(MODEL) $(foreach d,$(DTYPES),$(call fw_lib,$(d))) ## Cortex-M4F/M3/M0 images under qemu (decide; step + shielded step of the shipped memory model): bit-exact vs host C, footprint, instructions -> build/target/
+target: setup $(call esc,$(MODEL)) $(foreach d,$(DTYPES),$(call fw_lib,$(d))) ## Cortex-M4F/M3/M0 images under qemu (decide; step + shielded step of the shipped memory model): bit-exact vs host C, footprint, instructions -> build/target/
 	$(PY) -m host_sim.target --seed $(SEED) --firmware $(FW) --out $(BUILD)/target --memory-model $(or $(MEMORY_MODEL),auto) --memory-calib $(DATA)
 
 # reproducibility across CPUs (tests/repro_check.py, training/determinism.py): forced code paths, same bytes

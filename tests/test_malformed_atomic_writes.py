@@ -16,6 +16,7 @@ import io
 import json
 import shutil
 import sys
+import subprocess
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -289,3 +290,30 @@ def test_save_map_disk_full_keeps_old_map(tmp_path, monkeypatch):
     monkeypatch.undo()
     assert p.read_bytes() == before
     load_map(p)
+
+
+def test_make_export_model_and_calib_paths_with_spaces(tmp_path):
+    """`make export MODEL='a b/m.onnx' CALIB='c d/x.csv'`: before, make split the paths on the space
+    and found no rule for the firmware set ("No rule to make target .../libpolicy.so"); now one
+    complete set is built from those files, and make sees it up to date afterwards."""
+    import export.build as eb
+    sys.path.insert(0, str(REPO / "tests" / "malformed"))
+    from make_corpus import _csv, _good_model, _good_rows
+
+    src = tmp_path / "my models"
+    src.mkdir()
+    model = _good_model(src / "good model.onnx")
+    calib = tmp_path / "calib data" / "rows 1.csv"
+    calib.parent.mkdir()
+    _csv(calib, _good_rows(60))
+    build = tmp_path / "build"
+    p = subprocess.run(["make", "--no-print-directory", "-C", str(REPO), "export", f"MODEL={model}", f"CALIB={calib}",
+                        f"BUILD={build}", "DTYPE=int8"], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, (p.stdout + p.stderr)[-3000:]
+    man = eb.verify_set(build / "firmware" / "int8")
+    assert "policy_weights.h" in man
+    assert hashlib.sha256(model.read_bytes()).hexdigest() in (build / "firmware" / "int8" / "policy_weights.h").read_text()
+    # a second call is up to date: the escaped prerequisites name the same files
+    q = subprocess.run(["make", "--no-print-directory", "-C", str(REPO), "-q", f"{build}/firmware/int8/libpolicy.so",
+                        f"MODEL={model}", f"CALIB={calib}", f"BUILD={build}", "DTYPE=int8"], capture_output=True, text=True)
+    assert q.returncode == 0, q.stdout + q.stderr

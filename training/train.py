@@ -244,20 +244,31 @@ def train(cfg: TrainConfig, data: Dataset, seed: int = 0, progress: bool = True,
     stopped_early = False
     start_epoch = 1
     ident = _run_identity(cfg, data, seed, split) if state_path is not None else ""
+    if state_path is not None:
+        remove_stale_temps(Path(state_path))
     if resume and state_path is not None and Path(state_path).is_file():
-        st = torch.load(state_path, map_location="cpu", weights_only=True)
+        unreadable = (f"{state_path}: not a readable training state ({{}}); delete it to start over, "
+                      "or run without --resume")
+        try:
+            st = torch.load(state_path, map_location="cpu", weights_only=True)
+        except Exception as e:  # truncated, foreign or corrupt file: torch raises several types
+            first = (str(e).splitlines() or [""])[0][:160]
+            raise TrainError(unreadable.format(f"{type(e).__name__}: {first}")) from None
         if not isinstance(st, dict) or st.get("identity") != ident:
             raise TrainError(f"{state_path}: a training state of another run (config, seed, split or data differ); "
                              "delete it or run without --resume")
-        model.load_state_dict(st["model"])
-        opt.load_state_dict(st["opt"])
-        if sched is not None:
-            sched.load_state_dict(st["sched"])
-        gen.set_state(st["gen"])
-        torch.set_rng_state(st["torch_rng"])  # RReLU draws its training slopes from the global generator
-        hist = {k: list(v) for k, v in st["hist"].items()}
-        best, best_epoch, best_state = (float(st["best"][0]), float(st["best"][1])), int(st["best_epoch"]), st["best_state"]
-        start_epoch = int(st["epoch"]) + 1
+        try:
+            model.load_state_dict(st["model"])
+            opt.load_state_dict(st["opt"])
+            if sched is not None:
+                sched.load_state_dict(st["sched"])
+            gen.set_state(st["gen"])
+            torch.set_rng_state(st["torch_rng"])  # RReLU draws its training slopes from the global generator
+            hist = {k: list(v) for k, v in st["hist"].items()}
+            best, best_epoch, best_state = (float(st["best"][0]), float(st["best"][1])), int(st["best_epoch"]), st["best_state"]
+            start_epoch = int(st["epoch"]) + 1
+        except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as e:
+            raise TrainError(unreadable.format(f"incomplete: {type(e).__name__}: {e}")) from None
     bar = None
     if progress:
         from tqdm import tqdm
@@ -335,6 +346,30 @@ def train(cfg: TrainConfig, data: Dataset, seed: int = 0, progress: bool = True,
         "weights_sha256": weights_sha256(model),
     }
     return TrainResult(model=model, split=split, history=hist, summary=summary, config=cfg, seed=seed, seconds=seconds)
+
+
+def remove_stale_temps(path: Path) -> list[Path]:
+    """Delete the `.NAME.tmp<pid>` files a killed writer of `path` left (a SIGKILL runs no cleanup)
+    whose process is gone; a live writer's file is kept. Returns what was removed."""
+    removed = []
+    prefix = f".{path.name}.tmp"
+    if not path.parent.is_dir():
+        return removed
+    for f in path.parent.iterdir():
+        if not f.name.startswith(prefix) or not f.name[len(prefix):].isdigit():
+            continue
+        pid = int(f.name[len(prefix):])
+        if pid != os.getpid():
+            try:
+                os.kill(pid, 0)
+                continue  # its writer still runs
+            except ProcessLookupError:
+                pass
+            except PermissionError:
+                continue  # another user's live process
+        f.unlink(missing_ok=True)
+        removed.append(f)
+    return removed
 
 
 def _save_state(path: Path, state: dict[str, Any]) -> None:
@@ -740,6 +775,18 @@ def config_from_args(a: argparse.Namespace) -> TrainConfig | LoopConfig:
     return replace(cfg, **over) if over else cfg
 
 
+def warn_missing_classes(data: Dataset, path: Path) -> list[str]:
+    """A dataset without some action trains a model that never takes it: say so on stderr (the run
+    goes on; a one-class set is legal input, only a useless one). Returns the missing labels."""
+    counts = np.bincount(np.asarray(data.y, dtype=np.int64), minlength=N_ACTIONS)
+    missing = [LABELS[i] for i in range(N_ACTIONS) if counts[i] == 0]
+    if missing:
+        have = ", ".join(f"{LABELS[i]} {counts[i]}" for i in range(N_ACTIONS) if counts[i])
+        print(f"training.train: warning: {path}: no row of class {', '.join(missing)} ({len(data.y)} rows: {have}); "
+              "a model trained on it never chooses " + ("it" if len(missing) == 1 else "them"), file=sys.stderr)
+    return missing
+
+
 def main(argv: list[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
     t0 = time.perf_counter()
@@ -748,6 +795,9 @@ def main(argv: list[str] | None = None) -> int:
         cfg = config_from_args(a)
         data_path = Path(a.data)
         data = read_csv(data_path)
+        warn_missing_classes(data, data_path)
+        for name in ("policy.pt", "policy.onnx", "train_state.pt"):
+            remove_stale_temps(out_dir / name)  # what a killed run of this folder left
         if out_dir.exists() and not out_dir.is_dir():
             raise TrainError(f"--out-dir {a.out_dir}: exists and is not a folder")
         if a.checkpoint_every < 0:
