@@ -3,7 +3,8 @@
     python tests/repro_check.py --root build/repro [--settings native,avx2,default] [--stages data,train,paper,export]
 
 Runs the README's commands (`make data`, `make train`, `make train PRESET=paper`, `make export`) once
-per setting, each in its own BUILD folder (<root>/<setting>), with the environment of that setting,
+per setting, with the environment of that setting, each setting in the same BUILD folder (<root>/run:
+policy.pt records its dataset's path, which must not differ) that is then renamed to <root>/<setting>;
 times every stage (wall and CPU seconds of the child processes), and prints one table of sha256
 prefixes per product: expert.csv, policy.pt and policy.onnx of both presets, the int8
 policy_weights.h, and whether every setting gave the same bytes. Exit 1 when a product differs
@@ -27,6 +28,7 @@ import hashlib
 import json
 import os
 import resource
+import shutil
 import subprocess
 import sys
 import time
@@ -65,9 +67,14 @@ def child_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
+RUN_DIR = "run"  # every setting builds in <root>/run, renamed to <root>/<setting> when its stages are done
+
+
 def run_stage(setting: str, stage: str, root: Path, seed: int, demo: bool, log, native_paths: bool = False) -> dict:
+    """One stage of one setting in <root>/run: the same BUILD path for every setting, so the paths a
+    product records (policy.pt keeps the dataset's path) are the same too."""
     args, products = STAGES[stage]
-    build = root / setting
+    build = root / RUN_DIR
     extra = list(DEMO_ARGS) if demo else []
     if demo and stage == "paper":
         extra = ["N=6000"]
@@ -109,7 +116,8 @@ def compare(results: list[dict], settings: list[str]) -> list[dict]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python tests/repro_check.py", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--root", default=str(REPO / "build" / "repro"), help="one BUILD folder per setting under it")
+    ap.add_argument("--root", default=str(REPO / "build" / "repro"),
+                    help="each setting builds in <root>/run, then kept as <root>/<setting>")
     ap.add_argument("--settings", default="native,avx2,default,avx2cpu", help=f"comma list of {', '.join(SETTINGS)}")
     ap.add_argument("--stages", default="data,train,paper,export", help=f"comma list of {', '.join(STAGES)}")
     ap.add_argument("--seed", type=int, default=0)
@@ -131,6 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     root = Path(a.root).resolve()
     results = []
     for s in settings:
+        shutil.rmtree(root / RUN_DIR, ignore_errors=True)  # a killed check's leftovers
         for st in stages:
             r = run_stage(s, st, root, a.seed, a.demo, lambda *m: print(*m, flush=True), a.native_paths)
             results.append(r)
@@ -138,6 +147,8 @@ def main(argv: list[str] | None = None) -> int:
             if r["returncode"] != 0:
                 print(f"repro-check: [{s}] {st} failed:\n{r['stderr']}", file=sys.stderr)
                 return 2
+        shutil.rmtree(root / s, ignore_errors=True)
+        (root / RUN_DIR).rename(root / s)
     rows = compare(results, settings)
     w = max(len(r["product"]) for r in rows)
     print(f"\n{'product':<{w}}  " + "  ".join(f"{s:<12}" for s in settings) + "  same")
