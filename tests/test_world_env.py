@@ -1,13 +1,17 @@
-"""NavEnv (the Gymnasium-style adapter), the batched rollouts and the PNG renderer."""
+"""NavEnv (the registered gymnasium.Env), the batched rollouts and the PNG renderer."""
 import subprocess
 import sys
 from pathlib import Path
 
+import gymnasium
 import numpy as np
 import pytest
+from gymnasium.utils.env_checker import check_env
 
 from world.config import AHEAD
-from world.env import NavEnv
+from world.env import ENV_ID, NavEnv
+from world.families import FamilyError
+from world.maps import MapFormatError, save_map
 from world.expert import Expert
 from world.render import beam_colours, render_map
 from world.sim import rollout, rollout_batch
@@ -84,3 +88,57 @@ def test_render_cli_as_typed(tmp_path):
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "expert success" in r.stdout and out.stat().st_size > 10000
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"family": "maze"}, {"expert": True, "render_mode": "rgb_array"}])
+def test_navenv_passes_gymnasium_check_env(kwargs):
+    env = NavEnv(**kwargs)
+    assert isinstance(env, gymnasium.Env)
+    check_env(env, skip_render_check=not kwargs.get("render_mode"))
+
+
+def test_navenv_registered_id_and_map_options(tmp_path):
+    assert ENV_ID in gymnasium.registry
+    env = gymnasium.make(ENV_ID, family="office")
+    obs, info = env.reset(seed=1)
+    assert env.observation_space.contains(obs)
+    # the family's generator drew the map: office maps are made of polygons (rooms, desks), no circles
+    w_office = env.unwrapped.world
+    assert len(w_office.polygons) > 0
+    env.reset(seed=1)
+    assert np.array_equal(env.unwrapped.world.segments, w_office.segments)  # reset(seed) reproduces the map
+    # a map file, once through the constructor, once as a reset option
+    w = generate_world(4)
+    path = tmp_path / "m.json"
+    save_map(path, w)
+    fixed = gymnasium.make(ENV_ID, map_file=str(path))
+    for _ in range(2):
+        o, inf = fixed.reset()
+        assert np.array_equal(fixed.unwrapped.world.segments, w.segments) and np.array_equal(inf["pose"], w.start)
+    o_opt, inf_opt = env.reset(seed=2, options={"map_file": str(path)})
+    assert np.array_equal(o_opt, o) and np.array_equal(env.unwrapped.world.segments, w.segments)
+    env.reset(seed=2, options={"family": "pillars"})
+    assert len(env.unwrapped.world.circles) > 0 and not np.array_equal(env.unwrapped.world.segments, w.segments)
+
+
+def test_navenv_bad_options_name_the_value(tmp_path):
+    with pytest.raises(FamilyError, match="'mazes'"):
+        NavEnv(family="mazes")
+    with pytest.raises(ValueError, match="one of map_file, family, world"):
+        NavEnv(family="maze", world=generate_world(1))
+    bad = tmp_path / "bad.json"
+    bad.write_text("{")
+    with pytest.raises(MapFormatError, match="bad.json"):
+        NavEnv(map_file=bad)
+    with pytest.raises(ValueError, match=r"\['seeds'\]"):
+        NavEnv().reset(options={"seeds": 1})
+    with pytest.raises(ValueError, match="render_mode 'human'"):
+        NavEnv(render_mode="human")
+
+
+def test_navenv_rgb_array_render():
+    env = NavEnv(render_mode="rgb_array")
+    env.reset(seed=0)
+    img = env.render()
+    assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3 and img.std() > 0
+    assert NavEnv().render() is None
