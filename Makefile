@@ -18,6 +18,7 @@ MODEL      ?= $(TRAIN_DIR)/policy.onnx
 DTYPE      ?= int8
 DTYPES     := int8 int16 float32
 ROUNDING   ?= double
+SCAN_SECTOR ?= min
 EVAL_N     ?= 300
 EPISODES   ?= 200
 CC         ?= cc
@@ -86,11 +87,11 @@ $(TRAIN_DIR)/policy.pt $(TRAIN_DIR)/policy.onnx $(TRAIN_DIR)/visited.csv &: $(DA
 	$(PY) -m training.train --preset $(PRESET) --data $(DATA) --seed $(SEED) --out-dir $(TRAIN_DIR)
 
 # firmware generator (export/ -> firmware_c/): ONNX -> bit-exact fixed-point C; see export/README.md
-export: $(foreach d,$(EXPORT_DTYPES),$(call fw_lib,$(d))) ## ONNX -> build/firmware/<DTYPE> (a symlink to one complete set, switched atomically): header, json, libpolicy.so, policy_eval, manifest; MODEL= DTYPE=int8|int16|float32|all ROUNDING= CALIB= (default: dataset + the model's visited.csv)
+export: $(foreach d,$(EXPORT_DTYPES),$(call fw_lib,$(d))) ## ONNX -> build/firmware/<DTYPE> (a symlink to one complete set, switched atomically): header, json, libpolicy.so, policy_eval, manifest; MODEL= DTYPE=int8|int16|float32|all ROUNDING= SCAN_SECTOR=min|nearest CALIB= (default: dataset + the model's visited.csv)
 .PHONY: export-all
 export-all: $(foreach d,$(DTYPES),$(call fw_lib,$(d)))
-$(FW)/%/libpolicy.so: $(MODEL) $(CALIB_FILES) $(C_INPUTS) $(call args,export,$(MODEL) $(ROUNDING) $(CALIB)) | setup
-	$(PY) -m export --model $(MODEL) --dtype $* --rounding $(ROUNDING) --calib $(CALIB) --build $(BUILD) --cc "$(CC)"
+$(FW)/%/libpolicy.so: $(MODEL) $(CALIB_FILES) $(C_INPUTS) $(call args,export,$(MODEL) $(ROUNDING) $(CALIB) $(SCAN_SECTOR)) | setup
+	$(PY) -m export --model $(MODEL) --dtype $* --rounding $(ROUNDING) --calib $(CALIB) --build $(BUILD) --cc "$(CC)" --scan-sector $(SCAN_SECTOR)
 
 # parity (host_sim/parity.py): the host simulator proves the C decides what torch decides
 test-parity: setup $(MODEL) $(foreach d,$(EXPORT_DTYPES),$(call fw_lib,$(d))) ## parity tiers C vs emulator/torch/onnxruntime + closed loop through the firmware's step entry -> build/parity.json; MODEL= DTYPE= PARITY_N= (vectors, 100000) EPISODES= SEED= SUCCESS_GATE=fail|report

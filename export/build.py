@@ -37,6 +37,7 @@ from export.contract import D_MAX_PX, N_RANGES, N_SENSORS, SENSOR_COLUMNS
 from export.csources import FIRMWARE_C, HOST_PROGRAMS, REPO, host_cflags, policy_sources
 from export.onnx_reader import load_model, memory_columns
 from export.quantize import memory_calibration, quantize
+from export.scan import SECTORS
 
 CSV_HEADER = SENSOR_COLUMNS
 
@@ -375,7 +376,7 @@ def export(model: str | os.PathLike, dtype: str = "int8", rounding: str = "doubl
            cc: str | None = None, calib_method: str = "auto", percentile: float | None = None,
            output: str | None = None, mirror_dirs: tuple = (), compile_c_too: bool = True,
            calib_X: np.ndarray | None = None, weights: str = "gptq", first_weights: str = "auto",
-           eval_tool: bool = True) -> dict:
+           eval_tool: bool = True, scan_sector: str = "min") -> dict:
     """Run the whole export for one dtype; returns the quantized model dict. Raises on any error, and
     then out_dir holds what it held before (set_state(out_dir) says what)."""
     cc = cc or os.environ.get("CC", "cc")
@@ -387,6 +388,9 @@ def export(model: str | os.PathLike, dtype: str = "int8", rounding: str = "doubl
             calib_X = read_calib(calib if calib is not None else REPO / "build/data/expert.csv", fm.n_prev)
     qm = quantize(fm, calib_X, dtype=dtype, rounding=rounding, calib=calib_method, percentile=percentile,
                   weights=weights, first_weights=first_weights)
+    if scan_sector not in SECTORS:
+        raise ValueError(f"scan sector rule {scan_sector!r}: supported {', '.join(SECTORS)}")
+    qm["scan_sector"] = scan_sector  # policy_weights.h POLICY_SCAN_SECTOR (firmware_c/policy_scan.h)
     out_dir = Path(out_dir) if out_dir is not None else default_out_dir(REPO / "build", dtype)
     if out_dir.exists() and not out_dir.is_dir():
         raise NotADirectoryError(f"--out-dir {out_dir}: exists and is not a folder")

@@ -10,6 +10,8 @@ import re
 
 import numpy as np
 
+from export.scan import SECTOR_C
+
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
@@ -119,6 +121,8 @@ def header_text(qm: dict) -> str:
         o.append(f"#define POLICY_N_PREV {n_prev} /* previous actions among the inputs (one-hot blocks) */\n")
     o.append(f"#define POLICY_N_LAYERS {len(lay)}\n#define POLICY_MAX_WIDTH {qm['max_width']}\n")
     o.append(f"#define POLICY_D_MAX_PX {qm['d_max_px']}\n")
+    sector = qm.get("scan_sector", "min")  # the scan adapter's sector rule (firmware_c/policy_scan.h)
+    o.append(f"#define POLICY_SCAN_SECTOR {SECTOR_C[sector]} /* scan adapter: {_ident(sector)} over each beam's sector */\n")
     if dt != "float32":
         o.append(f"#define POLICY_FIRST_W16 {1 if qm.get('first_w16') else 0} /* first layer: int16 weights */\n")
     o.append(f"#define POLICY_WEIGHT_BYTES {weight_bytes(qm)}\n#define POLICY_SCRATCH_BYTES {scratch_bytes(qm)}\n")

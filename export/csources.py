@@ -1,6 +1,7 @@
 """The firmware's C sources and the host compiler flags, in one place (stdlib only).
 
-    CORE_SRCS       policy.c and the layer kernels: every build (integer-only firmware needs no more)
+    CORE_SRCS       policy.c, the layer kernels and policy_scan.c (the scan adapter): every build
+                    (integer-only firmware needs no more)
     FLOAT_API_SRCS  policy_f32.c: the float entries (leave out with -DPOLICY_NO_FLOAT_API)
     POLICY_SRCS     CORE_SRCS + FLOAT_API_SRCS: libpolicy.so, policy_eval, policy_bench, the target images
     HOST_PROGRAMS   the host tools built from them (policy_eval.c, policy_bench.c)
@@ -26,7 +27,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 FIRMWARE_C = REPO / "firmware_c"
-CORE_SRCS = ("policy.c", "policy_fc_tile.c", "policy_fc_s8.c", "policy_fc_s16.c", "policy_fc_w16.c", "policy_fc_f32.c")
+CORE_SRCS = ("policy.c", "policy_fc_tile.c", "policy_fc_s8.c", "policy_fc_s16.c", "policy_fc_w16.c", "policy_fc_f32.c",
+             "policy_scan.c")
 FLOAT_API_SRCS = ("policy_f32.c",)
 POLICY_SRCS = CORE_SRCS + FLOAT_API_SRCS
 HOST_PROGRAMS = {"eval": "policy_eval.c", "bench": "policy_bench.c"}
