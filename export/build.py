@@ -37,6 +37,7 @@ from export.contract import D_MAX_PX, N_RANGES, N_SENSORS, SENSOR_COLUMNS
 from export.csources import FIRMWARE_C, HOST_PROGRAMS, REPO, host_cflags, policy_sources
 from export.onnx_reader import load_model, memory_columns
 from export.quantize import memory_calibration, quantize
+from export.dropin import write_dropin
 from export.scan import SECTORS
 
 CSV_HEADER = SENSOR_COLUMNS
@@ -195,9 +196,10 @@ def read_manifest(fw_dir: str | os.PathLike) -> dict[str, str]:
         raise ManifestError(f"{p}: unreadable ({e})") from None
     out: dict[str, str] = {}
     for i, line in enumerate(text.splitlines(), start=1):
-        m = re.fullmatch(r"([0-9a-f]{64}) [ *]([A-Za-z0-9_.-]+)", line)
-        if not m or m.group(2) in out:
-            raise ManifestError(f"{p}:{i}: {line[:80]!r} is not `<sha256>  <file name>` (or names a file twice)")
+        m = re.fullmatch(r"([0-9a-f]{64}) [ *]([A-Za-z0-9_.-]+(?:/[A-Za-z0-9_.-]+)*)", line)
+        if not m or m.group(2) in out or any(c in (".", "..") for c in m.group(2).split("/")):
+            raise ManifestError(f"{p}:{i}: {line[:80]!r} is not `<sha256>  <file name>` (a name or a relative path "
+                                "without . or .. parts; or it names a file twice)")
         out[m.group(2)] = m.group(1)
     if not out:
         raise ManifestError(f"{p}: empty")
@@ -415,7 +417,8 @@ def export(model: str | os.PathLike, dtype: str = "int8", rounding: str = "doubl
                 if eval_tool:
                     compile_c(cc, new_set, new_set / "policy_eval", "eval")
                     names.append("policy_eval")
-            write_manifest(new_set, names)
+            dropin = write_dropin(new_set, qm)  # export/dropin.py: CMake / PlatformIO / Arduino library files
+            write_manifest(new_set, names + dropin)
             verify_set(new_set)
             old = _current_set(out_dir)
             _switch(out_dir, new_set)  # the one step that installs the set
@@ -423,7 +426,7 @@ def export(model: str | os.PathLike, dtype: str = "int8", rounding: str = "doubl
             if old is not None and old.name != new_set.name:
                 shutil.rmtree(old, ignore_errors=True)
             for m in mirrors:
-                _link_mirror(m, out_dir, names + [MANIFEST])
+                _link_mirror(m, out_dir, names + sorted({n.split("/")[0] for n in dropin}) + [MANIFEST])
     finally:
         if not ok:
             if new_set is not None:

@@ -1,8 +1,9 @@
 /* policy_manifest.h: host tools only (stdio): check the export set a tool belongs to before it runs.
  *
  * An export (export/build.py) installs one set: policy_weights.h, policy_model.json, libpolicy.so,
- * policy_eval and policy_manifest.sha256, the sha256 of each in `sha256sum` format
- * ("<64 hex>  <name>" per line), written last. policy_manifest_check() reads the manifest of the
+ * policy_eval, the drop-in library files (src/..., examples/..., export/dropin.py) and
+ * policy_manifest.sha256, the sha256 of each in `sha256sum` format ("<64 hex>  <name>" per line, a
+ * name or a path relative to the set), written last. policy_manifest_check() reads the manifest of the
  * tool's set folder, re-hashes every file it lists, and checks that the tool was compiled from the
  * set's very policy_weights.h. Any difference: a message naming the file and both hashes, and a
  * non-zero return (the tool exits 3).
@@ -141,6 +142,29 @@ static inline int policy_sha256_file(const char *path, char hex[65])
 }
 
 #ifdef POLICY_HEADER_SHA256
+/* A manifest name: a file name, or a relative path of them ("src/policy.c"): [A-Za-z0-9_.-] parts
+ * joined by single '/', none of them "." or "..", no leading or trailing '/'. */
+static inline int policy_manifest_name_ok(const char *name)
+{
+    const char *part = name;
+    for (;; ++name) {
+        const char c = *name;
+        if (c == '/' || c == '\0') {
+            const size_t n = (size_t)(name - part);
+            if (n == 0 || (n == 1 && part[0] == '.') || (n == 2 && part[0] == '.' && part[1] == '.')) {
+                return 0;
+            }
+            if (c == '\0') {
+                return 1;
+            }
+            part = name + 1;
+        } else if (!((c >= 'a' && c <= 'z') || (c >= 'A' && c <= 'Z') || (c >= '0' && c <= '9') || c == '_' ||
+                     c == '.' || c == '-')) {
+            return 0;
+        }
+    }
+}
+
 static inline int policy_manifest_join(char *out, const char *dir, const char *name)
 {
     const int n = snprintf(out, POLICY_MANIFEST_PATH_MAX, "%s/%s", dir, name);
@@ -196,7 +220,7 @@ static inline int policy_manifest_check(const char *tool, const char *argv0)
             line[--len] = '\0';
         }
         if (len < 67 || strspn(line, "0123456789abcdef") != 64 || line[64] != ' ' ||
-            (line[65] != ' ' && line[65] != '*') || strchr(name, '/')) {
+            (line[65] != ' ' && line[65] != '*') || !policy_manifest_name_ok(name)) {
             fprintf(stderr, "%s: %s/" POLICY_MANIFEST_NAME ":%ld: not `<sha256>  <file name>`\n", tool, dir, lineno);
             fclose(f);
             return 3;

@@ -238,7 +238,8 @@ def test_cli_export_then_parity(work, tmp_path):
                        capture_output=True, text=True, cwd=REPO)
     assert r.returncode == 0, r.stderr
     assert {p.name for p in out.iterdir()} == {"policy_weights.h", "policy_model.json", "libpolicy.so", "policy_eval",
-                                               "policy_manifest.sha256"}
+                                               "policy_manifest.sha256",  # + the drop-in library (export/dropin.py)
+                                               "CMakeLists.txt", "library.json", "library.properties", "src", "examples"}
     r = subprocess.run([sys.executable, "-m", "host_sim.parity", "--fw-dir", str(out), "--model", work["paper"],
                         "--dtype", "int16", "--data", work["calib"], "--n", "3000", "--episodes", "0",
                         "--build", str(tmp_path / "b"), "--json", str(tmp_path / "p.json")],

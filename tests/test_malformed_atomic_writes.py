@@ -75,7 +75,15 @@ def disk_fills_after(monkeypatch, limit: int, only=None):
 
 
 def _tree(d: Path) -> dict[str, str]:
-    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(d.iterdir()) if p.is_file()} if d.exists() else {}
+    """{path relative to d: sha256 of a file, or "dir"} of everything under d (a set has src/, examples/)."""
+    if not d.exists():
+        return {}
+    return {str(p.relative_to(d)): hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else "dir"
+            for p in sorted(d.rglob("*"))}
+
+
+def _top(tree: dict[str, str]) -> list[str]:
+    return sorted({k.split("/")[0] for k in tree})
 
 
 def _install_copy(out: Path):
@@ -115,7 +123,7 @@ def test_export_failing_compile_keeps_previous_build(models, previous_export, mo
     with pytest.raises(eb.BuildError):
         eb.export(models[1], "int8", "double", None, out, calib_X=calib_inputs(200))
     assert _tree(out) == before
-    assert sorted(p.name for p in out.iterdir()) == sorted(before), "temporary files left in the out dir"
+    assert sorted(p.name for p in out.iterdir()) == _top(before), "temporary files left in the out dir"
     assert _sets(out) == ["fw.1"], "the failed set's folder was left behind"
 
 
@@ -147,7 +155,7 @@ def test_export_disk_full_leaves_no_litter(models, previous_export, monkeypatch)
         with pytest.raises(OSError):
             eb.export(models[1], "int8", "double", None, out, calib_X=calib_inputs(200))
     monkeypatch.undo()
-    assert sorted(p.name for p in out.iterdir()) == sorted(before)
+    assert sorted(p.name for p in out.iterdir()) == _top(before)
     assert _sets(out) == ["fw.1"]
 
 
@@ -177,8 +185,9 @@ def test_export_install_is_all_or_nothing(models, previous_export, monkeypatch, 
         interrupted = True
     monkeypatch.undo()
     after = _tree(out)
-    changed = {n for n in before if after.get(n) != before[n]}
-    assert changed in (set(), set(before)), f"mixed build: {sorted(changed)} new, the rest old"
+    top = {n for n in before if "/" not in n and before[n] != "dir"}  # the set's own files: each differs per model
+    changed = {n for n in top if after.get(n) != before[n]}
+    assert changed in (set(), top), f"mixed build: {sorted(changed)} new, the rest old"
     assert eb.verify_set(out) and (changed == set()) == interrupted
     assert "one complete set, manifest verified" in eb.set_state(out)
     eb.export(models[0], "int8", "double", None, out, calib_X=calib_inputs(200))
