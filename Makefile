@@ -87,7 +87,7 @@ $(TRAIN_DIR)/policy.pt $(TRAIN_DIR)/policy.onnx $(TRAIN_DIR)/visited.csv &: $(DA
 	$(PY) -m training.train --preset $(PRESET) --data $(DATA) --seed $(SEED) --out-dir $(TRAIN_DIR)
 
 # firmware generator (export/ -> firmware_c/): ONNX -> bit-exact fixed-point C; see export/README.md
-export: $(foreach d,$(EXPORT_DTYPES),$(call fw_lib,$(d))) ## ONNX -> build/firmware/<DTYPE> (a symlink to one complete set, switched atomically): header, json, libpolicy.so, policy_eval, manifest; MODEL= DTYPE=int8|int16|float32|all ROUNDING= SCAN_SECTOR=min|nearest CALIB= (default: dataset + the model's visited.csv)
+export: $(foreach d,$(EXPORT_DTYPES),$(call fw_lib,$(d))) ## ONNX -> build/firmware/<DTYPE> (a symlink to one complete set, switched atomically): header, json, libpolicy.so, policy_eval, drop-in library (CMakeLists.txt, library.json, library.properties, src/, examples/), manifest; MODEL= DTYPE=int8|int16|float32|all ROUNDING= SCAN_SECTOR=min|nearest CALIB= (default: dataset + the model's visited.csv)
 .PHONY: export-all
 export-all: $(foreach d,$(DTYPES),$(call fw_lib,$(d)))
 $(FW)/%/libpolicy.so: $(MODEL) $(CALIB_FILES) $(C_INPUTS) $(call args,export,$(MODEL) $(ROUNDING) $(CALIB) $(SCAN_SECTOR)) | setup
@@ -136,8 +136,9 @@ bench: policy_bench ## torch/onnxruntime/emulator/C (ctypes + native) ns per dec
 	$(PY) -m host_sim.bench --build $(BUILD) --model $(MODEL) --seed $(SEED) --n $(if $(filter command line environment,$(origin N)),$(N),10000) --out $(BUILD)/bench.json
 
 # Cortex-M under qemu (host_sim/target.py, firmware_c/target/): needs arm-none-eabi-gcc + qemu-system-arm (.ci/run installs them)
-target: setup $(MODEL) $(foreach d,$(DTYPES),$(call fw_lib,$(d))) ## Cortex-M4F/M3/M0 images under qemu (decide; step + shielded step of the shipped memory model): bit-exact vs host C, footprint, instructions -> build/target/
+target: setup $(MODEL) $(foreach d,$(DTYPES),$(call fw_lib,$(d))) ## Cortex-M4F/M3/M0 images under qemu (decide; step + shielded step of the shipped memory model): bit-exact vs host C, footprint, instructions -> build/target/; then the scan adapter through the int8 set's CMake library (cortex-m4.cmake) on the M4F vs its twin -> build/target/scan/
 	$(PY) -m host_sim.target --seed $(SEED) --firmware $(FW) --out $(BUILD)/target --memory-model $(or $(MEMORY_MODEL),auto) --memory-calib $(DATA)
+	$(PY) -m host_sim.scan_target --set $(FW)/int8 --seed $(SEED) --out $(BUILD)/target/scan
 
 # reproducibility across CPUs (tests/repro_check.py, training/determinism.py): forced code paths, same bytes
 .PHONY: repro-check

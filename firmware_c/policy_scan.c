@@ -156,16 +156,17 @@ policy_status_t policy_scan_raw(const policy_scan_config_t *cfg, const uint16_t 
                                 uint32_t *empty_beams)
 {
     scan_acc_t s;
-    uint32_t a;
+    uint32_t a, inc;
     size_t j;
     if (!cfg || !sensors || (!ranges_mm && n > 0u)) {
         return POLICY_ERR_NULL;
     }
     scan_acc_init(&s, cfg->range_min_mm, cfg->range_max_mm);
     a = cfg->angle_min;
+    inc = cfg->angle_increment;
     for (j = 0; j < n; ++j) {
         scan_ray(&s, a, ranges_mm[j]);
-        a += cfg->angle_increment;
+        a += inc;
     }
     return scan_finish(&s, cfg->empty_px, goal_x_mm, goal_y_mm, sensors, empty_beams);
 }
