@@ -18,6 +18,7 @@ MODEL      ?= $(TRAIN_DIR)/policy.onnx
 DTYPE      ?= int8
 DTYPES     := int8 int16 float32
 ROUNDING   ?= double
+SCAN_SECTOR ?= min
 EVAL_N     ?= 300
 EPISODES   ?= 200
 CC         ?= cc
@@ -91,11 +92,11 @@ $(TRAIN_DIR)/policy.pt $(TRAIN_DIR)/policy.onnx $(TRAIN_DIR)/visited.csv &: $(DA
 	$(PY) -m training.train --preset $(PRESET) --data $(DATA) --seed $(SEED) --out-dir $(TRAIN_DIR) $(TRAIN_ARGS)
 
 # firmware generator (export/ -> firmware_c/): ONNX -> bit-exact fixed-point C; see export/README.md
-export: $(foreach d,$(EXPORT_DTYPES),$(call fw_lib,$(d))) ## ONNX -> build/firmware/<DTYPE> (a symlink to one complete set, switched atomically): header, json, libpolicy.so, policy_eval, manifest; MODEL= DTYPE=int8|int16|float32|all ROUNDING= CALIB= (default: dataset + the model's visited.csv)
+export: $(foreach d,$(EXPORT_DTYPES),$(call fw_lib,$(d))) ## ONNX -> build/firmware/<DTYPE> (a symlink to one complete set, switched atomically): header, json, libpolicy.so, policy_eval, drop-in library (CMakeLists.txt, library.json, library.properties, src/, examples/), manifest; MODEL= DTYPE=int8|int16|float32|all ROUNDING= SCAN_SECTOR=min|nearest CALIB= (default: dataset + the model's visited.csv)
 .PHONY: export-all
 export-all: $(foreach d,$(DTYPES),$(call fw_lib,$(d)))
-$(FW)/%/libpolicy.so: $(call esc,$(MODEL)) $(CALIB_FILES) $(C_INPUTS) $(call args,export,$(MODEL) $(ROUNDING) $(CALIB)) | setup
-	$(PY) -m export --model '$(MODEL)' --dtype $* --rounding $(ROUNDING) --calib '$(CALIB)' --build '$(BUILD)' --cc "$(CC)"
+$(FW)/%/libpolicy.so: $(call esc,$(MODEL)) $(CALIB_FILES) $(C_INPUTS) $(call args,export,$(MODEL) $(ROUNDING) $(CALIB) $(SCAN_SECTOR)) | setup
+	$(PY) -m export --model '$(MODEL)' --dtype $* --rounding $(ROUNDING) --calib '$(CALIB)' --build '$(BUILD)' --cc "$(CC)" --scan-sector $(SCAN_SECTOR)
 
 # parity (host_sim/parity.py): the host simulator proves the C decides what torch decides
 test-parity: setup $(call esc,$(MODEL)) $(foreach d,$(EXPORT_DTYPES),$(call fw_lib,$(d))) ## parity tiers C vs emulator/torch/onnxruntime + closed loop through the firmware's step entry -> build/parity.json; MODEL= DTYPE= PARITY_N= (vectors, 100000) EPISODES= SEED= SUCCESS_GATE=fail|report
@@ -140,8 +141,9 @@ bench: policy_bench ## torch/onnxruntime/emulator/C (ctypes + native) ns per dec
 	$(PY) -m host_sim.bench --build '$(BUILD)' --model '$(MODEL)' --seed $(SEED) --n $(if $(filter command line environment,$(origin N)),$(N),10000) --out $(BUILD)/bench.json
 
 # Cortex-M under qemu (host_sim/target.py, firmware_c/target/): needs arm-none-eabi-gcc + qemu-system-arm (.ci/run installs them)
-target: setup $(call esc,$(MODEL)) $(foreach d,$(DTYPES),$(call fw_lib,$(d))) ## Cortex-M4F/M3/M0 images under qemu (decide; step + shielded step of the shipped memory model): bit-exact vs host C, footprint, instructions -> build/target/
+target: setup $(call esc,$(MODEL)) $(foreach d,$(DTYPES),$(call fw_lib,$(d))) ## Cortex-M4F/M3/M0 images under qemu (decide; step + shielded step of the shipped memory model): bit-exact vs host C, footprint, instructions -> build/target/; then the scan adapter through the int8 set's CMake library (cortex-m4.cmake) on the M4F vs its twin -> build/target/scan/
 	$(PY) -m host_sim.target --seed $(SEED) --firmware $(FW) --out $(BUILD)/target --memory-model $(or $(MEMORY_MODEL),auto) --memory-calib $(DATA)
+	$(PY) -m host_sim.scan_target --set $(FW)/int8 --seed $(SEED) --out $(BUILD)/target/scan
 
 # reproducibility across CPUs (tests/repro_check.py, training/determinism.py): forced code paths, same bytes
 .PHONY: repro-check
