@@ -34,23 +34,25 @@ tier) and paths.png (Figure 8/9 style: a few maps with every policy's path).
 from __future__ import annotations
 
 import argparse
+import hashlib
 import importlib
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
 from host_sim.binding import DTYPES, CMemoryPolicy, CSampledPolicy, Policy, Shield, prng_seed, prng_states
+from world.backend import Backend, ShardStore, add_backend_args, backend_from_args, run_shards
 from world.baselines import APF, DWA, APFConfig, DWAConfig
 from world.config import BEAM_ANGLES_DEG, D_MAX, N_BEAMS
 from world.expert import Expert
-from world.fileio import atomic_write_text
+from world.fileio import atomic_write_text, sha256_file
 from world.maps import MapFormatError, find_map_files, load_map, save_map
-from world.metrics import MetricConfig, episode_metrics, shortest_length
+from world.metrics import MetricConfig, episode_metrics, rate_bound, shortest_length
 from world.render import render_map
 from world.sensors import observe
 from world.shield import DEFAULT_SHIELD
@@ -65,6 +67,9 @@ DEFAULT_POLICIES = ("expert", "c-int8+shield", "c-int8", "c-int8+shield~sample",
 SUPPORTED = (f"expert, apf, dwa, NAME=module:factory, or a network {'|'.join(NETWORKS)} with the optional suffixes "
              f"{SHIELD} and then {SAMPLE} (e.g. torch, c-int8+shield, c-int8{SAMPLE}, c-int8{SHIELD}{SAMPLE})")
 EVAL_FORMAT, EVAL_VERSION = "navpolicy-eval", 2
+METRICS_FORMAT, METRICS_VERSION = "navpolicy-eval-metrics", 1
+SHARD_MAPS = 20  # default maps per shard (--shard-maps)
+CI_LEVEL = 0.95  # the collision-rate intervals
 _FAR = 1.0e6  # padding geometry lives here: never hit, never near
 
 
@@ -369,8 +374,17 @@ def build_policy(spec: str, args: PolicyArgs = PolicyArgs()) -> BatchPolicy:
         fn = getattr(importlib.import_module(mod), attr)()
         if isinstance(fn, BatchPolicy):  # stateful plugins: reset(worlds, robot) + __call__(poses, obs, idx)
             fn.name = name
+            fn.spec = spec
             return fn
-        return Stateless(name, fn, {"factory": target})
+        pol = Stateless(name, fn, {"factory": target})
+        pol.spec = spec
+        return pol
+    pol = _build_named(spec, args)
+    pol.spec = spec  # what a worker rebuilds it from (run_shard)
+    return pol
+
+
+def _build_named(spec: str, args: PolicyArgs) -> BatchPolicy:
     if spec == "expert":
         return ExpertPolicy()
     if spec == "apf":
@@ -406,8 +420,10 @@ class Episode:
     info: dict = field(default_factory=dict)
 
 
-def run_policy(policy: BatchPolicy, episodes: list[Episode]) -> dict[str, Any]:
-    """Every episode with the policy (grouped by robot / d_max); returns paths, status names, timing."""
+def run_policy(policy: BatchPolicy, episodes: list[Episode], episode_ids: np.ndarray | None = None) -> dict[str, Any]:
+    """Every episode with the policy (grouped by robot / d_max); returns paths, status names, timing.
+    episode_ids (default 0..n-1): the episodes' indices in the whole run (the ~sample policies seed by them)."""
+    gid = np.arange(len(episodes)) if episode_ids is None else np.asarray(episode_ids, dtype=np.int64)
     paths: list[np.ndarray | None] = [None] * len(episodes)
     status: list[str] = [""] * len(episodes)
     t_pol, n_dec = 0.0, 0
@@ -418,7 +434,7 @@ def run_policy(policy: BatchPolicy, episodes: list[Episode]) -> dict[str, Any]:
         worlds = [episodes[i].world for i in ids]
         sim = MultiSim(worlds, np.stack([w.start for w in worlds]), robot, d_max)
         if hasattr(policy, "reset_episodes"):  # with the episode indices: the ~sample policies' seeds
-            policy.reset_episodes(worlds, robot, np.asarray(ids))
+            policy.reset_episodes(worlds, robot, gid[ids])
         else:  # a plugin with reset(worlds, robot) only
             policy.reset(worlds, robot)
         hist = [sim.poses.copy()]
@@ -486,26 +502,152 @@ def aggregate(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+# ----------------------------------------------------------------------------- shards (world/backend.py)
+
+_POLICIES: dict[tuple, BatchPolicy] = {}  # a worker's loaded policies, kept for its next shard
+
+
+def _file_stamp(path: Path) -> list:
+    """What identifies a file's contents cheaply within a run (a rewritten model reloads): size, mtime."""
+    try:
+        st = path.stat()
+        return [str(path), st.st_size, st.st_mtime_ns]
+    except OSError:
+        return [str(path), None, None]
+
+
+def _policy_key(spec: str, args: PolicyArgs) -> tuple:
+    files = [args.model, args.onnx or args.model.with_suffix(".onnx")]
+    files += [args.firmware / d / "libpolicy.so" for d in DTYPES]
+    return (spec, json.dumps(asdict(args), default=str, sort_keys=True), json.dumps([_file_stamp(f) for f in files]))
+
+
+def _digest_world(h, w: World) -> None:
+    h.update(np.float64([w.width, w.height]).tobytes())
+    for arr in [w.circles, w.start, w.goal, *w.polygons]:
+        h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
+        h.update(b"|")
+
+
+def _code_digest() -> str:
+    """sha256 over the sources an evaluation's numbers come from (a changed simulator, binding or model
+    code never reuses an old shard)."""
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for f in sorted([*root.glob("world/*.py"), root / "host_sim" / "evaluate.py", root / "host_sim" / "binding.py",
+                     root / "training" / "model.py"]):
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def _artefact_digest(spec: str, args: PolicyArgs) -> dict[str, Any]:
+    """sha256 of the files a policy loads (checkpoint, the C build's files), for the shard keys."""
+    out: dict[str, Any] = {}
+    parsed = parse_network(spec) if "=" not in spec else None
+    if parsed and parsed[0] == "torch" and args.model.is_file():
+        out["model"] = sha256_file(args.model)
+    elif parsed:
+        fw = args.firmware / parsed[0][2:]
+        out["firmware"] = {f.name: sha256_file(f) for f in sorted(fw.iterdir()) if f.is_file()} if fw.is_dir() else None
+    return out
+
+
+def shard_plan(policies: list[BatchPolicy], episodes: list[Episode], args: PolicyArgs, metric_cfg: MetricConfig,
+               shard_maps: int = SHARD_MAPS) -> tuple[list[dict], list[str]]:
+    """The shards of an evaluation, in merge order: for each policy, the episodes in chunks of shard_maps
+    (episode ids = positions in the run). -> (payloads, keys); a key is the sha256 of everything its result
+    depends on (policy spec and arguments, the artefacts' sha256, the maps, robots, ids, metric config, code)."""
+    if shard_maps < 1:
+        raise ValueError(f"shard_maps {shard_maps}: must be >= 1")
+    code = _code_digest()
+    ep_digest = []
+    for e in episodes:
+        h = hashlib.sha256()
+        _digest_world(h, e.world)
+        h.update(json.dumps([e.label, e.tier, asdict(e.robot), e.d_max], sort_keys=True).encode())
+        ep_digest.append(h.hexdigest())
+    payloads, keys = [], []
+    for pol in policies:
+        spec = getattr(pol, "spec", None)
+        if spec is None:
+            raise ValueError(f"policy {pol.name!r} has no spec: build it with build_policy (workers rebuild it from the spec)")
+        base = {"code": code, "spec": spec, "args": asdict(args), "artefacts": _artefact_digest(spec, args),
+                "metric_config": asdict(metric_cfg), "eval_version": EVAL_VERSION}
+        for a in range(0, len(episodes), shard_maps):
+            ids = list(range(a, min(a + shard_maps, len(episodes))))
+            kd = dict(base, ids=ids, episodes=[ep_digest[i] for i in ids])
+            keys.append(hashlib.sha256(json.dumps(kd, sort_keys=True, default=str).encode()).hexdigest()[:32])
+            payloads.append({"spec": spec, "args": args, "metric_config": metric_cfg, "ids": ids,
+                             "episodes": [replace(episodes[i], world=replace(episodes[i].world, cache={}))
+                                          for i in ids]})
+    return payloads, keys
+
+
+def run_shard(payload: dict[str, Any]) -> dict[str, Any]:
+    """One shard in a worker: the policy (built from its spec, kept for the next shard) on the payload's
+    episodes -> per-episode metrics (status, decisions, path_length, smoothness, spl, spinning), the shortest
+    lengths, the paths (concatenated, with their lengths), the policy's seconds and decisions."""
+    t = time.perf_counter()
+    key = _policy_key(payload["spec"], payload["args"])
+    pol = _POLICIES.get(key)
+    if pol is None:
+        pol = _POLICIES[key] = build_policy(payload["spec"], payload["args"])
+    eps: list[Episode] = payload["episodes"]
+    res = run_policy(pol, eps, np.asarray(payload["ids"], dtype=np.int64))
+    shortest = [shortest_length(e.world, e.robot) for e in eps]
+    rows = [episode_metrics(e.world, e.robot, p, st, sh, payload["metric_config"])
+            for e, p, st, sh in zip(eps, res["paths"], res["status"], shortest)]
+    rows = [{k: (bool(v) if isinstance(v, (bool, np.bool_)) else v) for k, v in r.items()} for r in rows]
+    return {"rows": rows, "shortest": [float(x) if np.isfinite(x) else None for x in shortest],
+            "paths": np.concatenate(res["paths"]), "path_steps": np.array([len(p) for p in res["paths"]], dtype=np.int64),
+            "policy_seconds": float(res["policy_seconds"]), "decisions": int(res["decisions"]),
+            "shard_seconds": time.perf_counter() - t}
+
+
 def evaluate(policies: list[BatchPolicy], episodes: list[Episode], metric_cfg: MetricConfig = MetricConfig(),
-             progress: bool = True) -> dict[str, Any]:
-    """Run every policy on every episode; returns {"summary", "episodes", "paths", "timing"}."""
-    shortest = [shortest_length(e.world, e.robot) for e in episodes]
+             progress: bool = True, args: PolicyArgs = PolicyArgs(), backend: Backend = Backend(),
+             store: ShardStore | None = None, shard_maps: int = SHARD_MAPS) -> dict[str, Any]:
+    """Run every policy on every episode, sharded (shard_plan) on the backend, merged in shard order;
+    returns {"summary", "episodes", "paths", "timing", "shortest", "tiers", "collision", "shards"}.
+    The policies are rebuilt from their specs in the workers (PolicyArgs args); in this process (local,
+    one worker) the given objects run. The figures other than timing do not depend on the backend."""
     tiers = list(dict.fromkeys(e.tier for e in episodes))
+    payloads, keys = shard_plan(policies, episodes, args, metric_cfg, shard_maps)
+    seeded = []
+    for pol in policies:  # this process reuses the loaded policies (workers load their own)
+        k = _policy_key(pol.spec, args)
+        if k not in _POLICIES:
+            _POLICIES[k] = pol
+            seeded.append(k)
+    try:
+        run = run_shards("host_sim.evaluate:run_shard", payloads, backend, keys=keys if store else None, store=store,
+                         desc="evaluate", progress=None if progress else False,
+                         log=(lambda m: print(m, file=sys.stderr)) if progress else (lambda m: None))
+    finally:
+        for k in seeded:
+            _POLICIES.pop(k, None)
+    per_shard = len(payloads) // max(1, len(policies))
     summary: dict[str, Any] = {}
     per_ep: dict[str, list[dict]] = {}
     paths: dict[str, list[np.ndarray]] = {}
     timing: dict[str, Any] = {}
-    for pol in policies:
-        t = time.perf_counter()
-        res = run_policy(pol, episodes)
-        rows = [episode_metrics(e.world, e.robot, p, s, sh, metric_cfg)
-                for e, p, s, sh in zip(episodes, res["paths"], res["status"], shortest)]
+    collision: dict[str, Any] = {}
+    shortest: list[float] = []
+    for j, pol in enumerate(policies):
+        parts = run.results[j * per_shard:(j + 1) * per_shard]
+        rows = [r for p in parts for r in p["rows"]]
+        sh = [float("inf") if x is None else float(x) for p in parts for x in p["shortest"]]
+        if j == 0:
+            shortest = sh
         per_ep[pol.name] = rows
-        paths[pol.name] = res["paths"]
-        us = 1e6 * res["policy_seconds"] / max(1, res["decisions"])
+        paths[pol.name] = [q for p in parts for q in np.split(np.asarray(p["paths"]), np.cumsum(p["path_steps"])[:-1])]
+        pol_s = sum(p["policy_seconds"] for p in parts)
+        n_dec = sum(p["decisions"] for p in parts)
+        us = 1e6 * pol_s / max(1, n_dec)
         us1 = single_call_us(pol, episodes)
-        timing[pol.name] = {"policy_seconds": res["policy_seconds"], "decisions": res["decisions"],
-                            "us_per_decision": us, "us_per_call_b1": us1, "wall_seconds": time.perf_counter() - t}
+        timing[pol.name] = {"policy_seconds": pol_s, "decisions": n_dec, "us_per_decision": us, "us_per_call_b1": us1,
+                            "wall_seconds": sum(p["shard_seconds"] for p in parts), "shards": len(parts)}
         s = {tier: aggregate([r for r, e in zip(rows, episodes) if e.tier == tier]) for tier in tiers}
         for kind in dict.fromkeys(e.info.get("trap") for e in episodes if e.info.get("trap")):
             s[f"traps:{kind}"] = aggregate([r for r, e in zip(rows, episodes) if e.info.get("trap") == kind])
@@ -513,13 +655,41 @@ def evaluate(policies: list[BatchPolicy], episodes: list[Episode], metric_cfg: M
         for v in s.values():
             v["us_per_decision"], v["us_per_call_b1"] = us, us1
         summary[pol.name] = s
+        collision[pol.name] = rate_bound(sum(r["status"] == "collision" for r in rows), len(rows), CI_LEVEL)
         if progress:
             a = s["all"]
             print(f"evaluate: {pol.name}: {a['episodes']} episodes, success {100 * a['success']:.1f}%, "
-                  f"{res['decisions']} decisions, {us:.1f} us/decision, {timing[pol.name]['wall_seconds']:.1f} s",
+                  f"{n_dec} decisions, {us:.1f} us/decision, {timing[pol.name]['wall_seconds']:.1f} s in {len(parts)} shards",
                   file=sys.stderr)
     return {"summary": summary, "episodes": per_ep, "paths": paths, "timing": timing, "shortest": shortest,
-            "tiers": tiers}
+            "tiers": tiers, "collision": collision, "shards": run.counts}
+
+
+TIMING_FIELDS = ("us_per_decision", "us_per_call_b1")
+
+
+def metrics_doc(res: dict[str, Any], episodes: list[Episode], head: dict[str, Any]) -> dict[str, Any]:
+    """The figures of an evaluation without its timing (metrics.json): equal bytes for equal inputs, whatever
+    the backend, the worker count or the machine's load."""
+    summary = {n: {t: {k: v for k, v in a.items() if k not in TIMING_FIELDS} for t, a in s.items()}
+               for n, s in res["summary"].items()}
+    return {"format": METRICS_FORMAT, "version": METRICS_VERSION, **head, "summary": summary,
+            "collision": res["collision"],
+            "episodes": [{"label": e.label, "tier": e.tier,
+                          "shortest": (res["shortest"][i] if np.isfinite(res["shortest"][i]) else None),
+                          "results": {n: res["episodes"][n][i] for n in res["episodes"]}} for i, e in enumerate(episodes)]}
+
+
+def format_collision(collision: dict[str, Any]) -> str:
+    """One line per policy: collisions / episodes, the rate, its two-sided Clopper-Pearson interval and the
+    one-sided upper bound."""
+    lines = []
+    for name, c in collision.items():
+        lo, hi = c["ci"]
+        lines.append(f"collision rate {name}: {c['events']}/{c['trials']} = {100 * c['rate']:.2f}%, "
+                     f"{100 * c['level']:.0f}% Clopper-Pearson [{100 * lo:.3f}%, {100 * hi:.3f}%], "
+                     f"one-sided upper {100 * c['upper']:.3f}%")
+    return "\n".join(lines)
 
 
 # ----------------------------------------------------------------------------- output
@@ -680,7 +850,19 @@ def main(argv: list[str] | None = None) -> int:
                     help="also write every suite map as a map file DIR/<tier>-<i>.json (re-run them with --maps DIR)")
     ap.add_argument("--no-figures", action="store_true", help="skip success.png and paths.png")
     ap.add_argument("--show", type=int, default=2, help="maps per tier in paths.png")
+    ap.add_argument("--shard-maps", type=int, default=SHARD_MAPS,
+                    help="maps per shard: the work is split into (policy, consecutive maps) shards, merged in that order; "
+                         "the figures do not depend on the backend or --workers (torch~sample: one generator per shard, "
+                         "seeded by the shard's first episode, so they depend on this)")
+    ap.add_argument("--shard-dir", type=Path, default=None, metavar="DIR",
+                    help="resumable sweep: each finished shard is written to DIR/<key>.npz as it arrives; a rerun with "
+                         "the same inputs loads those and computes only the missing shards (the key hashes the policy, "
+                         "its files, the maps, the metric settings and the evaluation's code)")
+    add_backend_args(ap)
     a = ap.parse_args(argv)
+    backend = backend_from_args(a, ap)
+    if a.shard_maps < 1:
+        ap.error(f"--shard-maps {a.shard_maps}: must be >= 1")
     if a.n < 0:
         ap.error(f"--n {a.n}: must be >= 0")
     if a.family_n < 1:
@@ -730,9 +912,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"evaluate: {len(episodes)} maps ({', '.join(f'{t} {sum(e.tier == t for e in episodes)}' for t in dict.fromkeys(e.tier for e in episodes))}) "
           f"built in {t_maps:.1f} s; policies {', '.join(p.name for p in policies)}", file=sys.stderr)
     mcfg = MetricConfig(spin_window=a.spin_window, spin_progress=a.spin_progress)
-    res = evaluate(policies, episodes, mcfg)
+    store = ShardStore(a.shard_dir) if a.shard_dir is not None else None
+    res = evaluate(policies, episodes, mcfg, args=pargs, backend=backend, store=store, shard_maps=a.shard_maps)
     table = format_table(res["summary"], res["tiers"])
     print(table)
+    print(format_collision(res["collision"]))
+    c = res["shards"]
+    print(f"shards: {c['total']} total, {c['done_before']} done before, {c['computed']} computed now ({backend.describe()})")
     for spec, why in skipped.items():
         print(f"skipped {spec}: {why}")
     a.out_dir.mkdir(parents=True, exist_ok=True)
@@ -744,14 +930,22 @@ def main(argv: list[str] | None = None) -> int:
         "policy_info": {p.name: getattr(p, "info", {}) for p in policies},
         "robot": asdict(robot), "metric_config": asdict(mcfg),
         "baseline_config": {"apf": asdict(APFConfig()), "dwa": asdict(DWAConfig())},
-        "summary": res["summary"], "timing": res["timing"],
+        "summary": res["summary"], "collision": res["collision"], "timing": res["timing"],
+        "backend": {"kind": backend.kind, "workers": backend.workers, "address": backend.address,
+                    "shard_maps": a.shard_maps, "shard_dir": None if a.shard_dir is None else str(a.shard_dir),
+                    "shards": res["shards"]},
         "episodes": [{"label": e.label, "tier": e.tier, "info": e.info, "shortest": (res["shortest"][i] if np.isfinite(res["shortest"][i]) else None),
                       "results": {n: res["episodes"][n][i] for n in res["episodes"]}} for i, e in enumerate(episodes)],
         "total_seconds": time.perf_counter() - t0,
     }
     mpath = a.out_dir / "eval.json"
     atomic_write_text(mpath, json.dumps(doc, indent=1, default=float) + "\n")
-    written = [str(mpath)]
+    head = {k: doc[k] for k in ("seed", "n_suite", "map_files", "families", "family_n", "sample_seed",
+                                "policies", "robot", "metric_config")}
+    head["shard_maps"] = a.shard_maps
+    metrics = a.out_dir / "metrics.json"
+    atomic_write_text(metrics, json.dumps(metrics_doc(res, episodes, head), indent=1, default=float) + "\n")
+    written = [str(mpath), str(metrics)]
     if not a.no_figures:
         plot_success(res["summary"], res["tiers"], a.out_dir / "success.png")
         plot_paths(episodes, res, pick_showcase(episodes, res, a.show), a.out_dir / "paths.png")

@@ -7,6 +7,8 @@
     shortest_length(world, robot, start)  px of the geodesic shortest way to success
     spl(success, shortest, length)        success weighted by path length
     episode_metrics(world, robot, path, status, shortest, cfg) -> the dict of one episode
+    clopper_pearson(k, n, level)          exact binomial interval of a rate k / n (e.g. collisions)
+    rate_bound(k, n, level)               a rate with its two-sided interval and one-sided upper bound
 """
 from __future__ import annotations
 
@@ -14,6 +16,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+from scipy.stats import beta
 
 from world.planner import GeodesicField, PlannerConfig
 from world.world import RobotConfig, World, clearance, wrap_deg
@@ -123,3 +127,26 @@ def episode_metrics(world: World, robot: RobotConfig, path: np.ndarray, status: 
     return {"status": status, "decisions": int(path.shape[0] - 1), "path_length": ln,
             "smoothness": smoothness(path), "spl": spl(status == "success", shortest, ln),
             "spinning": spins(path, geo, cfg)}
+
+
+def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    """The exact (Clopper-Pearson) two-sided interval of a binomial rate with k events in n trials:
+    lower = the alpha/2 quantile of Beta(k, n - k + 1) (0 when k = 0), upper = the 1 - alpha/2 quantile
+    of Beta(k + 1, n - k) (1 when k = n), alpha = 1 - level. Coverage >= level for every true rate."""
+    k, n = int(k), int(n)
+    if n < 1 or not 0 <= k <= n:
+        raise ValueError(f"clopper_pearson: k={k}, n={n}: need n >= 1 and 0 <= k <= n")
+    if not 0 < level < 1:
+        raise ValueError(f"clopper_pearson: level {level}: must be in (0, 1)")
+    a = 1.0 - level
+    lo = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
+    hi = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))
+    return lo, hi
+
+
+def rate_bound(k: int, n: int, level: float = 0.95) -> dict[str, Any]:
+    """{events, trials, rate, level, ci (two-sided Clopper-Pearson), upper (one-sided: the rate is below it
+    with confidence level; Clopper-Pearson at 2 * level - 1, 3 / n for k = 0 and level 0.95 roughly)}."""
+    lo, hi = clopper_pearson(k, n, level)
+    return {"events": int(k), "trials": int(n), "rate": int(k) / int(n), "level": level, "ci": [lo, hi],
+            "upper": clopper_pearson(k, n, 2 * level - 1)[1]}

@@ -1,0 +1,137 @@
+"""The parallel backend (world/backend.py) on the local processes: an evaluation gives the same metrics.json
+bytes for 1 and 2 workers and any shard size (the per-robot policies), the shard store resumes a stopped sweep
+without recomputing a shard, bad backend options exit 2 naming the value; the collision rate's
+Clopper-Pearson interval (world.metrics) against its closed forms and scipy's exact binomial interval."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.stats import binomtest
+
+from host_sim.evaluate import PolicyArgs, main
+from world.backend import Backend, BackendError, ShardStore, run_shards
+from world.metrics import clopper_pearson, rate_bound
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_evaluate import _model  # noqa: E402  (a seeded short-memory model, its ONNX and int8 C)
+
+POLICIES = "expert,c-int8+shield,c-int8,c-int8+shield~sample,apf"
+
+
+def _eval(tmp_path: Path, args: PolicyArgs, name: str, *extra: str) -> tuple[bytes, dict]:
+    out = tmp_path / name
+    assert main(["--n", "6", "--seed", "4", "--max-steps", "250", "--no-figures", "--policies", POLICIES,
+                 "--model", str(args.model), "--firmware", str(args.firmware), "--out-dir", str(out), *extra]) == 0
+    return (out / "metrics.json").read_bytes(), json.loads((out / "eval.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    return _model(tmp_path_factory.mktemp("backend"), 1)[1]
+
+
+def test_local_workers_and_shard_sizes_give_the_same_bytes(tmp_path, model):
+    one, e1 = _eval(tmp_path, model, "w1", "--workers", "1", "--shard-maps", "2")
+    two, e2 = _eval(tmp_path, model, "w2", "--workers", "2", "--shard-maps", "2")
+    big, e3 = _eval(tmp_path, model, "big", "--shard-maps", "50")  # one shard per policy: the whole batch at once
+    assert one == two
+    m, mb = json.loads(one), json.loads(big)
+    assert (m.pop("shard_maps"), mb.pop("shard_maps")) == (2, 50) and m == mb
+    assert m["format"] == "navpolicy-eval-metrics" and list(m["summary"]) == POLICIES.split(",")
+    assert e1["backend"]["shards"] == {"total": 15, "done_before": 0, "computed": 15}
+    assert e3["backend"]["shards"]["total"] == 5
+    assert e2["backend"]["workers"] == 2 and e2["timing"]["expert"]["shards"] == 3
+    assert m["summary"]["expert"]["all"]["success"] > 0.5  # episodes that do something
+    # the merged episodes are the maps in order, and no timing figure is in metrics.json
+    assert [e["label"] for e in m["episodes"]] == [e["label"] for e in e1["episodes"]]
+    assert "us_per_decision" not in m["summary"]["expert"]["all"] and "us_per_decision" in e1["summary"]["expert"]["all"]
+    for name in POLICIES.split(","):
+        k = sum(e["results"][name]["status"] == "collision" for e in m["episodes"])
+        assert m["collision"][name]["events"] == k and m["collision"][name]["trials"] == 6
+
+
+def test_a_stopped_sweep_resumes_without_recomputing(tmp_path, model, capsys):
+    shards = tmp_path / "shards"
+    full, _ = _eval(tmp_path, model, "a", "--shard-maps", "2", "--shard-dir", str(shards))
+    files = sorted(shards.glob("*.npz"))
+    assert len(files) == 15
+    for f in files[::3]:  # 5 shards lost, as if the sweep had been killed before they finished
+        f.unlink()
+    (shards / ".deadbeef.123.tmp").write_bytes(b"half a shard")  # a write cut short is not a finished shard
+    capsys.readouterr()
+    again, e = _eval(tmp_path, model, "b", "--shard-maps", "2", "--shard-dir", str(shards), "--workers", "2")
+    assert again == full
+    assert e["backend"]["shards"] == {"total": 15, "done_before": 10, "computed": 5}
+    assert "shards: 15 total, 10 done before, 5 computed now" in capsys.readouterr().out
+    _, e = _eval(tmp_path, model, "c", "--shard-maps", "2", "--shard-dir", str(shards))
+    assert e["backend"]["shards"] == {"total": 15, "done_before": 15, "computed": 0}
+    # another setting is another shard: nothing reused
+    _, e = _eval(tmp_path, model, "d", "--shard-maps", "2", "--shard-dir", str(shards), "--spin-window", "50")
+    assert e["backend"]["shards"]["done_before"] == 0
+
+
+def flaky_shard(payload: dict) -> dict:
+    """A shard function for the tests: fails on the payload marked fail, else its square."""
+    if payload.get("fail"):
+        raise RuntimeError(f"shard {payload['i']} failed")
+    return {"i": payload["i"], "sq": np.array([payload["i"] ** 2])}
+
+
+def test_run_shards_keeps_what_finished_before_a_failure(tmp_path):
+    store = ShardStore(tmp_path / "s")
+    keys = [f"k{i}" for i in range(5)]
+    with pytest.raises(RuntimeError, match="shard 3 failed"):
+        run_shards(f"{__name__}:flaky_shard", [{"i": i, "fail": i == 3} for i in range(5)], keys=keys, store=store,
+                   progress=False)
+    assert sorted(p.stem for p in (tmp_path / "s").glob("*.npz")) == ["k0", "k1", "k2"]
+    run = run_shards(f"{__name__}:flaky_shard", [{"i": i} for i in range(5)], keys=keys, store=store, progress=False)
+    assert run.counts == {"total": 5, "done_before": 3, "computed": 2}
+    assert [r["i"] for r in run.results] == [0, 1, 2, 3, 4] and [int(r["sq"][0]) for r in run.results] == [0, 1, 4, 9, 16]
+
+
+def test_shard_store_round_trip_and_bad_input(tmp_path):
+    st = ShardStore(tmp_path)
+    res = {"a": np.arange(6, dtype=np.int16).reshape(2, 3), "rows": [{"s": "ok", "x": 1.5, "n": None}], "t": (1, 2)}
+    st.save("k", res)
+    back = st.load("k")
+    assert back["a"].dtype == np.int16 and np.array_equal(back["a"], res["a"]) and back["rows"] == res["rows"]
+    assert back["t"] == [1, 2]  # JSON: what a fresh shard gives too (world.backend.normalize)
+    with pytest.raises(BackendError, match="plain file name"):
+        st.path("../x")
+    with pytest.raises(BackendError, match="object arrays"):
+        st.save("o", {"a": np.array([None, 1], dtype=object)})
+    with pytest.raises(BackendError, match="one unique key per shard"):
+        run_shards(f"{__name__}:flaky_shard", [{"i": 0}, {"i": 1}], keys=["a", "a"], store=st, progress=False)
+
+
+@pytest.mark.parametrize("argv, msg", [
+    (["--workers", "0"], "workers 0"),
+    (["--backend", "dask"], "invalid choice: 'dask'"),
+    (["--ray-address", "auto"], "ray address 'auto' given with backend 'local'"),
+    (["--shard-maps", "0"], "--shard-maps 0"),
+])
+def test_bad_backend_options_exit_2_naming_the_value(argv, msg, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--n", "1", "--policies", "apf", *argv])
+    assert e.value.code == 2 and msg in capsys.readouterr().err
+    with pytest.raises(BackendError):
+        Backend("local", 1, "auto")
+
+
+def test_clopper_pearson_closed_forms_and_scipy():
+    for n in (1, 7, 60, 1000):
+        lo, hi = clopper_pearson(0, n)
+        assert lo == 0.0 and hi == pytest.approx(1 - 0.025 ** (1 / n), rel=1e-9)
+        lo, hi = clopper_pearson(n, n)
+        assert hi == 1.0 and lo == pytest.approx(0.025 ** (1 / n), rel=1e-9)
+        assert rate_bound(0, n)["upper"] == pytest.approx(1 - 0.05 ** (1 / n), rel=1e-9)  # one-sided 95 %
+        for k in sorted({1, n // 3, n - 1}):
+            if 0 < k < n:
+                r = binomtest(k, n).proportion_ci(0.95, method="exact")
+                assert clopper_pearson(k, n) == pytest.approx((r.low, r.high), rel=1e-7)
+    with pytest.raises(ValueError, match="k=5, n=3"):
+        clopper_pearson(5, 3)
