@@ -48,7 +48,7 @@ EXPORT_DTYPES = $(if $(filter all,$(DTYPE)),$(DTYPES),$(subst $(comma), ,$(DTYPE
 FW_DIR      = $(FW)/$(firstword $(EXPORT_DTYPES))
 
 .DEFAULT_GOAL := help
-.PHONY: help setup demo test test-slow data train export test-parity eval eval-generalize results target bench bench-sim \
+.PHONY: help setup setup-ray demo test test-slow data train export test-parity eval eval-generalize results target bench bench-sim \
         clean expert-eval ceiling tsne sweep fuzz asan cppcheck label
 
 help:             ## list the targets with one line each
@@ -60,6 +60,9 @@ $(VENV)/.stamp: requirements.txt pyproject.toml
 	$(VENV)/bin/pip install -q --disable-pip-version-check -r requirements.txt
 	$(VENV)/bin/pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
 	@touch $@
+
+setup-ray: setup  ## add the optional Ray backend (--backend ray; the extra `ray` of pyproject.toml, pinned there) to .venv
+	$(VENV)/bin/pip install -q --disable-pip-version-check --no-build-isolation -c requirements.txt -e '.[ray]'
 
 # ------------------------------------------------------------------ the main line
 DEMO_BUILD := $(BUILD)/demo
