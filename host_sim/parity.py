@@ -70,6 +70,7 @@ from export.build import export as export_build, read_inputs_csv
 from export.contract import D_MAX_PX, MEM_NONE, N_ACTIONS, N_RANGES, N_SENSORS, PHI_RAW_MAX, input_columns
 from export.quantize import CONTRACT_VERSION
 from host_sim.binding import BindingError, CMemoryPolicy, Policy, PRNGState, Shield as CShield, raw_from_sim_obs
+from world.backend import Backend, add_backend_args, backend_from_args, run_shards
 from world.config import D_MAX
 from world.sensors import observe
 from world.shield import DEFAULT_SHIELD, Shield
@@ -644,75 +645,133 @@ def closed_loop_summary(ident: list, first_div: list, status: dict, steps_f: lis
                                            "kinds": {k_: div_kind.count(k_) for k_ in sorted(set(div_kind))}}}
 
 
-def tier3(pol: Policy, fm: FloatModel, episodes: int, seed: int, visited_out: Path | None = None,
-          log=print) -> dict:
-    """Closed loop of a memoryless model: the float model vs the C's float entry, pair by pair."""
-    if pol.n_prev:
-        return tier3_memory(pol, fm, episodes, seed, log)
+def _tier3_world(pol: Policy, fm: FloatModel, seed: int, w: int, k: int, want_visited: bool) -> dict:
+    """World w of tier 3 for a memoryless model: its k starts run twice (float model, C float entry)."""
     robot = RobotConfig()
     c_act = pol.sim_policy("f32")
-    n_worlds = max(1, math.ceil(episodes / PER_WORLD))
-    ident, first_div, status = [], [], {"float": [], "c": []}
-    steps_f, on_traj_agree, on_traj_n, div_margin, div_kind = [], 0, 0, [], []
+    out = {"ident": [], "first_div": [], "status_f": [], "status_c": [], "steps_f": [], "on_traj_agree": 0,
+           "on_traj_n": 0, "div_margin": [], "div_kind": []}
     visited: list[np.ndarray] = []
-    left = episodes
+    world = generate_world(np.random.SeedSequence([seed, 0x70A1, w]), robot=robot)
+    rng = np.random.default_rng([seed, 0x5747, w])
+    starts = episode_starts(world, rng, k, robot)
+    k = len(starts)
+
+    sim = BatchSim(world, np.concatenate([starts, starts]), robot)
+    obs = sim.observe()
+    hist = []
+    same = np.ones(k, dtype=bool)  # pair i identical so far
+    while sim.running.any():
+        run = sim.running
+        x = obs.astype(np.float32)  # what a robot passes to the float entry
+        a = np.zeros(2 * k, dtype=np.int64)
+        rf = np.flatnonzero(run[:k])
+        rc = k + np.flatnonzero(run[k:])
+        if rf.size:
+            a[rf] = fm.decide(x[rf])
+            # on-trajectory agreement: what the C would decide on the states the float model visits
+            out["on_traj_agree"] += int(np.sum(pol.decide_f32(x[rf]) == a[rf]))
+            out["on_traj_n"] += int(rf.size)
+            if want_visited:
+                visited.append(x[rf])
+        if rc.size:
+            a[rc] = c_act(sim.poses[rc], obs[rc])
+        hist.append(np.where(run, a, -1))
+        # the first divergence of a pair happens on one shared state: record the float model's margin there
+        both = same & run[:k] & run[k:]
+        split = np.flatnonzero(both & (a[:k] != a[k:]))
+        if split.size:
+            pf, _ = fm.probs(x[split])
+            srt = np.sort(pf, axis=1)
+            out["div_margin"].extend((srt[:, -1] - srt[:, -2]).tolist())
+            for j in split:
+                out["div_kind"].append("left<->right" if {int(a[j]), int(a[k + j])} == {1, 2} else "ahead<->turn")
+        same &= ~(run[:k] ^ run[k:]) & ((a[:k] == a[k:]) | ~run[:k])
+        sim.step(a, sense=False)
+        still = sim.running
+        if still.any():  # sense only the robots still driving (BatchSim.observe would cast for all)
+            obs[still] = observe(world, sim.poses[still], sim.goal, sim.d_max)
+    H = np.stack(hist) if hist else np.zeros((0, 2 * k), dtype=np.int64)
+    for i in range(k):
+        af, ac = H[: sim.steps[i], i], H[: sim.steps[k + i], k + i]
+        same_i = len(af) == len(ac) and np.array_equal(af, ac)
+        out["ident"].append(bool(same_i))
+        if not same_i:
+            m = min(len(af), len(ac))
+            dv = np.flatnonzero(af[:m] != ac[:m])
+            out["first_div"].append(int(dv[0]) if len(dv) else m)
+        out["status_f"].append(STATUS_NAMES[sim.status[i]])
+        out["status_c"].append(STATUS_NAMES[sim.status[k + i]])
+        out["steps_f"].append(int(sim.steps[i]))
+    out["visited"] = np.concatenate(visited) if visited else np.zeros((0, N_SENSORS), dtype=np.float32)
+    return out
+
+
+_LOADED: dict[tuple, tuple] = {}  # a worker's (Policy, FloatModel), kept for its next tier-3 shard
+
+
+def _stamp(p: Path) -> tuple:
+    st = Path(p).stat()
+    return (str(p), st.st_size, st.st_mtime_ns)
+
+
+def _loaded_key(fw_dir: Path, model: Path) -> tuple:
+    fw = Path(fw_dir).resolve()
+    return (str(fw), _stamp(fw / "libpolicy.so"), _stamp(Path(model)))
+
+
+def tier3_shard(payload: dict) -> dict:
+    """One tier-3 world in a worker (world/backend.py): the C build and the float model loaded from their
+    paths (once per worker), world payload["w"] run as tier3 / tier3_memory run it."""
+    key = _loaded_key(payload["fw_dir"], payload["model"])
+    if key not in _LOADED:
+        pol = Policy(payload["fw_dir"])
+        _LOADED[key] = (pol, FloatModel(Path(payload["model"]), pol.qm))
+    pol, fm = _LOADED[key]
+    if payload["memory"]:
+        return _tier3_memory_world(pol, fm, payload["seed"], payload["w"], payload["k"], payload["shield"])
+    return _tier3_world(pol, fm, payload["seed"], payload["w"], payload["k"], payload["visited"])
+
+
+def _tier3_shards(pol: Policy, fm: FloatModel, episodes: int, seed: int, backend: Backend, memory: bool,
+                  want_visited: bool = False, shield: dict | None = None) -> tuple[list[dict], int]:
+    """Tier 3's worlds as shards on the backend, in world order -> (per-world results, number of worlds)."""
+    n_worlds = max(1, math.ceil(episodes / PER_WORLD))
+    payloads, left = [], episodes
     for w in range(n_worlds):
         k = min(PER_WORLD, left)
         left -= k
-        world = generate_world(np.random.SeedSequence([seed, 0x70A1, w]), robot=robot)
-        rng = np.random.default_rng([seed, 0x5747, w])
-        starts = episode_starts(world, rng, k, robot)
-        k = len(starts)
+        payloads.append({"fw_dir": str(pol.fw_dir), "model": str(fm.onnx_path), "seed": seed, "w": w, "k": k,
+                         "memory": memory, "visited": want_visited, "shield": shield})
+    key = _loaded_key(pol.fw_dir, fm.onnx_path)
+    fresh = key not in _LOADED
+    if fresh:  # this process runs its shards with the objects it has
+        _LOADED[key] = (pol, fm)
+    try:
+        run = run_shards("host_sim.parity:tier3_shard", payloads, backend, desc="parity tier 3",
+                         progress=False if backend.kind == "local" and backend.workers == 1 else None)
+    finally:
+        if fresh:
+            _LOADED.pop(key, None)
+    return run.results, n_worlds
 
-        sim = BatchSim(world, np.concatenate([starts, starts]), robot)
-        obs = sim.observe()
-        hist = []
-        same = np.ones(k, dtype=bool)  # pair i identical so far
-        while sim.running.any():
-            run = sim.running
-            x = obs.astype(np.float32)  # what a robot passes to the float entry
-            a = np.zeros(2 * k, dtype=np.int64)
-            rf = np.flatnonzero(run[:k])
-            rc = k + np.flatnonzero(run[k:])
-            if rf.size:
-                a[rf] = fm.decide(x[rf])
-                # on-trajectory agreement: what the C would decide on the states the float model visits
-                on_traj_agree += int(np.sum(pol.decide_f32(x[rf]) == a[rf]))
-                on_traj_n += int(rf.size)
-                if visited_out is not None:
-                    visited.append(x[rf])
-            if rc.size:
-                a[rc] = c_act(sim.poses[rc], obs[rc])
-            hist.append(np.where(run, a, -1))
-            # the first divergence of a pair happens on one shared state: record the float model's margin there
-            both = same & run[:k] & run[k:]
-            split = np.flatnonzero(both & (a[:k] != a[k:]))
-            if split.size:
-                pf, _ = fm.probs(x[split])
-                srt = np.sort(pf, axis=1)
-                div_margin.extend((srt[:, -1] - srt[:, -2]).tolist())
-                for j in split:
-                    div_kind.append("left<->right" if {int(a[j]), int(a[k + j])} == {1, 2} else "ahead<->turn")
-            same &= ~(run[:k] ^ run[k:]) & ((a[:k] == a[k:]) | ~run[:k])
-            sim.step(a, sense=False)
-            still = sim.running
-            if still.any():  # sense only the robots still driving (BatchSim.observe would cast for all)
-                obs[still] = observe(world, sim.poses[still], sim.goal, sim.d_max)
-        H = np.stack(hist) if hist else np.zeros((0, 2 * k), dtype=np.int64)
-        for i in range(k):
-            af, ac = H[: sim.steps[i], i], H[: sim.steps[k + i], k + i]
-            same = len(af) == len(ac) and np.array_equal(af, ac)
-            ident.append(bool(same))
-            if not same:
-                m = min(len(af), len(ac))
-                dv = np.flatnonzero(af[:m] != ac[:m])
-                first_div.append(int(dv[0]) if len(dv) else m)
-            status["float"].append(STATUS_NAMES[sim.status[i]])
-            status["c"].append(STATUS_NAMES[sim.status[k + i]])
-            steps_f.append(int(sim.steps[i]))
-    res = closed_loop_summary(ident, first_div, status, steps_f, div_margin, div_kind, n_worlds)
+
+def tier3(pol: Policy, fm: FloatModel, episodes: int, seed: int, visited_out: Path | None = None,
+          log=print, backend: Backend = Backend()) -> dict:
+    """Closed loop of a memoryless model: the float model vs the C's float entry, pair by pair; one shard per
+    world on the backend (the figures do not depend on it)."""
+    if pol.n_prev:
+        return tier3_memory(pol, fm, episodes, seed, log, backend=backend)
+    parts, n_worlds = _tier3_shards(pol, fm, episodes, seed, backend, False, visited_out is not None)
+    cat = lambda name: [x for p in parts for x in p[name]]  # noqa: E731
+    status = {"float": cat("status_f"), "c": cat("status_c")}
+    on_traj_agree = sum(p["on_traj_agree"] for p in parts)
+    on_traj_n = sum(p["on_traj_n"] for p in parts)
+    res = closed_loop_summary(cat("ident"), cat("first_div"), status, cat("steps_f"), cat("div_margin"),
+                              cat("div_kind"), n_worlds)
     res.update({"on_trajectory_agreement": float(on_traj_agree / max(1, on_traj_n)), "on_trajectory_decisions": on_traj_n,
                 "entry": "float entry (policy_decide_f32_batch), obs float64 from observe cast to float32"})
+    visited = [p["visited"] for p in parts if len(p["visited"])]
     if visited_out is not None and visited:
         V = np.concatenate(visited).astype(np.float64)
         hdr = ",".join([f"d{i}" for i in range(1, 18)] + ["phi", "label"])
@@ -789,53 +848,66 @@ def _torch_step_policy(fm: FloatModel, shield: dict):
     return TorchPolicy(fm.torch_model, mode="argmax", seed=0, shield=Shield(**shield))
 
 
-def tier3_memory(pol: Policy, fm: FloatModel, episodes: int, seed: int, log=print,
-                 shield: dict | None = None) -> dict:
-    """Closed loop of a short-memory model: torch (TorchPolicy + world.shield) vs the firmware's step entry
-    policy_step_shielded_raw, on the same starts (world.sim.rollout_batch), plus the lockstep check."""
-    shield = dict(DEFAULT_SHIELD if shield is None else shield)
+def _tier3_memory_world(pol: Policy, fm: FloatModel, seed: int, w: int, n: int, shield: dict) -> dict:
+    """World w of tier 3 for a short-memory model: torch / FloatStepPolicy vs the lockstep-checked step entry."""
     robot = RobotConfig()
     k = pol.n_prev
-    n_worlds = max(1, math.ceil(episodes / PER_WORLD))
+    out = {"ident": [], "first_div": [], "status_f": [], "status_c": [], "steps_f": [], "div_margin": [],
+           "div_kind": [], "lock_decisions": 0, "lock_mismatches": 0, "lock_first": None}
+    world = generate_world(np.random.SeedSequence([seed, 0x70A1, w]), robot=robot)
+    starts = episode_starts(world, np.random.default_rng([seed, 0x5747, w]), n, robot)
+    if not len(starts):
+        return out
     lock = LockstepStep(pol, shield)
     flt = _torch_step_policy(fm, shield) if fm.kind == "torch" else FloatStepPolicy(fm, k, Shield(**shield))
-    ident, first_div, status, steps_f, div_margin, div_kind = [], [], {"float": [], "c": []}, [], [], []
-    left = episodes
-    for w in range(n_worlds):
-        n = min(PER_WORLD, left)
-        left -= n
-        world = generate_world(np.random.SeedSequence([seed, 0x70A1, w]), robot=robot)
-        starts = episode_starts(world, np.random.default_rng([seed, 0x5747, w]), n, robot)
-        if not len(starts):
-            continue
-        flt.reset(len(starts))
-        rf = rollout_batch(world, flt, starts, robot)
-        lock.reset(len(starts))
-        rc = rollout_batch(world, lock, starts, robot)
-        for i in range(len(starts)):
-            af, ac = np.asarray(rf["actions"][i]), np.asarray(rc["actions"][i])
-            same = len(af) == len(ac) and np.array_equal(af, ac)
-            ident.append(bool(same))
-            if not same:
-                m = min(len(af), len(ac))
-                dv = np.flatnonzero(af[:m] != ac[:m])
-                t = int(dv[0]) if len(dv) else m
-                first_div.append(t)
-                if t < m:  # the state both sides decided on: the float model's margin there
-                    pose = rf["paths"][i][t][None, :]
-                    o = observe(world, pose, world.goal, D_MAX).astype(np.float32)
-                    mem = emu.memory_reset(1, k)
-                    for a_prev in af[max(0, t - k):t]:
-                        mem = emu.memory_shift(mem, [a_prev], k)
-                    pf, zf = fm.probs(np.concatenate([o, emu.memory_onehot(mem, k)[0].astype(np.float32)], axis=1))
-                    srt = np.sort(pf, axis=1)
-                    div_margin.append(float(srt[0, -1] - srt[0, -2]))
-                    div_kind.append("left<->right" if {int(af[t]), int(ac[t])} == {1, 2} else "ahead<->turn")
-            status["float"].append(rf["status"][i])
-            status["c"].append(rc["status"][i])
-            steps_f.append(len(af))
-    res = closed_loop_summary(ident, first_div, status, steps_f, div_margin, div_kind, n_worlds)
-    res.update({"lockstep": {"decisions": lock.decisions, "mismatches": lock.mismatches, "first": lock.first,
+    flt.reset(len(starts))
+    rf = rollout_batch(world, flt, starts, robot)
+    lock.reset(len(starts))
+    rc = rollout_batch(world, lock, starts, robot)
+    for i in range(len(starts)):
+        af, ac = np.asarray(rf["actions"][i]), np.asarray(rc["actions"][i])
+        same = len(af) == len(ac) and np.array_equal(af, ac)
+        out["ident"].append(bool(same))
+        if not same:
+            m = min(len(af), len(ac))
+            dv = np.flatnonzero(af[:m] != ac[:m])
+            t = int(dv[0]) if len(dv) else m
+            out["first_div"].append(t)
+            if t < m:  # the state both sides decided on: the float model's margin there
+                pose = rf["paths"][i][t][None, :]
+                o = observe(world, pose, world.goal, D_MAX).astype(np.float32)
+                mem = emu.memory_reset(1, k)
+                for a_prev in af[max(0, t - k):t]:
+                    mem = emu.memory_shift(mem, [a_prev], k)
+                pf, zf = fm.probs(np.concatenate([o, emu.memory_onehot(mem, k)[0].astype(np.float32)], axis=1))
+                srt = np.sort(pf, axis=1)
+                out["div_margin"].append(float(srt[0, -1] - srt[0, -2]))
+                out["div_kind"].append("left<->right" if {int(af[t]), int(ac[t])} == {1, 2} else "ahead<->turn")
+        out["status_f"].append(rf["status"][i])
+        out["status_c"].append(rc["status"][i])
+        out["steps_f"].append(len(af))
+    out.update(lock_decisions=lock.decisions, lock_mismatches=lock.mismatches, lock_first=lock.first)
+    return out
+
+
+def tier3_memory(pol: Policy, fm: FloatModel, episodes: int, seed: int, log=print,
+                 shield: dict | None = None, backend: Backend = Backend()) -> dict:
+    """Closed loop of a short-memory model: torch (TorchPolicy + world.shield) vs the firmware's step entry
+    policy_step_shielded_raw, on the same starts (world.sim.rollout_batch), plus the lockstep check; one
+    shard per world on the backend (the figures do not depend on it)."""
+    shield = dict(DEFAULT_SHIELD if shield is None else shield)
+    k = pol.n_prev
+    parts, n_worlds = _tier3_shards(pol, fm, episodes, seed, backend, True, shield=shield)
+    cat = lambda name: [x for p in parts for x in p[name]]  # noqa: E731
+    status = {"float": cat("status_f"), "c": cat("status_c")}
+    res = closed_loop_summary(cat("ident"), cat("first_div"), status, cat("steps_f"), cat("div_margin"),
+                              cat("div_kind"), n_worlds)
+    first, offset = None, 0  # the first lockstep mismatch, its decision counted over the worlds in order
+    for p in parts:
+        if first is None and p["lock_first"] is not None:
+            first = dict(p["lock_first"], decision=offset + p["lock_first"]["decision"])
+        offset += p["lock_decisions"]
+    res.update({"lockstep": {"decisions": offset, "mismatches": sum(p["lock_mismatches"] for p in parts), "first": first,
                              "check": "policy_step_shielded_raw vs policy_forward_raw on the numpy-built input + world.shield"},
                 "shield": shield, "float_side": "training.model.TorchPolicy" if fm.kind == "torch" else "FloatStepPolicy",
                 "entry": f"step entry policy_step_shielded_raw (memory k={k}, shield {shield}), obs rounded by "
@@ -861,7 +933,7 @@ def tier4(pol32: Policy, ort: OrtModel, X: np.ndarray) -> dict:
 # --- driver --------------------------------------------------------------------------------
 def run_dtype(dtype: str, model: Path, build: Path, n: int, episodes: int, seed: int, data: Path | None,
               calib: Path | None, test_csv: Path | None, visited_out: Path | None, fw_dir: Path | None,
-              log=print, success_gate: str = "fail") -> dict:
+              log=print, success_gate: str = "fail", backend: Backend = Backend()) -> dict:
     t0 = time.time()
     fw = fw_dir or ensure_build(model, dtype, build, calib, log)
     pol = Policy(fw)
@@ -936,7 +1008,7 @@ def run_dtype(dtype: str, model: Path, build: Path, n: int, episodes: int, seed:
     # tier 3
     if episodes > 0:
         t = time.time()
-        T["3"] = tier3(pol, fm, episodes, seed, visited_out, log)
+        T["3"] = tier3(pol, fm, episodes, seed, visited_out, log, backend=backend)
         T["3"]["threshold_identical"] = IDENTICAL[dtype]
         T["3"]["target_met"] = bool(T["3"]["identical_share"] >= IDENTICAL[dtype])  # reported, not a gate
         set_success_gate(T["3"]["mcnemar"], success_gate)
@@ -1164,7 +1236,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--visited-csv", default=None, help="write the states the float model visits in tier 3 (CSV)")
     ap.add_argument("--explain", default=None, metavar="FW_DIR", help="with --raw: one vector layer by layer")
     ap.add_argument("--raw", default=None, help="18 comma-separated raw ints for --explain")
+    add_backend_args(ap)  # tier 3's worlds as shards; the figures do not depend on it
     a = ap.parse_args(argv)
+    backend = backend_from_args(a, ap)
     if a.explain:
         return explain(a.explain, a.raw)
     model = Path(a.model)
@@ -1193,7 +1267,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             r = run_dtype(d, model, build, a.n, a.episodes, a.seed, data, calib, test_csv,
                           Path(a.visited_csv) if a.visited_csv else None, Path(a.fw_dir) if a.fw_dir else None,
-                          success_gate=a.success_gate)
+                          success_gate=a.success_gate, backend=backend)
         except BindingError as e:
             print(f"parity: {e}", file=sys.stderr)
             return 2

@@ -135,3 +135,86 @@ def test_clopper_pearson_closed_forms_and_scipy():
                 assert clopper_pearson(k, n) == pytest.approx((r.low, r.high), rel=1e-7)
     with pytest.raises(ValueError, match="k=5, n=3"):
         clopper_pearson(5, 3)
+
+
+# ----------------------------------------------------------------------------- the other users of the backend
+
+def _same_rows(a, b):
+    for f in ("X", "y", "poses", "world_index", "prev_actions"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+    assert a.status == b.status and len(a.paths) == len(b.paths)
+    assert all(i == j and np.array_equal(p, q) for (i, p), (j, q) in zip(a.paths, b.paths))
+
+
+def dagger_runs(backends):
+    """training.dagger with each backend: the sharded rollouts (learner and teacher) and the sharded evaluation."""
+    import torch
+
+    from training.dagger import TeacherConfig, evaluate as dg_evaluate, mixed_worlds, parse_map_mix, sharded_rows
+    from training.model import ModelConfig, TorchPolicy, build_model
+    from world.world import RobotConfig
+
+    torch.set_num_threads(1)
+    worlds = mixed_worlds(3, 11, parse_map_mix("random:1,U:1"), RobotConfig())
+    net = build_model(ModelConfig(n_prev=1, hidden=(8,)), seed=0)
+    kw = dict(teacher=TeacherConfig(), starts_per_map=2, per_episode=20, max_steps=50, near_per_map=1)
+    out = []
+    for b in backends:
+        learner = sharded_rows(worlds, TorchPolicy(net), 5, b, **kw)
+        teacher = sharded_rows(worlds, None, 5, b, noise=0.2, **kw)
+        ev = dg_evaluate(worlds, TorchPolicy(net), RobotConfig(max_steps=60), keep_paths=True, backend=b)
+        out.append((learner, teacher, ev))
+    seq = dg_evaluate(worlds, TorchPolicy(net), RobotConfig(max_steps=60), keep_paths=True)
+    return out, seq
+
+
+def check_dagger_runs(out, seq):
+    base = out[0]
+    assert len(base[0].y) > 0 and len(base[1].y) > 0 and sorted(set(base[0].world_index)) == [0, 1, 2]
+    for learner, teacher, ev in out[1:]:
+        _same_rows(learner, base[0])
+        _same_rows(teacher, base[1])
+        assert {k: v for k, v in ev.items() if k != "paths"} == {k: v for k, v in base[2].items() if k != "paths"}
+    # the sharded evaluation equals the sequential one (every map's episode is independent)
+    assert {k: v for k, v in base[2].items() if k != "paths"} == {k: v for k, v in seq.items() if k != "paths"}
+    assert all(np.array_equal(p, q) for p, q in zip(base[2]["paths"], seq["paths"]))
+
+
+def test_dagger_rollouts_and_evaluation_are_the_same_for_1_and_2_workers():
+    check_dagger_runs(*dagger_runs([Backend("local", 1), Backend("local", 2)]))
+
+
+def parity_runs(args_by_k, backends):
+    """host_sim.parity tier 3 (memoryless with its visited states, and short-memory) with each backend."""
+    from host_sim.parity import FloatModel, tier3
+    from host_sim.binding import Policy
+
+    out = []
+    for b in backends:
+        row = {}
+        for k, args in args_by_k.items():
+            pol = Policy(args.firmware / "int8")
+            fm = FloatModel(args.model.with_suffix(".onnx"), pol.qm)
+            visited = args.model.parent / f"visited-{b.kind}{b.workers}.csv" if k == 0 else None
+            r = tier3(pol, fm, 11, 3, visited, backend=b)  # two worlds: 10 + 1 episodes
+            r.pop("seconds", None)
+            assert (r.pop("visited_csv", None) is not None) == (k == 0)
+            row[k] = (r, visited.read_bytes() if visited else None)
+        out.append(row)
+    return out
+
+
+def check_parity_runs(out):
+    for k, (r, v) in out[0].items():
+        assert r["episodes"] == 11 and r["worlds"] == 2, r
+        if k:
+            assert r["lockstep"]["mismatches"] == 0 and r["lockstep"]["decisions"] > 0
+        else:
+            assert v and v.count(b"\n") > 1
+    for row in out[1:]:
+        assert row == out[0]
+
+
+def test_parity_tier3_is_the_same_for_1_and_2_workers(tmp_path):
+    args = {0: _model(tmp_path, 0)[1]}  # the memoryless path (+ visited states); tests/test_backend_ray.py: both
+    check_parity_runs(parity_runs(args, [Backend("local", 1), Backend("local", 2)]))

@@ -1,9 +1,9 @@
 """Expert dataset collection (section 3.1): random maps, random poses, the expert's label.
 
-    python -m training.collect --n 20000 --seed 0 --out build/data/expert.csv [--workers 2]
+    python -m training.collect --n 20000 --seed 0 --out build/data/expert.csv [--workers 2] [--backend ray]
 
 For each map (map j draws from SeedSequence(seed).spawn(n_maps)[j], so the bytes do not
-depend on --workers), one geodesic field is built for its goal and `--per-map` samples are
+depend on --workers or --backend: one shard per map on world/backend.py), one geodesic field is built for its goal and `--per-map` samples are
 drawn, each at an independent pose (the robot is re-placed at random after every decision,
 as in the paper), sensed (17 ranges + phi) and labeled by the stateless expert.
 
@@ -24,7 +24,6 @@ Every sampled pose is collision-free and connected to the goal.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from world.backend import Backend, add_backend_args, backend_from_args, run_shards
 from world.config import BEAM_ANGLES_DEG, D_MAX, N_BEAMS
 from world.expert import Expert
 from world.planner import GeodesicField, PlannerConfig
@@ -154,40 +154,27 @@ def collect_map(seed_seq: np.random.SeedSequence, n: int, wcfg: WorldConfig = Wo
     return (X, y, poses, world) if return_poses else (X, y)
 
 
-def _job(args: tuple) -> tuple[np.ndarray, np.ndarray]:
-    return collect_map(*args)
+def collect_shard(payload: tuple) -> dict[str, np.ndarray]:
+    """One map of collect() in a worker (world/backend.py): collect_map(*payload) -> {"X", "y"}."""
+    X, y = collect_map(*payload)
+    return {"X": X, "y": y}
 
 
 def collect(n: int, seed: int = 0, per_map: int = 800, workers: int = 1, wcfg: WorldConfig = WorldConfig(),
             robot: RobotConfig = RobotConfig(), sc: SamplingConfig = SamplingConfig(),
-            pcfg: PlannerConfig = PlannerConfig(), progress: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """n samples from ceil(n / per_map) maps -> X (n, 18) float64, y (n,) int64; identical for any workers."""
+            pcfg: PlannerConfig = PlannerConfig(), progress: bool | None = None,
+            backend: Backend | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """n samples from ceil(n / per_map) maps -> X (n, 18) float64, y (n,) int64; identical for any backend
+    and worker count (backend None: local with `workers` processes). One shard per map, merged in map order."""
     if n < 1 or per_map < 1:
         raise ValueError(f"n={n}, per_map={per_map}: both must be >= 1")
     n_maps = -(-n // per_map)
     seqs = np.random.SeedSequence(seed).spawn(n_maps)
     jobs = [(s, min(per_map, n - j * per_map), wcfg, robot, sc, pcfg) for j, s in enumerate(seqs)]
-    from tqdm import tqdm
-
-    bar = tqdm(total=n, desc="collect", unit="sample", file=sys.stderr, disable=(None if progress is None else not progress))
-    parts = []
-    try:
-        if workers > 1:
-            import multiprocessing as mp
-
-            with mp.get_context("fork").Pool(min(workers, n_maps)) as pool:
-                for X, y in pool.imap(_job, jobs):  # imap keeps map order
-                    parts.append((X, y))
-                    bar.update(len(y))
-        else:
-            for job in jobs:
-                X, y = _job(job)
-                parts.append((X, y))
-                bar.update(len(y))
-    finally:
-        bar.close()
-    X = np.concatenate([p[0] for p in parts])
-    y = np.concatenate([p[1] for p in parts])
+    run = run_shards("training.collect:collect_shard", jobs, backend or Backend("local", max(1, workers)),
+                     desc="collect", progress=progress, log=(lambda m: None) if progress is False else None)
+    X = np.concatenate([r["X"] for r in run.results])
+    y = np.concatenate([r["y"] for r in run.results])
     return X, y
 
 
@@ -219,7 +206,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n", type=int, required=True, help="number of samples (rows)")
     ap.add_argument("--seed", type=int, default=0, help="root seed (default 0); same seed -> identical bytes")
     ap.add_argument("--out", type=Path, required=True, help="output CSV path, e.g. build/data/expert.csv")
-    ap.add_argument("--workers", type=int, default=1, help="worker processes (default 1); the output does not depend on it")
     ap.add_argument("--per-map", type=int, default=800, help="samples per random map + goal (default 800)")
     ap.add_argument("--sampling", choices=SAMPLING_MODES, default="mixed",
                     help="pose sampling: 'uniform' (the paper's random re-placement only) or 'mixed' "
@@ -232,7 +218,9 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"the labeling expert's ahead band in deg (default {SamplingConfig.dead_band}; "
                          "world.expert's own is v_r / 2 = 5)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar (it shows only on a terminal anyway)")
+    add_backend_args(ap)  # --backend, --workers, --ray-address: the output does not depend on them
     a = ap.parse_args(argv)
+    backend = backend_from_args(a, ap)
     if a.n < 1:
         ap.error(f"--n {a.n}: must be >= 1")
     if a.per_map < 1:
@@ -245,8 +233,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(e))
     wcfg, robot, pcfg = WorldConfig(), RobotConfig(), PlannerConfig()
     t = time.perf_counter()
-    X, y = collect(a.n, a.seed, a.per_map, max(1, a.workers), wcfg, robot, sc, pcfg,
-                   progress=False if a.no_progress else None)
+    X, y = collect(a.n, a.seed, a.per_map, a.workers, wcfg, robot, sc, pcfg,
+                   progress=False if a.no_progress else None, backend=backend)
     dt = time.perf_counter() - t
     path = write_csv(a.out, X, y, sidecar(a.seed, a.per_map, wcfg, robot, sc, pcfg))
     counts = np.bincount(y, minlength=3)

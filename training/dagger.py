@@ -42,6 +42,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from world.backend import Backend, run_shards
 from world.config import N_ACTIONS, N_BEAMS
 from world.expert import Expert
 from world.metrics import MetricConfig, geodesic_field, spins
@@ -245,6 +246,55 @@ def closed_loop_rows(worlds: Sequence[tuple[str, World]], driver, rng: np.random
                         cat(As, (0, 2), np.int64), sts, paths)
 
 
+def _bare(w: World) -> World:
+    """w without its cached planner fields (a worker rebuilds them; smaller payloads)."""
+    c = copy.copy(w)
+    c.cache = {}
+    return c
+
+
+def _driver_spec(driver) -> dict | None:
+    """What a worker rebuilds a rollout driver from: None (the teacher) or an argmax TorchPolicy's net + shield."""
+    if driver is None:
+        return None
+    if not isinstance(driver, TorchPolicy) or driver.mode != "argmax":
+        raise DaggerError(f"driver {driver!r}: sharded rollouts take None (the teacher) or an argmax "
+                          "training.model.TorchPolicy (a sampling one draws from one stream over the maps)")
+    return {"net": driver.net, "shield": driver.shield}
+
+
+def rollout_shard(payload: dict) -> dict:
+    """One map of sharded_rows in a worker (world/backend.py): closed_loop_rows on it with its own seed."""
+    d = payload["driver"]
+    driver = None if d is None else TorchPolicy(d["net"], shield=d["shield"])
+    torch.set_num_threads(1)
+    r = closed_loop_rows([payload["world"]], driver, np.random.default_rng(payload["seed"]), **payload["kw"])
+    return {"X": r.X, "y": r.y, "poses": r.poses, "prev": r.prev_actions, "status": r.status,
+            "paths": np.concatenate([q for _, q in r.paths]), "path_steps": np.array([len(q) for _, q in r.paths])}
+
+
+def sharded_rows(worlds: Sequence[tuple[str, World]], driver, seed: int, backend: Backend,
+                 teacher: TeacherConfig = TeacherConfig(), noise: float = 0.0, robot: RobotConfig = RobotConfig(),
+                 starts_per_map: int = 4, per_episode: int = 200, max_steps: int = 600,
+                 near_per_map: int = 0) -> OnPolicyData:
+    """closed_loop_rows with one shard per map on the backend: map j draws its starts, noise and subsample
+    from default_rng(SeedSequence([seed, j])), so the rows are the same for every backend and worker count
+    (and differ from closed_loop_rows' one stream over the maps). driver: None or an argmax TorchPolicy."""
+    spec = _driver_spec(driver)
+    kw = {"teacher": teacher, "noise": noise, "robot": robot, "starts_per_map": starts_per_map,
+          "per_episode": per_episode, "max_steps": max_steps, "near_per_map": near_per_map}
+    payloads = [{"world": (t, _bare(w)), "driver": spec, "seed": np.random.SeedSequence([seed, j]), "kw": kw}
+                for j, (t, w) in enumerate(worlds)]
+    run = run_shards("training.dagger:rollout_shard", payloads, backend, desc="rollouts", progress=None)
+    parts = run.results
+    cat = lambda k, shape, dt: np.concatenate([q[k] for q in parts]) if parts else np.zeros(shape, dtype=dt)  # noqa: E731
+    wi = np.concatenate([np.full(len(q["y"]), j, dtype=np.int64) for j, q in enumerate(parts)]) if parts else np.zeros(0, np.int64)
+    paths = [(j, q) for j, p in enumerate(parts)
+             for q in np.split(np.asarray(p["paths"]), np.cumsum(p["path_steps"])[:-1])]
+    return OnPolicyData(cat("X", (0, N_BEAMS + 1), np.float64), cat("y", (0,), np.int64), cat("poses", (0, 3), np.float64),
+                        wi, cat("prev", (0, 2), np.int64), [st for q in parts for st in q["status"]], paths)
+
+
 def noisy_expert_rollouts(worlds: Sequence[tuple[str, World]], rng: np.random.Generator, noise: float,
                           robot: RobotConfig = RobotConfig(), starts_per_map: int = 4, per_episode: int = 150,
                           max_steps: int = 600, teacher: TeacherConfig = TeacherConfig(),
@@ -257,10 +307,11 @@ def noisy_expert_rollouts(worlds: Sequence[tuple[str, World]], rng: np.random.Ge
 
 # --------------------------------------------------------------------------- evaluation
 
-def evaluate(worlds: Sequence[tuple[str, World]], policy: Policy, robot: RobotConfig = RobotConfig(),
-             metric: MetricConfig = MetricConfig(), keep_paths: bool = False) -> dict[str, Any]:
-    """One episode per map from its start pose -> rates overall and per tier (+ per-episode records).
-    Spinning: world.metrics.spins on the geodesic distance of world.metrics.geodesic_field."""
+EVAL_SHARD_MAPS = 10  # maps per shard of a sharded evaluate()
+
+
+def _episodes(worlds: Sequence[tuple[str, World]], policy: Policy, robot: RobotConfig, metric: MetricConfig,
+              keep_paths: bool) -> tuple[list[dict[str, Any]], list[np.ndarray]]:
     eps = []
     paths = []
     for tier, w in worlds:
@@ -270,9 +321,43 @@ def evaluate(worlds: Sequence[tuple[str, World]], policy: Policy, robot: RobotCo
         path = r["paths"][0]
         geo = geodesic_field(w, robot).cost_to_go(path[:, :2])
         eps.append({"tier": tier, "status": r["status"][0], "steps": int(r["steps"][0]),
-                    "spin": spins(path, geo, metric)})
+                    "spin": bool(spins(path, geo, metric))})
         if keep_paths:
             paths.append(path)
+    return eps, paths
+
+
+def eval_shard(payload: dict) -> dict:
+    """Maps of a sharded evaluate() in a worker (world/backend.py): an argmax TorchPolicy on them."""
+    torch.set_num_threads(1)
+    d = payload["driver"]
+    eps, paths = _episodes(payload["worlds"], TorchPolicy(d["net"], shield=d["shield"]), payload["robot"],
+                           payload["metric"], payload["keep_paths"])
+    out: dict[str, Any] = {"eps": eps}
+    if payload["keep_paths"]:
+        out["paths"] = np.concatenate(paths)
+        out["path_steps"] = np.array([len(p) for p in paths])
+    return out
+
+
+def evaluate(worlds: Sequence[tuple[str, World]], policy: Policy, robot: RobotConfig = RobotConfig(),
+             metric: MetricConfig = MetricConfig(), keep_paths: bool = False,
+             backend: Backend | None = None) -> dict[str, Any]:
+    """One episode per map from its start pose -> rates overall and per tier (+ per-episode records).
+    Spinning: world.metrics.spins on the geodesic distance of world.metrics.geodesic_field.
+    backend: the maps in shards of EVAL_SHARD_MAPS on it (an argmax TorchPolicy only: every map's episode
+    is independent, so the figures equal the sequential run's); None, or another policy: in this process."""
+    if backend is not None and isinstance(policy, TorchPolicy) and policy.mode == "argmax":
+        spec = _driver_spec(policy)
+        payloads = [{"worlds": [(t, _bare(w)) for t, w in worlds[a:a + EVAL_SHARD_MAPS]], "driver": spec,
+                     "robot": robot, "metric": metric, "keep_paths": keep_paths}
+                    for a in range(0, len(worlds), EVAL_SHARD_MAPS)]
+        parts = run_shards("training.dagger:eval_shard", payloads, backend, desc="dagger eval", progress=False,
+                           log=lambda m: None).results
+        eps = [e for p in parts for e in p["eps"]]
+        paths = [q for p in parts if keep_paths for q in np.split(np.asarray(p["paths"]), np.cumsum(p["path_steps"])[:-1])]
+    else:
+        eps, paths = _episodes(worlds, policy, robot, metric, keep_paths)
     out = summarize(eps)
     out["per_tier"] = {t: summarize([e for e in eps if e["tier"] == t]) for t in dict.fromkeys(e["tier"] for e in eps)}
     out["episodes"] = eps
@@ -359,6 +444,10 @@ class LoopSettings:
     shield_rollouts: dict[str, int] | None = None  # the learner drives through this shield (None: bare)
     shield_eval: dict[str, int] | None = None  # the rounds are evaluated / selected through this shield
     select: str = "best"  # "best" on the evaluation suite, or "last"
+    # None: the rounds' rollouts draw from the loop's one rng stream, map after map, in this process; a
+    # world/backend.py Backend: one shard per map (sharded_rows, map j seeded [round seed, j], the round seed
+    # one draw of the loop's rng) and the evaluations in shards; equal rows for every backend and worker count
+    backend: Backend | None = None
 
 
 @dataclass
@@ -385,7 +474,7 @@ def dagger_rounds(model: PolicyNet, data: OnPolicyData, test: np.ndarray, s: Loo
     hist: list[dict[str, Any]] = []
 
     def record(it: int, new_rows: int, rollouts: dict[str, int] | None) -> None:
-        r = evaluate(ev, TorchPolicy(model, shield=s.shield_eval), robot)
+        r = evaluate(ev, TorchPolicy(model, shield=s.shield_eval), robot, backend=s.backend)
         Xf = data.features(k)
         hist.append({"iter": it, "rows": int(len(data.y)), "new_rows": new_rows, "rollouts": rollouts,
                      "test_accuracy": accuracy(model, Xf[test], data.y[test]),
@@ -397,8 +486,13 @@ def dagger_rounds(model: PolicyNet, data: OnPolicyData, test: np.ndarray, s: Loo
     best = ((hist[-1]["eval"]["success"], -hist[-1]["eval"]["collision"]), 0, copy.deepcopy(model))
     for it in range(1, s.rounds + 1):
         driver = TorchPolicy(model, shield=s.shield_rollouts)
-        d = closed_loop_rows(mixed_worlds(s.maps_per_round, s.map_seed + it, mix, robot), driver, rng, s.teacher, 0.0,
-                             robot, s.starts_per_map, s.per_episode, s.max_steps, near_per_map=s.near_starts)
+        maps = mixed_worlds(s.maps_per_round, s.map_seed + it, mix, robot)
+        if s.backend is None:
+            d = closed_loop_rows(maps, driver, rng, s.teacher, 0.0, robot, s.starts_per_map, s.per_episode,
+                                 s.max_steps, near_per_map=s.near_starts)
+        else:
+            d = sharded_rows(maps, driver, int(rng.integers(2**63)), s.backend, s.teacher, 0.0, robot,
+                             s.starts_per_map, s.per_episode, s.max_steps, near_per_map=s.near_starts)
         data = data.concat(d)
         test = np.concatenate([test, rng.random(len(d.y)) < 0.1])
         Xf = data.features(k)

@@ -54,6 +54,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from world.backend import Backend, add_backend_args, backend_from_args
 from world.config import LABELS, N_ACTIONS
 from world.fileio import atomic_write_text, sha256_file
 from world.shield import DEFAULT_SHIELD
@@ -515,8 +516,12 @@ LOOP_PRESETS: dict[str, LoopConfig] = {
 }
 
 
-def train_closed_loop(cfg: LoopConfig, seed: int = 0, log=print) -> tuple[dg.LoopResult, dict[str, Any]]:
-    """The closed-loop recipe (module doc) -> (the loop's result, the final evaluation rows)."""
+def train_closed_loop(cfg: LoopConfig, seed: int = 0, log=print,
+                      backend: Backend | None = None) -> tuple[dg.LoopResult, dict[str, Any]]:
+    """The closed-loop recipe (module doc) -> (the loop's result, the final evaluation rows).
+    backend (world/backend.py): the rollouts one shard per map, each seeded by its own stream
+    (training.dagger.sharded_rows), the evaluations in shards; the same bytes for every backend and worker
+    count, other bytes than backend None (the rollouts' one stream over the maps, in this process)."""
     torch.set_num_threads(1)
     robot = RobotConfig()
     k = cfg.n_prev
@@ -524,8 +529,13 @@ def train_closed_loop(cfg: LoopConfig, seed: int = 0, log=print) -> tuple[dg.Loo
     ev = dg.eval_worlds(cfg.eval_maps, cfg.eval_seed, robot, cfg.validation_families(), cfg.eval_family_maps)
     mix = dg.parse_map_mix(cfg.map_mix)
     rng = np.random.default_rng([7, seed, k])
-    d = dg.noisy_expert_rollouts(dg.mixed_worlds(cfg.maps, seed * 1000 + 500, mix, robot), rng, cfg.noise, robot,
-                                 cfg.starts_per_map, cfg.per_episode, teacher=cfg.teacher, near_per_map=cfg.near_starts)
+    start_maps = dg.mixed_worlds(cfg.maps, seed * 1000 + 500, mix, robot)
+    if backend is None:
+        d = dg.noisy_expert_rollouts(start_maps, rng, cfg.noise, robot, cfg.starts_per_map, cfg.per_episode,
+                                     teacher=cfg.teacher, near_per_map=cfg.near_starts)
+    else:
+        d = dg.sharded_rows(start_maps, None, int(rng.integers(2**63)), backend, cfg.teacher, cfg.noise, robot,
+                            cfg.starts_per_map, cfg.per_episode, 600, cfg.near_starts)
     test = np.random.default_rng([8, seed, k]).random(len(d.y)) < 0.1
     log(f"train[{cfg.preset}] k={k}: {len(d.y)} closed-loop rows from the teacher ({cfg.teacher}, noise {cfg.noise}) "
         f"on {cfg.maps} maps [{time.perf_counter() - t0:.0f} s]")
@@ -536,7 +546,8 @@ def train_closed_loop(cfg: LoopConfig, seed: int = 0, log=print) -> tuple[dg.Loo
     st = dg.LoopSettings(rounds=cfg.rounds, maps_per_round=cfg.dagger_maps, map_mix=mix, map_seed=seed * 1000 + 600,
                          starts_per_map=cfg.starts_per_map, near_starts=cfg.near_starts, per_episode=cfg.per_episode,
                          teacher=cfg.teacher, ft_epochs=cfg.ft_epochs, ft_lr=cfg.ft_lr, batch=cfg.batch_size, seed=seed,
-                         shield_rollouts=shield if cfg.shield_rollouts else None, shield_eval=shield, select=cfg.select)
+                         shield_rollouts=shield if cfg.shield_rollouts else None, shield_eval=shield, select=cfg.select,
+                         backend=backend)
     res = dg.dagger_rounds(model, d, test, st, rng, ev, robot, log=log)
     log(f"train[{cfg.preset}] k={k}: final model = round {res.selected} ({cfg.select}: success, then fewest "
         f"collisions, on the {cfg.eval_maps} maps of seed {cfg.eval_seed}, a validation suite: quote make eval's)")
@@ -548,7 +559,7 @@ def train_closed_loop(cfg: LoopConfig, seed: int = 0, log=print) -> tuple[dg.Loo
         if name == ("argmax+shield" if shield else "argmax"):
             r = res.history[res.selected]["eval"]  # the selection's own row
         else:
-            r = dg.evaluate(ev, TorchPolicy(res.model, mode, seed=seed, shield=sh), robot)
+            r = dg.evaluate(ev, TorchPolicy(res.model, mode, seed=seed, shield=sh), robot, backend=backend)
             r = {kk: v for kk, v in r.items() if kk != "episodes"}
         finals[name] = r
         log(dg.fmt_row(f"final {name}", r))
@@ -716,6 +727,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ship with world.shield.DEFAULT_SHIELD (rounds evaluated and states visited through it)")
     g.add_argument("--shield-rollouts", action=argparse.BooleanOptionalAction,
                    help="the DAgger learner drives through the shield too")
+    add_backend_args(ap, optional=True, title="parallel backend of the closed-loop presets' rollouts and evaluations "
+                     "(world/backend.py): any of these shards the rollouts per map, each map seeded by its own stream, "
+                     "equal bytes for every backend and worker count; without them the rollouts draw from one stream "
+                     "over the maps in this process (other bytes)")
     return ap
 
 
@@ -755,9 +770,13 @@ def main(argv: list[str] | None = None) -> int:
         for name in ("visited_maps", "visited_starts"):
             if getattr(a, name) is not None and getattr(a, name) < 1:
                 raise TrainError(f"--{name.replace('_', '-')} {getattr(a, name)}: must be >= 1")
+        backend = backend_from_args(a, build_parser())
+        if backend is not None and not isinstance(cfg, LoopConfig):
+            raise TrainError(f"--preset {a.preset}: --backend / --workers / --ray-address apply to the closed-loop "
+                             "presets (default, demo) only")
         if isinstance(cfg, LoopConfig):
             torch.set_num_threads(a.threads)
-            res, finals = train_closed_loop(cfg, a.seed, log=lambda m: print(m, flush=True))
+            res, finals = train_closed_loop(cfg, a.seed, log=lambda m: print(m, flush=True), backend=backend)
         else:
             state_path = out_dir / "train_state.pt"
             result = train(cfg, data, seed=a.seed, progress=not a.no_progress, threads=a.threads,

@@ -17,7 +17,8 @@ worker count.
 
 Backends (`--backend`, `--workers`, `--ray-address`; add_backend_args / backend_from_args):
     local, workers = 1   every shard in this process, in order (no start-up cost)
-    local, workers > 1   a pool of that many spawned processes (fresh interpreters, as Ray's workers)
+    local, workers > 1   a pool of that many spawned processes (fresh interpreters, as Ray's workers), kept
+                         for the process's next run_shards
     ray                  one Ray task per shard (1 CPU each); a local Ray instance with `workers` CPUs, or the
                          cluster at --ray-address (then the cluster's CPUs); Ray's dashboard shows the tasks.
                          Ray is an optional extra (`make setup-ray`, `pip install -e .[ray]`); the nodes
@@ -33,6 +34,7 @@ must name everything the result depends on (a hash of the payload's definition).
 from __future__ import annotations
 
 import argparse
+import atexit
 import concurrent.futures as cf
 import importlib
 import json
@@ -74,22 +76,30 @@ class Backend:
         return f"ray, cluster {self.address}" if self.address else f"ray, local instance with {self.workers} CPUs"
 
 
-def add_backend_args(ap: argparse.ArgumentParser, workers: int = 1) -> None:
-    """--backend, --workers, --ray-address on a command's parser."""
-    g = ap.add_argument_group("parallel backend (world/backend.py); results do not depend on it")
-    g.add_argument("--backend", choices=BACKENDS, default="local",
+def add_backend_args(ap: argparse.ArgumentParser, workers: int = 1, optional: bool = False,
+                     title: str = "parallel backend (world/backend.py); results do not depend on it") -> None:
+    """--backend, --workers, --ray-address on a command's parser. optional: no default backend (the command's
+    unsharded path unless one of them is given: backend_from_args returns None)."""
+    g = ap.add_argument_group(title)
+    g.add_argument("--backend", choices=BACKENDS, default=None if optional else "local",
                    help="where the shards run: local processes, or Ray (optional extra: make setup-ray)")
-    g.add_argument("--workers", type=int, default=workers,
-                   help="local: worker processes (1: this process); ray: CPUs of the local Ray instance")
+    g.add_argument("--workers", type=int, default=None if optional else workers,
+                   help="local: worker processes (1: this process); ray: CPUs of the local Ray instance"
+                        + (f" (default {workers})" if optional else ""))
     g.add_argument("--ray-address", default=None, metavar="ADDR",
                    help="--backend ray: the address of an existing Ray cluster ('auto', host:6379, ray://host:10001) "
                         "instead of a local instance")
 
 
-def backend_from_args(a: argparse.Namespace, ap: argparse.ArgumentParser | None = None) -> Backend:
-    """The Backend of parsed add_backend_args options; a bad value exits 2 through ap.error (if given)."""
+def backend_from_args(a: argparse.Namespace, ap: argparse.ArgumentParser | None = None,
+                      workers: int = 1) -> Backend | None:
+    """The Backend of parsed add_backend_args options (None: optional ones, none given); a bad value exits 2
+    through ap.error (if given)."""
+    if a.backend is None and a.workers is None and a.ray_address is None:
+        return None
     try:
-        return Backend(a.backend, a.workers, a.ray_address)
+        return Backend(a.backend or ("ray" if a.ray_address else "local"), workers if a.workers is None else a.workers,
+                       a.ray_address)
     except BackendError as e:
         if ap is not None:
             ap.error(str(e))
@@ -204,17 +214,39 @@ def _run_ray(fn: str, todo: list[tuple[int, Any]], backend: Backend, on_done: Ca
             on_done(i, ray.get(ref))
 
 
+_POOLS: dict[int, cf.ProcessPoolExecutor] = {}  # local worker pools, kept for the next run_shards of the process
+
+
+def _pool(workers: int) -> cf.ProcessPoolExecutor:
+    """The process's pool of `workers` spawned processes (started once: a command that runs shards
+    several times, as the DAgger rounds do, pays the interpreters' start-up once; shut down at exit)."""
+    pool = _POOLS.get(workers)
+    if pool is None:
+        pool = _POOLS[workers] = cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+    return pool
+
+
+@atexit.register
+def _close_pools() -> None:
+    while _POOLS:
+        _POOLS.popitem()[1].shutdown(wait=True, cancel_futures=True)
+
+
 def _run_pool(fn: str, todo: list[tuple[int, Any]], backend: Backend, on_done: Callable[[int, dict], None]) -> None:
-    ctx = mp.get_context("spawn")
-    with cf.ProcessPoolExecutor(max_workers=min(backend.workers, len(todo)), mp_context=ctx) as pool:
-        futs = {pool.submit(call_shard, fn, payload): i for i, payload in todo}
-        try:
-            for f in cf.as_completed(futs):
-                on_done(futs[f], f.result())
-        except BaseException:
-            for f in futs:
-                f.cancel()
-            raise
+    pool = _pool(backend.workers)
+    futs = {pool.submit(call_shard, fn, payload): i for i, payload in todo}
+    try:
+        for f in cf.as_completed(futs):
+            on_done(futs[f], f.result())
+    except BaseException as e:
+        for f in futs:
+            f.cancel()
+        if isinstance(e, (cf.process.BrokenProcessPool, KeyboardInterrupt)):  # a dead worker: a fresh pool next time
+            _POOLS.pop(backend.workers, None)
+            pool.shutdown(wait=False, cancel_futures=True)
+        else:
+            cf.wait(futs)  # the pool stays usable: let the started shards end
+        raise
 
 
 def run_shards(fn: str, payloads: Sequence[Any], backend: Backend = Backend(), keys: Sequence[str] | None = None,
