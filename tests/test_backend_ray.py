@@ -1,6 +1,7 @@
 """The Ray backend (world/backend.py, --backend ray) against the local one: a local Ray instance with two CPUs
 gives the same bytes as the local backend with one and with two worker processes. Ray is an optional extra
-(make setup-ray); without it these tests skip, and the summary says so ("Parallel backends")."""
+(make setup-ray); without it these tests skip, and the summary says so ("Parallel backends"). The evaluation's
+test runs in make test; the one of collect / DAgger / parity is slow-marked and .ci/run runs it explicitly."""
 from __future__ import annotations
 
 import json
@@ -58,3 +59,20 @@ def test_ray_evaluation_equals_the_local_backend(on_ray, tmp_path, model, capsys
     assert e["backend"]["kind"] == "ray" and e["backend"]["shards"] == {"total": 15, "done_before": 0, "computed": 15}
     assert "ray, local instance with 2 CPUs" in capsys.readouterr().out
     assert list(json.loads(on)["summary"]) == POLICIES.split(",")
+
+
+@pytest.mark.slow  # about a minute; .ci/run runs it explicitly (-m slow) after make test
+def test_ray_collect_dagger_and_parity_equal_the_local_backend(on_ray, tmp_path):
+    """The other users of the backend on Ray: training.collect's maps, DAgger's sharded rollouts and evaluation,
+    parity tier 3 (memoryless with its visited states, and short-memory with the lockstep check)."""
+    import numpy as np
+
+    from test_backend import check_dagger_runs, check_parity_runs, dagger_runs, parity_runs
+    from training.collect import collect
+    from world.backend import Backend
+
+    local, on = (collect(500, seed=2, per_map=100, progress=False, backend=b) for b in (Backend(), Backend("ray", 2)))
+    assert np.array_equal(local[0], on[0]) and np.array_equal(local[1], on[1])
+    check_dagger_runs(*dagger_runs([Backend("local", 1), Backend("ray", 2)]))
+    args = {k: _model(tmp_path, k)[1] for k in (0, 1)}
+    check_parity_runs(parity_runs(args, [Backend("local", 1), Backend("ray", 2)]))
