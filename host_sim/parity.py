@@ -45,7 +45,9 @@ of tiers 2 and 3 are quantization-quality targets: printed BELOW TARGET when mis
      conservative, the JSON records the exact rate). --success-gate report (make demo) prints a
      significant test as SIGNIFICANT and never fails on it: a demo fails on a wrong result only.
      The paired difference of the success rates (C - float) is reported with its 95% score
-     interval (Newcombe's hybrid score interval for paired proportions).
+     interval (Newcombe's hybrid score interval for paired proportions). One shard per world on the
+     parallel backend (--backend local|ray, --workers, --ray-address; world/backend.py), merged in world
+     order: the figures do not depend on the backend or the worker count.
   4  float32 C vs onnxruntime: max abs difference of probabilities and logits, argmax agreement.
 
 The float model is torch (policy.pt next to the ONNX, when its weights hash equals the ONNX

@@ -231,6 +231,15 @@ def section_eval(build: Path) -> tuple[list[str], list[str]]:
                      "decisions", "us/decision"], rows), ""]
     if tiers:
         lines += ["Success per tier:", "", *table(["policy"] + tiers, by_tier), ""]
+    coll = e.get("collision") or {}
+    if coll:
+        c0 = next(iter(coll.values()))
+        lines += [f"Collision rate per policy, {100 * float(c0.get('level', 0.95)):.0f} % Clopper-Pearson interval and "
+                  "one-sided upper bound (`world.metrics.rate_bound`):", "",
+                  *table(["policy", "collisions", "episodes", "rate", "interval", "upper bound"],
+                         [[name, _num(c.get("events")), _num(c.get("trials")), _pct(c.get("rate")),
+                           f"[{_pct((c.get('ci') or [None, None])[0], 3)}, {_pct((c.get('ci') or [None, None])[1], 3)}]",
+                           _pct(c.get("upper"), 3)] for name, c in coll.items()]), ""]
     for spec, why in (e.get("skipped") or {}).items():
         lines.append(f"- skipped `{spec}`: {why}")
     if e.get("skipped"):

@@ -13,6 +13,7 @@ import pytest
 from scipy.stats import binomtest
 
 from host_sim.evaluate import PolicyArgs, main
+from host_sim.results import main as results_main
 from world.backend import Backend, BackendError, ShardStore, run_shards
 from world.metrics import clopper_pearson, rate_bound
 
@@ -52,6 +53,15 @@ def test_local_workers_and_shard_sizes_give_the_same_bytes(tmp_path, model):
     for name in POLICIES.split(","):
         k = sum(e["results"][name]["status"] == "collision" for e in m["episodes"])
         assert m["collision"][name]["events"] == k and m["collision"][name]["trials"] == 6
+        assert m["collision"][name]["ci"] == list(clopper_pearson(k, 6))
+    # RESULTS.md's evaluation section lists them
+    (tmp_path / "build").mkdir()
+    (tmp_path / "w1").rename(tmp_path / "build" / "eval")
+    assert results_main(["--build", str(tmp_path / "build"), "--out", str(tmp_path / "R.md")]) == 0
+    text = (tmp_path / "R.md").read_text()
+    c = m["collision"]["c-int8"]
+    assert "95 % Clopper-Pearson" in text
+    assert f"| c-int8 | {c['events']} | 6 | {100 * c['rate']:.1f}% | [{100 * c['ci'][0]:.3f}%, {100 * c['ci'][1]:.3f}%] |" in text
 
 
 def test_a_stopped_sweep_resumes_without_recomputing(tmp_path, model, capsys):

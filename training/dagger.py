@@ -28,6 +28,11 @@ all training rows (warm start, Adam, cosine lr), and evaluated on the fixed eval
 (world.suite.make_suite(n, seed), one episode from each map's start). select="best" keeps the
 best round there (success, then fewest collisions; ties -> the later round), "last" the last.
 
+Parallel (world/backend.py): sharded_rows(worlds, driver, seed, backend) is closed_loop_rows with one
+shard per map, map j seeded SeedSequence([seed, j]) (the same rows for every backend and worker count;
+other rows than closed_loop_rows' one stream over the maps); evaluate(..., backend=) runs an argmax
+TorchPolicy's maps in shards (the same figures as in-process); LoopSettings(backend=) uses both.
+
 Spinning is world.metrics.spins (one definition for training and evaluation): a window of
 MetricConfig.spin_window decisions with >= 360 deg of rotation and < 20 px of geodesic progress.
 """
