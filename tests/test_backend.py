@@ -132,6 +132,14 @@ def test_bad_backend_options_exit_2_naming_the_value(argv, msg, capsys):
         Backend("local", 1, "auto")
 
 
+def test_backend_ray_without_the_extra_exits_2_saying_how_to_install(monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError, as without the extra
+    with pytest.raises(SystemExit) as e:
+        main(["--n", "1", "--policies", "apf", "--backend", "ray"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "ray is not installed" in err and "make setup-ray" in err
+
+
 def test_clopper_pearson_closed_forms_and_scipy():
     for n in (1, 7, 60, 1000):
         lo, hi = clopper_pearson(0, n)
@@ -228,3 +236,28 @@ def check_parity_runs(out):
 def test_parity_tier3_is_the_same_for_1_and_2_workers(tmp_path):
     args = {0: _model(tmp_path, 0)[1]}  # the memoryless path (+ visited states); tests/test_backend_ray.py: both
     check_parity_runs(parity_runs(args, [Backend("local", 1), Backend("local", 2)]))
+
+
+def test_dagger_rounds_on_the_backend_give_the_same_model_for_1_and_2_workers():
+    """LoopSettings(backend=): the rounds' rollouts sharded per map, the evaluations in shards; the
+    selected model's weights are the same bytes for 1 and 2 workers."""
+    import torch
+
+    from training.dagger import LoopSettings, TeacherConfig, dagger_rounds, finetune, noisy_expert_rollouts
+    from training.model import ModelConfig, build_model, weights_sha256
+    from world.generate import generate_world
+    from world.world import RobotConfig
+
+    torch.set_num_threads(1)
+    worlds = [("random", generate_world(s)) for s in (3, 4)]
+    d = noisy_expert_rollouts(worlds, np.random.default_rng(0), 0.15, starts_per_map=2, per_episode=20, max_steps=50)
+    test = np.random.default_rng(1).random(len(d.y)) < 0.1
+    model = finetune(build_model(ModelConfig(n_prev=1, hidden=(8,)), seed=0), d.features(1)[~test], d.y[~test], 1)
+    runs = []
+    for b in (Backend("local", 1), Backend("local", 2)):
+        s = LoopSettings(rounds=1, maps_per_round=2, starts_per_map=2, near_starts=1, per_episode=20, max_steps=50,
+                         teacher=TeacherConfig(), ft_epochs=1, select="last", backend=b)
+        res = dagger_rounds(model, d, test, s, np.random.default_rng(2), worlds, RobotConfig(max_steps=50),
+                            log=lambda m: None)
+        runs.append((weights_sha256(res.model), res.data.y.tolist(), [h["eval"] for h in res.history]))
+    assert runs[0] == runs[1] and runs[0][1] != d.y.tolist()

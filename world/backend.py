@@ -41,6 +41,8 @@ import json
 import multiprocessing as mp
 import os
 import sys
+import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -98,8 +100,11 @@ def backend_from_args(a: argparse.Namespace, ap: argparse.ArgumentParser | None 
     if a.backend is None and a.workers is None and a.ray_address is None:
         return None
     try:
-        return Backend(a.backend or ("ray" if a.ray_address else "local"), workers if a.workers is None else a.workers,
-                       a.ray_address)
+        b = Backend(a.backend or ("ray" if a.ray_address else "local"), workers if a.workers is None else a.workers,
+                    a.ray_address)
+        if b.kind == "ray":
+            _ray_module()  # not installed: say so before any work
+        return b
     except BackendError as e:
         if ap is not None:
             ap.error(str(e))
@@ -217,12 +222,24 @@ def _run_ray(fn: str, todo: list[tuple[int, Any]], backend: Backend, on_done: Ca
 _POOLS: dict[int, cf.ProcessPoolExecutor] = {}  # local worker pools, kept for the next run_shards of the process
 
 
+def _watch_parent(parent: int) -> None:
+    """A pool worker's initializer: end the worker when the process that started it is gone (killed with
+    kill -9 the pool cannot shut its workers down; they would wait for work forever)."""
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
+
+
 def _pool(workers: int) -> cf.ProcessPoolExecutor:
     """The process's pool of `workers` spawned processes (started once: a command that runs shards
     several times, as the DAgger rounds do, pays the interpreters' start-up once; shut down at exit)."""
     pool = _POOLS.get(workers)
     if pool is None:
-        pool = _POOLS[workers] = cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+        pool = _POOLS[workers] = cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                                        initializer=_watch_parent, initargs=(os.getpid(),))
     return pool
 
 
