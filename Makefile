@@ -101,12 +101,10 @@ test-parity: setup $(MODEL) $(foreach d,$(EXPORT_DTYPES),$(call fw_lib,$(d))) ##
 	  --n $(or $(PARITY_N),100000) --episodes $(EPISODES) --success-gate $(or $(SUCCESS_GATE),fail)
 
 # evaluation suite (host_sim/evaluate.py): EVAL_N= maps (open/cluttered/traps), MAPS= glob or folder of map JSON, POLICIES=
-eval: setup $(MODEL) $(call fw_lib,int8) ## the shipped policy as int8 C (with and without the shield, argmax and sampled), expert, APF, DWA on EVAL_N=300 seeded maps (+MAPS=, FAMILIES=all|maze,... FAMILY_N=100, POLICIES= e.g. torch+shield; WORKERS=, BACKEND=ray, RAY_ADDRESS=, SHARD_DIR= resumable) -> build/eval/
+eval: setup $(MODEL) $(call fw_lib,int8) ## the shipped policy as int8 C (with and without the shield, argmax and sampled), expert, APF, DWA on EVAL_N=300 seeded maps (+MAPS=, FAMILIES=all|maze,... FAMILY_N=100, POLICIES= e.g. torch+shield) -> build/eval/
 	$(PY) -m host_sim.evaluate --n $(EVAL_N) --seed $(SEED) --model $(MODEL:.onnx=.pt) --onnx $(MODEL) --firmware $(FW) \
 	  --out-dir $(BUILD)/eval $(if $(MAPS),--maps '$(MAPS)') $(if $(POLICIES),--policies $(POLICIES)) \
-	  $(if $(FAMILIES),--families $(FAMILIES) --family-n $(or $(FAMILY_N),100)) \
-	  $(if $(WORKERS),--workers $(WORKERS)) $(if $(BACKEND),--backend $(BACKEND)) $(if $(RAY_ADDRESS),--ray-address $(RAY_ADDRESS)) \
-	  $(if $(SHARD_DIR),--shard-dir $(SHARD_DIR))
+	  $(if $(FAMILIES),--families $(FAMILIES) --family-n $(or $(FAMILY_N),100))
 
 # leave-one-family-out (host_sim/generalize.py): one training per held-out map family; long (see host_sim/README.md)
 eval-generalize: setup $(DATA) ## train without each map family, evaluate on it (GEN_FAMILIES=all GEN_N=100 maps, GEN_WORKERS=2) -> build/generalize/ table + pictures (long: one training per family)
