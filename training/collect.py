@@ -172,7 +172,8 @@ def collect(n: int, seed: int = 0, per_map: int = 800, workers: int = 1, wcfg: W
     seqs = np.random.SeedSequence(seed).spawn(n_maps)
     jobs = [(s, min(per_map, n - j * per_map), wcfg, robot, sc, pcfg) for j, s in enumerate(seqs)]
     run = run_shards("training.collect:collect_shard", jobs, backend or Backend("local", max(1, workers)),
-                     desc="collect", progress=progress, log=(lambda m: None) if progress is False else None)
+                     desc="collect", progress=progress, log=(lambda m: None) if progress is False else None,
+                     keep_pool=False)  # its workers reaped: host_sim.bench_sim counts their CPU time
     X = np.concatenate([r["X"] for r in run.results])
     y = np.concatenate([r["y"] for r in run.results])
     return X, y

@@ -244,7 +244,8 @@ def _pool(workers: int) -> cf.ProcessPoolExecutor:
 
 
 @atexit.register
-def _close_pools() -> None:
+def close_pools() -> None:
+    """Shut the kept local pools down (their workers end and are reaped: RUSAGE_CHILDREN then counts them)."""
     while _POOLS:
         _POOLS.popitem()[1].shutdown(wait=True, cancel_futures=True)
 
@@ -268,11 +269,12 @@ def _run_pool(fn: str, todo: list[tuple[int, Any]], backend: Backend, on_done: C
 
 def run_shards(fn: str, payloads: Sequence[Any], backend: Backend = Backend(), keys: Sequence[str] | None = None,
                store: ShardStore | None = None, desc: str = "shards", progress: bool | None = None,
-               log: Callable[[str], None] | None = None) -> ShardRun:
+               log: Callable[[str], None] | None = None, keep_pool: bool = True) -> ShardRun:
     """fn(payload) for every payload on the backend -> ShardRun(results in payload order, counts).
 
     keys (one per payload, unique) with store: a shard whose key is in the store is loaded, not computed;
-    every computed shard is saved as soon as it arrives. progress: None = a bar when stderr is a terminal."""
+    every computed shard is saved as soon as it arrives. progress: None = a bar when stderr is a terminal.
+    keep_pool=False: the local pool is shut down at the end (a one-off call, e.g. a collection)."""
     n = len(payloads)
     if keys is not None and (len(keys) != n or len(set(keys)) != n):
         raise BackendError(f"{desc}: {len(keys)} keys for {n} shards, or keys repeated: need one unique key per shard")
@@ -306,6 +308,8 @@ def run_shards(fn: str, payloads: Sequence[Any], backend: Backend = Backend(), k
                     on_done(i, call_shard(fn, payload))
     finally:
         bar.close()
+        if not keep_pool:
+            close_pools()
     counts = {"total": n, "done_before": done_before, "computed": len(todo)}
     (log or (lambda s: print(s, file=sys.stderr)))(
         f"{desc}: shards {n} total, {done_before} done before, {len(todo)} computed now ({backend.describe()})")
