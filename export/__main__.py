@@ -41,6 +41,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="int8 weight rounding: error-compensating (gptq) or round-to-nearest (default %(default)s)")
     ap.add_argument("--first-weights", default="auto", choices=("auto", "int8", "int16"),
                     help="first layer's weights; auto = int16 for the int16 build, int8 otherwise")
+    ap.add_argument("--qdq-act", default="separate", choices=("separate", "fused"),
+                    help="a QDQ model's activation between two grids: its own layer (separate, honours both grids) "
+                         "or fused into the layer before (one rounding; export/README.md) (default %(default)s)")
     ap.add_argument("--output", default=None, help="graph output to compile (default: probs/logits/first)")
     ap.add_argument("--out-dir", default=None, help="output folder (default build/firmware/<dtype>/); with several "
                     "dtypes the parent of one <dtype>/ folder each")
@@ -59,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         mirror = (Path(a.build) / "firmware",) if (d == "int8" and not a.out_dir) else ()
         try:
             qm = export(a.model, d, a.rounding, a.calib, out, a.cc, a.calib_method, a.percentile, a.output, mirror,
-                        weights=a.weights, first_weights=a.first_weights)
+                        weights=a.weights, first_weights=a.first_weights, qdq_act=a.qdq_act)
         except (UnsupportedModelError, QuantizationError, BuildError, ManifestError, OSError, ValueError) as e:
             msg = str(e)
             if not isinstance(e, OSError) and str(a.model) not in msg and not (a.calib and any(p.strip() and p.strip() in msg for p in str(a.calib).split(","))):

@@ -36,6 +36,8 @@ from export.codegen import header_text, model_json_text
 from export.contract import D_MAX_PX, N_RANGES, N_SENSORS, SENSOR_COLUMNS
 from export.csources import FIRMWARE_C, HOST_PROGRAMS, REPO, host_cflags, policy_sources
 from export.onnx_reader import load_model, memory_columns
+from export.qdq_in import is_qdq, quantize_qdq
+from export.qdq_out import write_qdq
 from export.quantize import memory_calibration, quantize
 
 CSV_HEADER = SENSOR_COLUMNS
@@ -375,18 +377,24 @@ def export(model: str | os.PathLike, dtype: str = "int8", rounding: str = "doubl
            cc: str | None = None, calib_method: str = "auto", percentile: float | None = None,
            output: str | None = None, mirror_dirs: tuple = (), compile_c_too: bool = True,
            calib_X: np.ndarray | None = None, weights: str = "gptq", first_weights: str = "auto",
-           eval_tool: bool = True) -> dict:
+           eval_tool: bool = True, qdq_act: str = "separate") -> dict:
     """Run the whole export for one dtype; returns the quantized model dict. Raises on any error, and
     then out_dir holds what it held before (set_state(out_dir) says what)."""
     cc = cc or os.environ.get("CC", "cc")
-    fm = load_model(model, output=output)
-    if calib_X is None:
-        if dtype == "float32":  # no calibration in the float build
-            calib_X = np.zeros((1, N_SENSORS))
-        else:
-            calib_X = read_calib(calib if calib is not None else REPO / "build/data/expert.csv", fm.n_prev)
-    qm = quantize(fm, calib_X, dtype=dtype, rounding=rounding, calib=calib_method, percentile=percentile,
-                  weights=weights, first_weights=first_weights)
+    if is_qdq(model):  # already quantized (QDQ): its own integers and grids, no calibration (export/qdq_in.py)
+        if dtype != "int8":
+            raise ValueError(f"{model}: a QDQ model carries its own int8 quantization; export it with --dtype int8, "
+                             f"not {dtype!r}")
+        qm = quantize_qdq(model, rounding=rounding, act=qdq_act, output=output)
+    else:
+        fm = load_model(model, output=output)
+        if calib_X is None:
+            if dtype == "float32":  # no calibration in the float build
+                calib_X = np.zeros((1, N_SENSORS))
+            else:
+                calib_X = read_calib(calib if calib is not None else REPO / "build/data/expert.csv", fm.n_prev)
+        qm = quantize(fm, calib_X, dtype=dtype, rounding=rounding, calib=calib_method, percentile=percentile,
+                      weights=weights, first_weights=first_weights)
     out_dir = Path(out_dir) if out_dir is not None else default_out_dir(REPO / "build", dtype)
     if out_dir.exists() and not out_dir.is_dir():
         raise NotADirectoryError(f"--out-dir {out_dir}: exists and is not a folder")
@@ -404,7 +412,7 @@ def export(model: str | os.PathLike, dtype: str = "int8", rounding: str = "doubl
             new_set.mkdir()
             (new_set / "policy_weights.h").write_text(header_text(qm))
             (new_set / "policy_model.json").write_text(model_json_text(qm))
-            names = ["policy_weights.h", "policy_model.json"]
+            names = ["policy_weights.h", "policy_model.json"] + write_qdq(qm, new_set)  # + policy_qdq.onnx (int8)
             if compile_c_too:
                 compile_c(cc, new_set, new_set / "libpolicy.so", "so")
                 names.append("libpolicy.so")
