@@ -28,7 +28,9 @@ export PYTHONHASHSEED := 0
 # beside the model; a model from elsewhere gets its visited.csv only if one lies beside it)
 VISITED     = $(dir $(MODEL))visited.csv
 CALIB      ?= $(DATA)$(if $(or $(filter $(TRAIN_DIR)/policy.onnx,$(MODEL)),$(wildcard $(VISITED))),$(comma)$(VISITED))
-CALIB_FILES = $(subst $(comma), ,$(CALIB))
+# a QDQ model (onnxruntime's quantizer: QuantizeLinear nodes) brings its own scales: no calibration prerequisites
+MODEL_IS_QDQ = $(shell grep -qa QuantizeLinear '$(MODEL)' 2>/dev/null && echo yes)
+CALIB_FILES = $(if $(MODEL_IS_QDQ),,$(subst $(comma), ,$(CALIB)))
 
 # the C sources and flags: one list, owned by export/csources.py
 POLICY_SRCS   = $(shell $(PYTHON3) -m export.csources srcs)
@@ -86,11 +88,23 @@ $(TRAIN_DIR)/policy.pt $(TRAIN_DIR)/policy.onnx $(TRAIN_DIR)/visited.csv &: $(DA
 	$(PY) -m training.train --preset $(PRESET) --data $(DATA) --seed $(SEED) --out-dir $(TRAIN_DIR)
 
 # firmware generator (export/ -> firmware_c/): ONNX -> bit-exact fixed-point C; see export/README.md
-export: $(foreach d,$(EXPORT_DTYPES),$(call fw_lib,$(d))) ## ONNX -> build/firmware/<DTYPE> (a symlink to one complete set, switched atomically): header, json, libpolicy.so, policy_eval, manifest; MODEL= DTYPE=int8|int16|float32|all ROUNDING= CALIB= (default: dataset + the model's visited.csv)
+export: $(foreach d,$(EXPORT_DTYPES),$(call fw_lib,$(d))) ## ONNX -> build/firmware/<DTYPE> (a symlink to one complete set, switched atomically): header, json, libpolicy.so, policy_eval, int8: policy_qdq.onnx, manifest; MODEL= (float, or QDQ from onnxruntime's quantize_static: int8 only) DTYPE=int8|int16|float32|all ROUNDING= CALIB= (default: dataset + the model's visited.csv) QDQ_ACT=separate|fused
 .PHONY: export-all
 export-all: $(foreach d,$(DTYPES),$(call fw_lib,$(d)))
 $(FW)/%/libpolicy.so: $(MODEL) $(CALIB_FILES) $(C_INPUTS) $(call args,export,$(MODEL) $(ROUNDING) $(CALIB)) | setup
-	$(PY) -m export --model $(MODEL) --dtype $* --rounding $(ROUNDING) --calib $(CALIB) --build $(BUILD) --cc "$(CC)"
+	$(PY) -m export --model $(MODEL) --dtype $* --rounding $(ROUNDING) --calib $(CALIB) --build $(BUILD) --cc "$(CC)" \
+	  $(if $(QDQ_ACT),--qdq-act $(QDQ_ACT))
+
+# QDQ ONNX both ways (export/README.md "QDQ models"; host_sim/qdq_check.py): the C vs onnxruntime
+QDQ_DIR  = $(BUILD)/qdq
+.PHONY: qdq-check
+qdq-check: setup $(MODEL) $(call fw_lib,int8) ## C vs onnxruntime, PARITY_N= vectors (100000): QDQ out (build/firmware/int8/policy_qdq.onnx) and QDQ in (MODEL quantized by onnxruntime's quantize_static -> build/qdq/, QDQ_ARGS= e.g. --per-channel --activation uint8)
+	$(PY) -m host_sim.qdq_check --fw-dir $(FW)/int8 --n $(or $(PARITY_N),100000) --data $(DATA) --json $(QDQ_DIR)/out.json
+	$(PY) -m host_sim.qdq_check --make-qdq $(MODEL) --out $(QDQ_DIR)/policy_q.onnx --calib $(CALIB) $(QDQ_ARGS)
+	$(PY) -m export --model $(QDQ_DIR)/policy_q.onnx --dtype int8 --rounding $(ROUNDING) --out-dir $(QDQ_DIR)/int8 --cc "$(CC)" \
+	  $(if $(QDQ_ACT),--qdq-act $(QDQ_ACT))
+	$(PY) -m host_sim.qdq_check --fw-dir $(QDQ_DIR)/int8 --model $(QDQ_DIR)/policy_q.onnx --n $(or $(PARITY_N),100000) \
+	  --data $(DATA) --json $(QDQ_DIR)/in.json
 
 # parity (host_sim/parity.py): the host simulator proves the C decides what torch decides
 test-parity: setup $(MODEL) $(foreach d,$(EXPORT_DTYPES),$(call fw_lib,$(d))) ## parity tiers C vs emulator/torch/onnxruntime + closed loop through the firmware's step entry -> build/parity.json; MODEL= DTYPE= PARITY_N= (vectors, 100000) EPISODES= SEED= SUCCESS_GATE=fail|report

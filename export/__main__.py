@@ -2,12 +2,14 @@
 
     python -m export --model build/model/policy.onnx --dtype int8 --rounding double \\
                      --calib build/data/expert.csv
-writes policy_weights.h, policy_model.json, libpolicy.so, policy_eval and policy_manifest.sha256
-(their sha256) as one set: build/firmware/<dtype> becomes a symlink to the new set folder
+writes policy_weights.h, policy_model.json, libpolicy.so, policy_eval, for int8 policy_qdq.onnx (the
+same integers as a QDQ graph), and policy_manifest.sha256 (their sha256) as one set: build/firmware/<dtype> becomes a symlink to the new set folder
 build/firmware/.sets/<dtype>.<k>/ in one atomic rename (the int8 build is also linked from
 build/firmware/<file>). On an error, or a kill at any instant, the folder keeps the previous set
 (exit 1; the message says what the folder holds; dtypes after it in a list are not attempted).
 Exports into one folder queue on a lock. With several dtypes, --out-dir D writes D/<dtype>.
+A model quantized in QDQ format (onnxruntime quantize_static) exports as int8 with its own integers,
+scales and zero points; --calib is not read (export/README.md, "QDQ models").
 """
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Generate and build one firmware dtype: ONNX -> policy_weights.h, policy_model.json, libpolicy.so, policy_eval.
+"""Generate and build one firmware dtype: ONNX -> policy_weights.h, policy_model.json, libpolicy.so, policy_eval
+(+ policy_qdq.onnx for int8, export/qdq_out.py; a QDQ model in goes through export/qdq_in.py).
 
 An export is one set, installed all or nothing (a transaction):
 
