@@ -91,7 +91,7 @@ $(TRAIN_DIR)/policy.pt $(TRAIN_DIR)/policy.onnx $(TRAIN_DIR)/visited.csv &: $(DA
 export: $(foreach d,$(EXPORT_DTYPES),$(call fw_lib,$(d))) ## ONNX -> build/firmware/<DTYPE> (a symlink to one complete set, switched atomically): header, json, libpolicy.so, policy_eval, int8: policy_qdq.onnx, manifest; MODEL= (float, or QDQ from onnxruntime's quantize_static: int8 only) DTYPE=int8|int16|float32|all ROUNDING= CALIB= (default: dataset + the model's visited.csv) QDQ_ACT=separate|fused
 .PHONY: export-all
 export-all: $(foreach d,$(DTYPES),$(call fw_lib,$(d)))
-$(FW)/%/libpolicy.so: $(MODEL) $(CALIB_FILES) $(C_INPUTS) $(call args,export,$(MODEL) $(ROUNDING) $(CALIB)) | setup
+$(FW)/%/libpolicy.so: $(MODEL) $(CALIB_FILES) $(C_INPUTS) $(call args,export,$(MODEL) $(ROUNDING) $(CALIB) $(QDQ_ACT)) | setup
 	$(PY) -m export --model $(MODEL) --dtype $* --rounding $(ROUNDING) --calib $(CALIB) --build $(BUILD) --cc "$(CC)" \
 	  $(if $(QDQ_ACT),--qdq-act $(QDQ_ACT))
 
