@@ -2,12 +2,14 @@
 
     python -m export --model build/model/policy.onnx --dtype int8 --rounding double \\
                      --calib build/data/expert.csv
-writes policy_weights.h, policy_model.json, libpolicy.so, policy_eval and policy_manifest.sha256
-(their sha256) as one set: build/firmware/<dtype> becomes a symlink to the new set folder
+writes policy_weights.h, policy_model.json, libpolicy.so, policy_eval, for int8 policy_qdq.onnx (the
+same integers as a QDQ graph), and policy_manifest.sha256 (their sha256) as one set: build/firmware/<dtype> becomes a symlink to the new set folder
 build/firmware/.sets/<dtype>.<k>/ in one atomic rename (the int8 build is also linked from
 build/firmware/<file>). On an error, or a kill at any instant, the folder keeps the previous set
 (exit 1; the message says what the folder holds; dtypes after it in a list are not attempted).
 Exports into one folder queue on a lock. With several dtypes, --out-dir D writes D/<dtype>.
+A model quantized in QDQ format (onnxruntime quantize_static) exports as int8 with its own integers,
+scales and zero points; --calib is not read (export/README.md, "QDQ models").
 """
 from __future__ import annotations
 
@@ -44,6 +46,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scan-sector", default="min", choices=("min", "nearest"),
                     help="scan adapter (policy_scan.h): each beam reads the minimum over its sector's rays, or "
                          "the ray nearest its direction; written into the header (default %(default)s)")
+    ap.add_argument("--qdq-act", default="separate", choices=("separate", "fused"),
+                    help="a QDQ model's activation between two grids: its own layer (separate, honours both grids) "
+                         "or fused into the layer before (one rounding; export/README.md) (default %(default)s)")
     ap.add_argument("--output", default=None, help="graph output to compile (default: probs/logits/first)")
     ap.add_argument("--out-dir", default=None, help="output folder (default build/firmware/<dtype>/); with several "
                     "dtypes the parent of one <dtype>/ folder each")
@@ -62,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         mirror = (Path(a.build) / "firmware",) if (d == "int8" and not a.out_dir) else ()
         try:
             qm = export(a.model, d, a.rounding, a.calib, out, a.cc, a.calib_method, a.percentile, a.output, mirror,
-                        weights=a.weights, first_weights=a.first_weights, scan_sector=a.scan_sector)
+                        weights=a.weights, first_weights=a.first_weights, scan_sector=a.scan_sector, qdq_act=a.qdq_act)
         except (UnsupportedModelError, QuantizationError, BuildError, ManifestError, OSError, ValueError) as e:
             msg = str(e)
             if not isinstance(e, OSError) and str(a.model) not in msg and not (a.calib and any(p.strip() and p.strip() in msg for p in str(a.calib).split(","))):
