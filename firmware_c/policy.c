@@ -261,15 +261,15 @@ static int policy_forward_rows(const int16_t *obs, int32_t nr, policy_out_t *out
     return changed;
 }
 
-/* One row: the one-row AVX-512 kernel when it runs (policy_net_one), else a tile of one row. */
+/* One row: the one-row SIMD kernel on packed weights when it runs (policy_net_one), else a tile of
+ * one row. */
 static int policy_forward_one(const int16_t obs[POLICY_N_INPUTS], policy_out_t out[POLICY_N_OUTPUTS])
 {
-    if (policy_net_one(policy_layers, POLICY_N_LAYERS, 0, 0)) {
-        int32_t raw[POLICY_N_INPUTS];
-        int16_t q[POLICY_N_INPUTS];
-        const int changed = policy_sanitize_raw(obs, raw);
-        policy_quantize_input(raw, q);
-        (void)policy_net_one(policy_layers, POLICY_N_LAYERS, q, out);
+    int32_t raw[POLICY_N_INPUTS];
+    int16_t q[POLICY_N_INPUTS];
+    const int changed = policy_sanitize_raw(obs, raw);
+    policy_quantize_input(raw, q);
+    if (policy_net_one(policy_layers, POLICY_N_LAYERS, q, out)) {
         return changed;
     }
     return policy_forward_rows(obs, 1, out);
@@ -291,6 +291,30 @@ static int policy_forward_rows_wide(const int16_t *obs, int32_t nr, policy_out_t
         }
     }
     (void)policy_net_wide(policy_layers, POLICY_N_LAYERS, q, POLICY_WIDE_LDQ, nr, out, POLICY_N_OUTPUTS);
+    return changed;
+}
+
+/* The packed path (policy_net_packed_rows): nr (1..POLICY_WIDE_ROWS) rows, sanitized and quantized
+ * here; falls back to the wide / tile path if the packed weights are not there. */
+static int policy_forward_rows_packed(const int16_t *obs, int32_t nr, policy_out_t *out)
+{
+    int16_t q[POLICY_WIDE_ROWS * POLICY_N_INPUTS];
+    int changed = 0;
+    for (int32_t r = 0; r < nr; r++) {
+        int32_t raw[POLICY_N_INPUTS];
+        changed |= policy_sanitize_raw(obs + r * POLICY_N_INPUTS, raw);
+        policy_quantize_input(raw, q + r * POLICY_N_INPUTS);
+    }
+    if (policy_net_packed_rows(policy_layers, POLICY_N_LAYERS, q, POLICY_N_INPUTS, nr, out, POLICY_N_OUTPUTS)) {
+        return changed;
+    }
+    if (policy_net_wide(policy_layers, POLICY_N_LAYERS, 0, 0, 0, 0, 0)) {
+        return policy_forward_rows_wide(obs, nr, out);
+    }
+    for (int32_t r0 = 0; r0 < nr; r0 += POLICY_TILE_ROWS) { /* the path was switched to scalar meanwhile */
+        const int32_t k = nr - r0 < POLICY_TILE_ROWS ? nr - r0 : POLICY_TILE_ROWS;
+        changed = policy_forward_rows(obs + r0 * POLICY_N_INPUTS, k, out + r0 * POLICY_N_OUTPUTS) ? 1 : changed;
+    }
     return changed;
 }
 #endif /* POLICY_TILE_ROWS */
@@ -410,6 +434,9 @@ policy_status_t policy_forward_raw_batch(const int16_t *obs, size_t n, uint8_t *
 #if POLICY_TILE_ROWS > 1 && defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32
     return policy_forward_chunks(obs, n, actions, out, POLICY_F32_CHUNK, policy_forward_rows_f32);
 #elif POLICY_TILE_ROWS > 1
+    if (policy_net_packed_rows(policy_layers, POLICY_N_LAYERS, 0, 0, 0, 0, 0)) {
+        return policy_forward_chunks(obs, n, actions, out, POLICY_WIDE_ROWS, policy_forward_rows_packed);
+    }
     if (n >= POLICY_TILE_ROWS && policy_net_wide(policy_layers, POLICY_N_LAYERS, 0, 0, 0, 0, 0)) {
         return policy_forward_chunks(obs, n, actions, out, POLICY_WIDE_ROWS, policy_forward_rows_wide);
     }

@@ -241,8 +241,8 @@ POLICY_TILE_INLINE void policy_tile_requant(const policy_fc_q_params_t *p, const
 #include "policy_fc_tile_avx2.h"
 #if POLICY_TILE_AVX512
 #include "policy_fc_tile_avx512.h"
-#include "policy_fc_one_avx512.h"
 #endif
+#include "policy_fc_packed.h"
 #endif
 
 int policy_net_wide(const policy_fc_q_params_t *layers, int32_t n_layers, const int16_t *q, int32_t ldq, int32_t nr,
@@ -282,22 +282,92 @@ int policy_net_one(const policy_fc_q_params_t *layers, int32_t n_layers, const i
     if (path == POLICY_SIMD_SCALAR || !out) {
         return path != POLICY_SIMD_SCALAR; /* out == NULL: the query */
     }
-#if POLICY_TILE_AVX512
-    if (path >= POLICY_SIMD_AVX512BW) {
-#if POLICY_TILE_VNNI
-        if (path == POLICY_SIMD_AVX512VNNI) {
-            policy_one_avx512vnni(layers, n_layers, q, out);
-            return 1;
-        }
-#endif
-        policy_one_avx512bw(layers, n_layers, q, out);
-        return 1;
+    const policy_pk_net_t *net = policy_pk_net(path, layers, n_layers);
+    if (!net) {
+        return 0; /* being packed by another thread (or not packable): the caller's tile path */
     }
+    switch (path) {
+#if POLICY_TILE_AVX512
+#if POLICY_TILE_VNNI
+    case POLICY_SIMD_AVX512VNNI:
+        policy_pk_one_avx512vnni(net, q, out);
+        break;
 #endif
-    policy_one_avx2(layers, n_layers, q, out);
+    case POLICY_SIMD_AVX512BW:
+        policy_pk_one_avx512bw(net, q, out);
+        break;
+#endif
+    default:
+        policy_pk_one_avx2(net, q, out);
+        break;
+    }
     return 1;
 #else
     (void)layers, (void)n_layers, (void)q, (void)out;
+    return 0;
+#endif
+}
+
+int policy_packed_select(int on)
+{
+#if POLICY_TILE_SIMD
+    return __atomic_exchange_n(&policy_pk_on, on != 0, __ATOMIC_RELAXED);
+#else
+    (void)on;
+    return 0;
+#endif
+}
+
+int policy_net_packed_rows(const policy_fc_q_params_t *layers, int32_t n_layers, const int16_t *q, int32_t ldq,
+                           int32_t nr, int32_t *out, int32_t ldo)
+{
+#if POLICY_TILE_SIMD
+    const int path = policy_simd_path();
+    if (path == POLICY_SIMD_SCALAR) {
+        return 0;
+    }
+    const policy_pk_net_t *net = policy_pk_net(path, layers, n_layers);
+    if (!net || !out) {
+        return net != 0; /* out == NULL: the query */
+    }
+    int32_t r = 0;
+    for (; r + 4 <= nr; r += 4) {
+        switch (path) {
+#if POLICY_TILE_AVX512
+#if POLICY_TILE_VNNI
+        case POLICY_SIMD_AVX512VNNI:
+            policy_pk_four_avx512vnni(net, q + r * ldq, ldq, out + r * ldo, ldo);
+            break;
+#endif
+        case POLICY_SIMD_AVX512BW:
+            policy_pk_four_avx512bw(net, q + r * ldq, ldq, out + r * ldo, ldo);
+            break;
+#endif
+        default:
+            policy_pk_four_avx2(net, q + r * ldq, ldq, out + r * ldo, ldo);
+            break;
+        }
+    }
+    for (; r < nr; r++) {
+        switch (path) {
+#if POLICY_TILE_AVX512
+#if POLICY_TILE_VNNI
+        case POLICY_SIMD_AVX512VNNI:
+            policy_pk_one_avx512vnni(net, q + r * ldq, out + r * ldo);
+            break;
+#endif
+        case POLICY_SIMD_AVX512BW:
+            policy_pk_one_avx512bw(net, q + r * ldq, out + r * ldo);
+            break;
+#endif
+        default:
+            policy_pk_one_avx2(net, q + r * ldq, out + r * ldo);
+            break;
+        }
+    }
+    return 1;
+#else
+    (void)layers, (void)n_layers, (void)q, (void)ldq, (void)nr, (void)out, (void)ldo;
     return 0;
 #endif
 }

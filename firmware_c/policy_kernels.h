@@ -145,12 +145,26 @@ void policy_fc_tile_acc(const policy_fc_q_params_t *p, const int16_t *x, int32_t
 #define POLICY_WIDE_ROWS 32
 int policy_net_wide(const policy_fc_q_params_t *layers, int32_t n_layers, const int16_t *q, int32_t ldq, int32_t nr,
                     int32_t *out, int32_t ldo);
-/* The one-row host path: the whole network on one row (avx2: policy_fc_tile_avx2.h policy_one_avx2,
- * int8 layers with vpmaddubsw on |x| and sign(w, x); avx512bw / avx512vnni: policy_fc_one_avx512.h,
- * outputs in lanes): q (n_in) int16 layer-0 inputs (no padding) -> out (n_out of the last layer)
- * int32 accumulators. Returns 0 (nothing done) on the scalar path (the caller runs a tile of one
- * row); out == NULL only asks. Bit-identical to the one-row kernels. */
+/* The one-row host path: the whole network on one row on the path's packed weights (policy_fc_packed.h:
+ * avx2 8 outputs x 2 inputs per vpmaddwd; avx512bw 16 x 2; avx512vnni vpdpwssd on int16 activations,
+ * vpdpbusd 16 x 4 on the int8 build's int8 ones): q (n_in) int16 layer-0 inputs (no padding) -> out
+ * (n_out of the last layer) int32 accumulators. Returns 0 (nothing done) on the scalar path, with the
+ * packed kernels off (policy_packed_select) or while another thread packs the weights: the caller
+ * runs a tile of one row. out == NULL only asks whether the path is a SIMD one. Bit-identical to the
+ * one-row kernels. */
 int policy_net_one(const policy_fc_q_params_t *layers, int32_t n_layers, const int16_t *q, int32_t *out);
+/* The packed batch path: nr rows q (nr, ldq) int16 layer-0 inputs (no padding) -> out (nr, ldo) int32
+ * last-layer accumulators, four rows per pass over the packed weights (policy_fc_packed.h), a rest
+ * of 1..3 rows by the one-row kernel. Returns 0 (nothing done) on the scalar path or while the
+ * path's weights are being packed by another thread (the caller runs another path); out == NULL
+ * only asks (and packs). Bit-identical to the one-row kernels. */
+int policy_net_packed_rows(const policy_fc_q_params_t *layers, int32_t n_layers, const int16_t *q, int32_t ldq,
+                           int32_t nr, int32_t *out, int32_t ldo);
+/* on 0: the one-row and batch entries leave the packed kernels (policy_net_one and
+ * policy_net_packed_rows return 0: the batch entries take the wide / tile kernels, single rows a tile
+ * of one row) until policy_packed_select(1); returns the previous setting (1 at start; 0 in a build
+ * without SIMD). For the tests and benches of those kernels; every setting gives the same results. */
+int policy_packed_select(int on);
 #endif
 
 #if defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32

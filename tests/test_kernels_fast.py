@@ -95,6 +95,9 @@ def _compile(hdr_dir: Path, out: Path, extra: list[str], float_api: bool = False
     if hasattr(lib, "policy_net_wide"):
         lib.policy_net_wide.argtypes = [C.c_void_p, C.c_int32, C.c_void_p, C.c_int32, C.c_int32, C.c_void_p, C.c_int32]
         lib.policy_net_one.argtypes = [C.c_void_p, C.c_int32, C.c_void_p, C.c_void_p]
+        lib.policy_net_packed_rows.argtypes = [C.c_void_p, C.c_int32, C.c_void_p, C.c_int32, C.c_int32, C.c_void_p,
+                                               C.c_int32]
+        lib.policy_packed_select.argtypes = [C.c_int]
     if float_api:
         lib.policy_forward_f32_batch.argtypes = [C.c_void_p, C.c_size_t, C.c_void_p, C.c_void_p]
         lib.policy_forward_f32.argtypes = [C.c_void_p, C.c_void_p, C.c_void_p]
@@ -181,6 +184,33 @@ def test_every_path_equals_reference_and_emulator(request, builds, model, dtype,
     assert lib.policy_simd_path() == PATHS.index(path), "the path changed during the calls"
 
 
+@pytest.mark.parametrize("path", PATHS[1:])
+@pytest.mark.parametrize("model,dtype,rounding", CASES[:3])
+def test_packed_kernels_off_every_path_equals_reference(request, builds, model, dtype, rounding, path):
+    """With the packed kernels off (policy_packed_select(0)) the batch entries run the rows-in-lanes kernels
+    (policy_net_wide) and single rows a tile of one row (policy_fc_rows_avx2): the reference's integers too.
+    Then on again: the packed kernels' results once more, on the same library (packed once per path)."""
+    run_path(request, path)
+    qm, libs = builds(model, dtype, rounding, ("reference", "default"))
+    raw16 = _vectors(1200, 11)
+    ref = _batch(libs["reference"], raw16, qm["n_out"], len(raw16))
+    lib = libs["default"]
+    _force(lib, path)
+    try:
+        for on in (0, 1):
+            lib.policy_packed_select(on)
+            for chunk in (1, 3, 8, 9, 32, 33, len(raw16)):
+                a, o, _ = _batch(lib, raw16, qm["n_out"], chunk)
+                assert np.array_equal(o, ref[1]) and np.array_equal(a, ref[0]), f"path {path} packed {on} chunk {chunk}"
+            one = np.zeros(qm["n_out"], np.int32)
+            act = C.c_uint8()
+            for r in range(0, len(raw16), 7):
+                lib.policy_forward_raw(raw16[r].ctypes.data, C.addressof(act), one.ctypes.data)
+                assert np.array_equal(one, ref[1][r]) and act.value == ref[0][r], f"path {path} packed {on} row {r}"
+    finally:
+        lib.policy_packed_select(1)
+
+
 @pytest.mark.parametrize("path", PATHS)
 def test_first_layer_int16_weights_on_every_path(request, models, tmp_path, path):
     """A POLICY_FIRST_W16 first layer (int16 weights): the wide and one-row kernels' int16-weight forms."""
@@ -258,8 +288,11 @@ def test_dispatch_select_query_and_build_switches(builds):
             assert got == i and lib.policy_simd_path() == i, f"{v}: select({p}) -> {got}"
             assert lib.policy_net_wide(None, 0, None, 0, 0, None, 0) == int(p != "scalar"), f"{v} {p}: net_wide"
             assert lib.policy_net_one(None, 0, None, None) == int(p != "scalar"), f"{v} {p}: net_one"
+            assert lib.policy_net_packed_rows(None, 0, None, 0, 0, None, 0) == 0, f"{v} {p}: no layers, nothing packed"
         assert lib.policy_simd_select(7) == -1 and lib.policy_simd_name(7).decode() == "unknown"
         lib.policy_simd_select(-1)
+        on = int(v != "no_simd")  # the packed kernels: on at start in a SIMD build, absent without
+        assert lib.policy_packed_select(0) == on and lib.policy_packed_select(1) == 0 and lib.policy_packed_select(1) == on
     assert not hasattr(libs["reference"], "policy_simd_path")  # Cortex-M / reference: no dispatch, no state
 
 
