@@ -30,8 +30,10 @@
 
 #include <immintrin.h>
 
-/* Elements of an activation row: every group of 16 written whole. */
-#define POLICY_PK_ROW (((POLICY_MAX_WIDTH) + 15) / 16 * 16 + 16)
+/* Elements of an activation row: every group of 16 written whole, and at least a block of 8 such
+ * groups (the compiler's bounds check of the unrolled block stores, which it cannot tie to n_out). */
+#define POLICY_PK_ROW_W (((POLICY_MAX_WIDTH) + 15) / 16 * 16 + 16)
+#define POLICY_PK_ROW (POLICY_PK_ROW_W < 144 ? 144 : POLICY_PK_ROW_W)
 /* Bytes of one path's packed network, an upper bound for any layer shapes of this header:
  * (n_out + 15) (n_in + 3) weights of 2 bytes per layer (sum n_out n_in <= POLICY_WEIGHT_BYTES),
  * 5 int32 vectors of n_out + 15 lanes, 64-byte alignment of the 6 arrays; a multiple of 64 (the

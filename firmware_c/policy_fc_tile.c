@@ -13,8 +13,8 @@
  * The portable kernel below is written for the compiler's vectorizer: each weight row is read once
  * per tile and multiplied into four rows at a time (restrict, unit stride: int8 -> int16 widening
  * multiply-adds), the requantization runs over a row of accumulators without branches. On x86-64
- * (GCC/clang) the AVX2 (policy_fc_tile_avx2.h) and AVX-512 (policy_fc_tile_avx512.h,
- * policy_fc_one_avx512.h) kernels are compiled in with target attributes, so the default
+ * (GCC/clang) the AVX2 (policy_fc_tile_avx2.h), AVX-512 (policy_fc_tile_avx512.h) and packed
+ * (policy_fc_packed.h) kernels are compiled in with target attributes, so the default
  * libpolicy.so still runs on any x86-64; the dispatch below picks one path per process at the first
  * call (POLICY_SIMD, else the best the CPU has: policy_kernels.h). -DPOLICY_TILE_SIMD=0 builds the
  * portable kernel only.

@@ -86,11 +86,13 @@ void policy_fc_q_rows_acc(const policy_fc_q_params_t *p, const void *x, void *ou
  * value: auto), else the best the CPU has. policy_simd_select() forces a path later (tests, benches).
  * What each path runs:
  *   scalar      portable C (the tile kernel below; float32: policy_fc_f32 row by row)
- *   avx2        int: batches policy_net_avx2 (rows in lanes, vpmaddwd), single rows policy_one_avx2;
- *               float32: batches rows in lanes, 8 per ymm
- *   avx512bw    int: policy_net_avx512bw / policy_one_avx512bw (vpmaddwd); float32: 16 rows per zmm
- *   avx512vnni  int: policy_net_avx512vnni / policy_one_avx512vnni (vpdpwssd, vpdpbusd); not in
+ *   avx2        int: batches and single rows on packed weights (policy_fc_packed.h, vpmaddwd 8 outputs
+ *               x 2 inputs); float32: batches rows in lanes, 8 per ymm
+ *   avx512bw    int: packed, vpmaddwd 16 x 2; float32: 16 rows per zmm
+ *   avx512vnni  int: packed, vpdpwssd 16 x 2 (int16 activations), vpdpbusd 16 x 4 (int8); not in
  *               the float32 build (its top path is avx512bw)
+ *   (packed kernels off, policy_packed_select(0): batches policy_net_avx2 / _avx512bw / _avx512vnni,
+ *   rows in lanes; single rows a tile of one row)
  * Every path gives the same integers (int builds) / the same floats (float32: the reference's
  * summation order in every lane). */
 #define POLICY_SIMD_AUTO (-1)
