@@ -170,6 +170,43 @@ def compile_c(cc: str, header_dir: Path, out: Path, kind: str, extra: list[str] 
 
 
 
+def compile_set(cc: str, header_dir: Path, eval_tool: bool = True) -> list[str]:
+    """libpolicy.so (and policy_eval) into header_dir: the firmware sources compiled once, as -fPIC
+    objects in a temporary folder (the compiles run side by side), then linked into both. Returns the
+    names built. The same sources and flags as compile_c "so" / "eval" (+ -fPIC for the tool)."""
+    base = shlex.split(cc) + host_cflags() + ["-fPIC", "-I", str(header_dir), "-I", str(FIRMWARE_C)]
+    srcs = policy_sources()
+    with tempfile.TemporaryDirectory(prefix="navpolicy-objs-") as td:
+        objs = [Path(td) / f"{i}_{p.stem}.o" for i, p in enumerate(srcs)]
+        cmds = [base + ["-c", str(p), "-o", str(o)] for p, o in zip(srcs, objs)]
+        if eval_tool:
+            eo = Path(td) / "policy_eval.o"
+            cmds.append(base + [f'-DPOLICY_HEADER_SHA256="{_sha256(header_dir / "policy_weights.h")}"',
+                                "-c", str(FIRMWARE_C / HOST_PROGRAMS["eval"]), "-o", str(eo)])
+        width = max(1, min(len(cmds), os.cpu_count() or 1))
+        pending, running, failed = list(cmds), [], None
+        while pending or running:
+            while pending and len(running) < width:
+                c = pending.pop(0)
+                running.append((c, subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)))
+            c, pr = running.pop(0)
+            out, _ = pr.communicate()
+            if pr.returncode != 0 and failed is None:
+                failed = (pr.returncode, c, out)
+        if failed is not None:
+            raise BuildError(f"compile failed ({failed[0]}): {' '.join(failed[1])}\n{failed[2]}")
+        links = [(shlex.split(cc) + ["-shared", "-o", str(header_dir / "libpolicy.so")] + [str(o) for o in objs] + ["-lm"],
+                  "libpolicy.so")]
+        if eval_tool:
+            links.append((shlex.split(cc) + ["-o", str(header_dir / "policy_eval"), str(eo)] + [str(o) for o in objs]
+                          + ["-lm"], "policy_eval"))
+        for cmd, _ in links:
+            r = subprocess.run(cmd, capture_output=True, text=True)
+            if r.returncode != 0:
+                raise BuildError(f"link failed ({r.returncode}): {' '.join(cmd)}\n{r.stdout}{r.stderr}")
+    return [name for _, name in links]
+
+
 MANIFEST = "policy_manifest.sha256"
 SETS = ".sets"
 SET_FILES = ("policy_weights.h", "policy_model.json", "libpolicy.so", "policy_eval")
@@ -421,11 +458,7 @@ def export(model: str | os.PathLike, dtype: str = "int8", rounding: str = "doubl
             (new_set / "policy_model.json").write_text(model_json_text(qm))
             names = ["policy_weights.h", "policy_model.json"] + write_qdq(qm, new_set)  # + policy_qdq.onnx (int8)
             if compile_c_too:
-                compile_c(cc, new_set, new_set / "libpolicy.so", "so")
-                names.append("libpolicy.so")
-                if eval_tool:
-                    compile_c(cc, new_set, new_set / "policy_eval", "eval")
-                    names.append("policy_eval")
+                names += compile_set(cc, new_set, eval_tool)  # libpolicy.so (+ policy_eval)
             dropin = write_dropin(new_set, qm)  # export/dropin.py: CMake / PlatformIO / Arduino library files
             write_manifest(new_set, names + dropin)
             verify_set(new_set)

@@ -145,7 +145,8 @@ def test_make_export_of_a_qdq_model_cli(float_model, tmp_path):
                         str(tmp_path / "none.csv"), "--out-dir", str(out)], capture_output=True, text=True, cwd=REPO)
     assert r.returncode == 0, r.stderr
     man = verify_set(out)
-    assert set(man) == {"policy_weights.h", "policy_model.json", QDQ_FILE, "libpolicy.so", "policy_eval"}
+    top = {n for n in man if "/" not in n} - {"CMakeLists.txt", "library.json", "library.properties"}  # - drop-in
+    assert top == {"policy_weights.h", "policy_model.json", QDQ_FILE, "libpolicy.so", "policy_eval"}, sorted(man)
     assert "calibration: qdq" in (out / "policy_weights.h").read_text()
     assert qdq_check.main(["--fw-dir", str(out), "--model", q, "--n", "3000", "--data", ""]) == 0
 
