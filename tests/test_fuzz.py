@@ -31,7 +31,9 @@ def headers(tmp_path_factory):
     return make_headers(tmp_path_factory.mktemp("fuzz_headers"))
 
 
-@pytest.mark.parametrize("dtype", ["int8", "int16", "float32"])
+# int8 / int16 (about a minute each) are slow-marked: .ci/run runs them after make test, make fuzz runs longer
+@pytest.mark.parametrize("dtype", [pytest.param("int8", marks=pytest.mark.slow), pytest.param("int16", marks=pytest.mark.slow),
+                                   "float32"])
 def test_short_fuzz_run_finds_nothing(headers, tmp_path, dtype):
     exe = run_fuzz.build("clang", headers / dtype, tmp_path / dtype)
     r = run_fuzz.run_one(exe, tmp_path / dtype, CI_SECONDS)
@@ -41,6 +43,7 @@ def test_short_fuzz_run_finds_nothing(headers, tmp_path, dtype):
     assert r["execs"] > r["seeds"], f"{dtype}: only {r['execs']} executions: the harness did not run (log {r['log']})"
 
 
+@pytest.mark.slow  # a libFuzzer build per mutation, 1-2 min each: .ci/run runs it after make test
 @pytest.mark.parametrize("mutation,expect", [
     # the phi wrap dropped: the sanitized-equivalent invariant (I4) or the domain status (I3) breaks
     (("phi -= 2 * POLICY_PHI_RAW_MAX;", "phi -= 0;"), "invariant violated"),

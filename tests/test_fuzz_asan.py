@@ -22,7 +22,8 @@ def headers(tmp_path_factory):
     return make_headers(tmp_path_factory.mktemp("asan_headers"))
 
 
-@pytest.mark.parametrize("dtype", ["int8", "int16", "float32"])
+# int16 is slow-marked (about a minute; .ci/run runs it after make test): int8 and float32 stay in make test
+@pytest.mark.parametrize("dtype", ["int8", pytest.param("int16", marks=pytest.mark.slow), "float32"])
 def test_c_under_sanitizers_equals_emulator(headers, tmp_path, dtype):
     r = asan_check.run_dtype(CC, headers / dtype, tmp_path / dtype, n=2000)
     print(r["stdout"])
@@ -31,6 +32,7 @@ def test_c_under_sanitizers_equals_emulator(headers, tmp_path, dtype):
     assert r["counts"]["R"] >= 2000
 
 
+@pytest.mark.slow  # a second sanitizer build: .ci/run runs it after make test
 def test_asan_vectors_detects_a_wrong_expectation(headers, tmp_path):
     """The C side really compares: flip one expected output and it must say NOT OK with the line."""
     r = asan_check.run_dtype(CC, headers / "int8", tmp_path, n=300)

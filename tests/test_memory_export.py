@@ -184,12 +184,14 @@ def test_memoryless_build_step_just_decides(mw, tmp_path):
 # em.helper_mlp(opset=13, "gemm", (18, 32, 16, 3)) + em.write_calib_csv(n=500): memoryless models
 # must keep these exact bytes (header and json).
 GOLDEN_MODEL = "36b3f79e55dc67ec34eacd9887e149409cea7d77647cb698a15149bb2e35e764"
-GOLDEN = {("int8", "double"): ("40d8e5a13f0e5361ae6e463ef3b9eedccfc0efc1ddadceac95e856512f98f9ef",
-                               "ffb318c5ca4dfd882d5346defdf4b4f5a2939f50204f0f19cb204ac548f851d4"),
-          ("int16", "single"): ("f384ddf7c54cc1b9b59206d1a7aac1c43a334969c05864afbc70af5b513bbb9d",
-                                "bcc87e0942f632e65b93af9d249e8df36b052362f65c526b16dbe64ba49bf4a0"),
-          ("float32", "double"): ("b634a5b141ac92b1b8cc673e29bb0eba815ab3d73c6b74fa6ce045d185ecf147",
-                                  "cd47b043f7cb2aacc3fc8fe5ce26303138e6d0748e7ca05503f63b52823112cf")}
+# the header / json of the contract; they last changed when the scan adapter added POLICY_SCAN_SECTOR
+# and "scan_sector" (nothing else differs from the previous values)
+GOLDEN = {("int8", "double"): ("100d27b7f696c8792f9a5a5c0d390f9cf6d9ac5cf3babb6b0e00996dfb83c60f",
+                               "f241982b9c017fc30a5198b94b834a90591a6ddf79367141808cfd6161cdd05e"),
+          ("int16", "single"): ("a812657d8be24ec4680766dca5245a5aa8dcec95d124f1cbf5dce48cb1cf8124",
+                                "87ce9f68a59c6082c090d8641bce79df43f268c4ee40141661c46d4807b88e44"),
+          ("float32", "double"): ("857a487e554dac43f41414405eb2526a30e3c339ca8eb12b271555606ecbe02d",
+                                  "99956952a7a25afccc56bda57617d1672df6d23c7fdac472c87ed041c124c89b")}
 
 
 def test_memoryless_header_bytes_unchanged(tmp_path):
