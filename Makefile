@@ -56,6 +56,10 @@ EXPORT_DTYPES = $(if $(filter all,$(DTYPE)),$(DTYPES),$(subst $(comma), ,$(DTYPE
 FW_DIR      = $(FW)/$(firstword $(EXPORT_DTYPES))
 
 .DEFAULT_GOAL := help
+# The writers of these products install them atomically (a temp file or set, then one rename): make must
+# never delete one when a recipe dies by a signal (it would delete the set just installed, through the
+# build/firmware/<dtype> symlink, if the kill comes after the switch)
+.PRECIOUS: $(FW)/%/libpolicy.so $(DATA) $(TRAIN_DIR)/policy.pt $(TRAIN_DIR)/policy.onnx $(TRAIN_DIR)/visited.csv
 .PHONY: help setup setup-ray demo test test-slow data train export test-parity eval eval-generalize results target bench bench-sim \
         clean expert-eval ceiling tsne sweep fuzz asan cppcheck label
 

@@ -238,13 +238,17 @@ def test_concurrent_exports_queue_on_the_lock(models, tmp_path):
 
 
 @pytest.mark.slow
-def test_make_export_killed_at_every_rename(tmp_path):
-    """The acceptance loop: strace kills `make export` at its N-th rename, N = 1, 2, ... until one run
-    finishes; each time the folder holds one complete set, old or new, its manifest verified."""
+@pytest.mark.parametrize("syscalls", ["rename,renameat,renameat2",
+                                      # + the unlinks: a kill while the old set is removed, after the switch, once
+                                      # made make delete the new set's libpolicy.so (fixed by .PRECIOUS)
+                                      "rename,renameat,renameat2,unlink,unlinkat,symlink"])
+def test_make_export_killed_at_every_rename(tmp_path, syscalls):
+    """The acceptance loop: strace kills `make export` at its N-th rename (or unlink), N = 1, 2, ... until
+    one run finishes; each time the folder holds one complete set, old or new, its manifest verified."""
     sys.path.insert(0, str(REPO / "tests" / "malformed"))
     from kill_export_loop import run
 
-    ok, rows = run(tmp_path / "w", max_n=30, syscalls="rename,renameat,renameat2")
+    ok, rows = run(tmp_path / "w", max_n=30, syscalls=syscalls)
     assert ok and rows[-1]["make_rc"] == 0 and any(r["killed"] for r in rows), rows
 
 
