@@ -116,12 +116,12 @@ def test_export_failing_compile_keeps_previous_build(models, previous_export, mo
 
     out, before = previous_export
 
-    def broken(cc, header_dir, o, kind, *a, **k):
-        Path(o).write_bytes(b"\x7fELF half")
+    def broken(cc, header_dir, *a, **k):  # the compile of the new set fails after writing half a library
+        (Path(header_dir) / "libpolicy.so").write_bytes(b"\x7fELF half")
         raise eb.BuildError("compile failed (simulated)")
 
-    monkeypatch.setattr(eb, "compile_c", broken)
-    with pytest.raises(eb.BuildError):
+    monkeypatch.setattr(eb, "compile_set", broken)
+    with pytest.raises(eb.BuildError, match="simulated"):
         eb.export(models[1], "int8", "double", None, out, calib_X=calib_inputs(200))
     assert _tree(out) == before
     assert sorted(p.name for p in out.iterdir()) == _top(before), "temporary files left in the out dir"
