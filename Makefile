@@ -84,7 +84,7 @@ demo: setup       ## the main line at demo size in build/demo/: data -> train ->
 	@echo "demo: dataset $(DEMO_BUILD)/data/expert.csv, model $(DEMO_BUILD)/model/policy.onnx, firmware $(DEMO_BUILD)/firmware/,"
 	@echo "      parity $(DEMO_BUILD)/parity.json, paths $(DEMO_BUILD)/eval/paths.png, success $(DEMO_BUILD)/eval/success.png"
 
-test: setup       ## the fast test suite (under ten minutes on two cores)
+test: setup       ## the test suite without the slow-marked tests (about 13 min on two cores; make test-slow runs those too)
 	$(PY) -m pytest -q -n 2
 
 test-slow: setup  ## the long tests too (marker `slow`)
