@@ -60,7 +60,7 @@ FW_DIR      = $(FW)/$(firstword $(EXPORT_DTYPES))
 # never delete one when a recipe dies by a signal (it would delete the set just installed, through the
 # build/firmware/<dtype> symlink, if the kill comes after the switch)
 .PRECIOUS: $(FW)/%/libpolicy.so $(DATA) $(TRAIN_DIR)/policy.pt $(TRAIN_DIR)/policy.onnx $(TRAIN_DIR)/visited.csv
-.PHONY: help setup setup-ray demo test test-slow data train export test-parity eval eval-generalize results target bench bench-sim \
+.PHONY: help setup setup-ray sysdeps demo test test-slow data train export test-parity eval eval-generalize results target bench bench-sim \
         clean expert-eval ceiling tsne sweep fuzz asan cppcheck label
 
 help:             ## list the targets with one line each
@@ -73,8 +73,13 @@ $(VENV)/.stamp: requirements.txt pyproject.toml
 	$(VENV)/bin/pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
 	@touch $@
 
-setup-ray: setup  ## add the optional Ray backend (--backend ray; the extra `ray` of pyproject.toml, pinned there) to .venv
+sysdeps:          ## the system packages the tests need (ARM gcc + newlib, qemu-system-arm, clang + libFuzzer, cppcheck, cmake): apt-get installs the missing ones (tests/sysdeps.sh)
+	@bash tests/sysdeps.sh
+
+setup-ray: $(VENV)/.stamp-ray ## add the optional Ray backend (--backend ray; the extra `ray` of pyproject.toml, pinned there) to .venv
+$(VENV)/.stamp-ray: $(VENV)/.stamp
 	$(VENV)/bin/pip install -q --disable-pip-version-check --no-build-isolation -c requirements.txt -e '.[ray]'
+	@touch $@
 
 # ------------------------------------------------------------------ the main line
 DEMO_BUILD := $(BUILD)/demo
@@ -84,10 +89,10 @@ demo: setup       ## the main line at demo size in build/demo/: data -> train ->
 	@echo "demo: dataset $(DEMO_BUILD)/data/expert.csv, model $(DEMO_BUILD)/model/policy.onnx, firmware $(DEMO_BUILD)/firmware/,"
 	@echo "      parity $(DEMO_BUILD)/parity.json, paths $(DEMO_BUILD)/eval/paths.png, success $(DEMO_BUILD)/eval/success.png"
 
-test: setup       ## the test suite without the slow-marked tests (about 13 min on two cores; make test-slow runs those too)
+test: setup-ray sysdeps ## the test suite without the slow-marked tests (about 13 min on two cores; make test-slow runs those too); installs what it needs first
 	$(PY) -m pytest -q -n 2
 
-test-slow: setup  ## the long tests too (marker `slow`)
+test-slow: setup-ray sysdeps ## the long tests too (marker `slow`)
 	$(PY) -m pytest -q -n 2 -m ''
 
 data: $(DATA)     ## expert dataset -> build/data/expert.csv (+ .json); N=, SEED= override
@@ -162,7 +167,7 @@ bench: policy_bench ## torch/onnxruntime/emulator/C (ctypes + native) ns per dec
 	$(PY) -m host_sim.bench --build '$(BUILD)' --model '$(MODEL)' --seed $(SEED) --n $(if $(filter command line environment,$(origin N)),$(N),10000) --out $(BUILD)/bench.json
 
 # Cortex-M under qemu (host_sim/target.py, firmware_c/target/): needs arm-none-eabi-gcc + qemu-system-arm (.ci/run installs them)
-target: setup $(call esc,$(MODEL)) $(foreach d,$(DTYPES),$(call fw_lib,$(d))) ## Cortex-M4F/M3/M0 images under qemu (decide; step + shielded step of the shipped memory model): bit-exact vs host C, footprint, instructions -> build/target/; then the scan adapter through the int8 set's CMake library (cortex-m4.cmake) on the M4F vs its twin -> build/target/scan/
+target: setup sysdeps $(call esc,$(MODEL)) $(foreach d,$(DTYPES),$(call fw_lib,$(d))) ## Cortex-M4F/M3/M0 images under qemu (decide; step + shielded step of the shipped memory model): bit-exact vs host C, footprint, instructions -> build/target/; then the scan adapter through the int8 set's CMake library (cortex-m4.cmake) on the M4F vs its twin -> build/target/scan/
 	$(PY) -m host_sim.target --seed $(SEED) --firmware $(FW) --out $(BUILD)/target --memory-model $(or $(MEMORY_MODEL),auto) --memory-calib $(DATA)
 	$(PY) -m host_sim.scan_target --set $(FW)/int8 --seed $(SEED) --out $(BUILD)/target/scan
 
@@ -197,13 +202,13 @@ FUZZ_SECONDS ?= 60
 FUZZ_DTYPES  ?= int8 int16 float32
 FUZZ_LIBS     = $(foreach d,$(FUZZ_DTYPES),$(call fw_lib,$(d)))
 
-fuzz: setup $(FUZZ_LIBS) ## libFuzzer+ASan+UBSan on the C API, FUZZ_SECONDS= per dtype (needs clang)
+fuzz: setup sysdeps $(FUZZ_LIBS) ## libFuzzer+ASan+UBSan on the C API, FUZZ_SECONDS= per dtype (needs clang)
 	$(PY) -m host_sim.fuzz.run_fuzz --seconds $(FUZZ_SECONDS) --dtypes "$(FUZZ_DTYPES)" --fw-dir $(FW) --out $(BUILD)/fuzz
 
-asan: setup $(FUZZ_LIBS) ## C vs emulator (tier 1) on edge/hostile/random vectors under ASan+UBSan per dtype: OK / NOT OK, max diff
+asan: setup sysdeps $(FUZZ_LIBS) ## C vs emulator (tier 1) on edge/hostile/random vectors under ASan+UBSan per dtype: OK / NOT OK, max diff
 	$(PY) -m host_sim.fuzz.asan_check --dtypes "$(FUZZ_DTYPES)" --fw-dir $(FW) --out $(BUILD)/asan --cc "$(if $(shell command -v clang),clang,$(CC))"
 
-cppcheck: setup $(FUZZ_LIBS) ## cppcheck firmware_c/*.c with each generated header; accepted findings listed in firmware_c/fuzz/README.md
+cppcheck: setup sysdeps $(FUZZ_LIBS) ## cppcheck firmware_c/*.c with each generated header; accepted findings listed in firmware_c/fuzz/README.md
 	$(PY) -m host_sim.fuzz.static_check --dtypes "$(FUZZ_DTYPES)" --fw-dir $(FW)
 
 clean:            ## remove build/ (keeps .venv)

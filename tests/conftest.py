@@ -6,9 +6,8 @@ the build lacks it. The reports reach the controller under pytest-xdist too, so 
 ("SIMD paths") lists every path with the number of tests that ran it, and every skipped path with
 its reason.
 
-The same for the optional parallel backends (tests/test_backend_ray.py): ("backend", name) when a test ran
-on it, ("backend_skipped", "name: reason") when it is not installed; the summary ("Parallel backends")
-says which ran and why one did not (e.g. "ray: not installed")."""
+The same for the parallel backends (tests/test_backend_ray.py): ("backend", name) when a test ran on it;
+the summary ("Parallel backends") says how many passed on each."""
 from __future__ import annotations
 
 from collections import Counter
@@ -16,7 +15,6 @@ from collections import Counter
 _RAN: Counter = Counter()
 _SKIPPED: dict[str, str] = {}
 _BACKEND_RAN: Counter = Counter()
-_BACKEND_SKIPPED: dict[str, str] = {}
 
 
 def pytest_runtest_logreport(report):
@@ -30,9 +28,6 @@ def pytest_runtest_logreport(report):
             _SKIPPED[name] = reason
         elif key == "backend" and report.when == "call" and report.passed:
             _BACKEND_RAN[value] += 1
-        elif key == "backend_skipped" and report.skipped:
-            name, _, reason = str(value).partition(": ")
-            _BACKEND_SKIPPED[name] = reason
 
 
 def _cpu_model() -> str:
@@ -48,13 +43,10 @@ def _cpu_model() -> str:
 
 def pytest_terminal_summary(terminalreporter):
     tr = terminalreporter
-    if _BACKEND_RAN or _BACKEND_SKIPPED:
+    if _BACKEND_RAN:
         tr.section("Parallel backends")
-        for name in sorted(set(_BACKEND_RAN) | set(_BACKEND_SKIPPED)):
-            if _BACKEND_RAN[name]:
-                tr.write_line(f"  ran      {name:<6} ({_BACKEND_RAN[name]} tests passed on it, equal to the local backend)")
-            else:
-                tr.write_line(f"  skipped  {name:<6} ({name}: {_BACKEND_SKIPPED[name]})")
+        for name in sorted(_BACKEND_RAN):
+            tr.write_line(f"  ran      {name:<6} ({_BACKEND_RAN[name]} tests passed on it, equal to the local backend)")
     if not _RAN and not _SKIPPED:
         return
     tr.section("SIMD paths")

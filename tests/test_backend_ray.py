@@ -1,6 +1,6 @@
 """The Ray backend (world/backend.py, --backend ray) against the local one: a local Ray instance with two CPUs
 gives the same bytes as the local backend with one and with two worker processes. Ray is an optional extra
-(make setup-ray); without it these tests skip, and the summary says so ("Parallel backends"). The evaluation's
+of the package (make setup-ray), which `make test` installs; without it these tests fail and say so. The evaluation's
 test runs in make test; the one of collect / DAgger / parity is slow-marked and .ci/run runs it explicitly."""
 from __future__ import annotations
 
@@ -18,8 +18,8 @@ from test_evaluate import _model  # noqa: E402
 
 try:
     import ray
-except ImportError as e:  # the extra is not installed: skip with the reason in the summary
-    ray, RAY_MISSING = None, f"not installed ({e}; `make setup-ray` adds the extra)"
+except ImportError as e:  # the extra is not installed: a failure that says how to add it
+    ray, RAY_MISSING = None, f"not installed ({e}; `make setup-ray` adds the extra, `make test` runs it)"
 else:
     RAY_MISSING = None
 
@@ -37,8 +37,7 @@ def ray_cpus2():
 @pytest.fixture
 def on_ray(request, ray_cpus2):
     if ray_cpus2 is None:
-        request.node.user_properties.append(("backend_skipped", f"ray: {RAY_MISSING}"))
-        pytest.skip(f"ray: {RAY_MISSING}")
+        pytest.fail(f"ray: {RAY_MISSING}", pytrace=False)
     request.node.user_properties.append(("backend", "ray"))
     assert ray_cpus2.cluster_resources().get("CPU") == 2
     return ray_cpus2

@@ -2,8 +2,8 @@
 the host (the example runs and agrees with the twin and the host C) and for the Cortex-M4F through
 firmware_c/target/cortex-m4.cmake, linked into the scan image that runs under qemu (host_sim.scan_target).
 
-The Cortex-M test is skipped, with the reason, when arm-none-eabi-gcc or qemu-system-arm is missing
-(.ci/run installs them, and cmake).
+The CMake and Cortex-M tests fail, naming what to install, when cmake, arm-none-eabi-gcc or qemu-system-arm
+is missing (`make test` installs them first: tests/sysdeps.sh).
 """
 from __future__ import annotations
 
@@ -22,11 +22,11 @@ from export import scan as tw
 from export.build import ManifestError, export, read_manifest, verify_set
 from export.dropin import EXAMPLE, firmware_files
 from host_sim.scan_target import host_steps
+from tests.sysdeps import require
 
 ROOT = Path(__file__).resolve().parent.parent
 FIRMWARE_C = ROOT / "firmware_c"
 WARN = ["-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wshadow", "-Wvla", "-Werror"]
-_arm_missing = [t for t in ("arm-none-eabi-gcc", "qemu-system-arm") if shutil.which(t) is None]
 
 
 @pytest.fixture(scope="module")
@@ -103,6 +103,7 @@ def _example_expected(set_dir: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _cmake(src: Path, build: Path, *args: str) -> None:
+    require("cmake")
     for cmd in (["cmake", "-S", str(src), "-B", str(build), *args], ["cmake", "--build", str(build), "-j", "2"]):
         r = subprocess.run(cmd, capture_output=True, text=True)
         assert r.returncode == 0, f"{' '.join(cmd)}\n{r.stdout[-3000:]}{r.stderr[-3000:]}"
@@ -146,9 +147,8 @@ def test_add_subdirectory_from_a_firmware_project(sets, tmp_path):
     assert subprocess.run([str(tmp_path / "b" / "app")]).returncode == 0
 
 
-@pytest.mark.skipif(bool(_arm_missing), reason=f"{', '.join(_arm_missing)} not installed: apt-get install -y "
-                    "gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm (.ci/run does this)")
 def test_cortex_m4_cmake_library_linked_into_the_scan_image_runs_under_qemu(sets, tmp_path):
+    require("arm-none-eabi-gcc", "qemu-system-arm", "cmake")
     out = tmp_path / "scan"
     r = subprocess.run([sys.executable, "-m", "host_sim.scan_target", "--set", str(sets["int8"]), "--out", str(out),
                         "--sizes", "270,1080", "--per-size", "3", "--seed", "5"],

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import ctypes as C
 import json
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -19,10 +18,11 @@ from export.build import export  # noqa: E402
 from export.csources import CFLAGS, FIRMWARE_C, policy_sources  # noqa: E402
 from host_sim import parity  # noqa: E402
 from host_sim.binding import Policy  # noqa: E402
+from sysdeps import require  # noqa: E402
 
 WARN = list(CFLAGS)
 
-ARM = shutil.which("arm-none-eabi-gcc")
+ARM = "arm-none-eabi-gcc"
 DTYPES = ("int8", "int16", "float32")
 
 
@@ -43,11 +43,10 @@ def _srcs(float_api: bool) -> list[str]:
     return [str(p) for p in policy_sources(float_api)]
 
 
-@pytest.mark.skipif(ARM is None, reason="arm-none-eabi-gcc not installed (apt-get install gcc-arm-none-eabi "
-                    "libnewlib-arm-none-eabi; the CI installs it)")
 @pytest.mark.parametrize("cpu", ["cortex-m4", "cortex-m0"])
 @pytest.mark.parametrize("dtype", DTYPES)
 def test_arm_compiles_without_warnings(builds, tmp_path, cpu, dtype):
+    require("arm-none-eabi-gcc")
     fl = ["-mfloat-abi=hard", "-mfpu=fpv4-sp-d16"] if cpu == "cortex-m4" else ["-mfloat-abi=soft"]
     cmd = [ARM, *WARN, "-Os", f"-mcpu={cpu}", "-mthumb", *fl, "-I", str(builds[dtype]), "-I", str(FIRMWARE_C), "-c"]
     r = subprocess.run(cmd + _srcs(True), capture_output=True, text=True, cwd=tmp_path)
@@ -72,9 +71,9 @@ int main(void)
 """
 
 
-@pytest.mark.skipif(ARM is None, reason="arm-none-eabi-gcc not installed (the CI installs gcc-arm-none-eabi)")
 @pytest.mark.parametrize("dtype", ["int8", "int16"])
 def test_cortex_m0_integer_build_links_no_float_helper(builds, tmp_path, dtype):
+    require("arm-none-eabi-gcc")
     (tmp_path / "main.c").write_text(M0_MAIN)
     elf = tmp_path / "m0.elf"
     cmd = [ARM, *WARN, "-Os", "-mcpu=cortex-m0", "-mthumb", "-mfloat-abi=soft", "--specs=nosys.specs", "-DPOLICY_NO_FLOAT_API",

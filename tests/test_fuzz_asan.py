@@ -3,7 +3,6 @@
 Tolerance 0 for the integer builds, asan_vectors.c FLOAT_TOL for float32."""
 from __future__ import annotations
 
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -14,7 +13,15 @@ REPO = Path(__file__).resolve().parent.parent
 from host_sim.fuzz import asan_check  # noqa: E402
 from host_sim.fuzz.headers import make_headers  # noqa: E402
 
-CC = "clang" if shutil.which("clang") else "cc"  # clang's UBSan also sees x * (1 << e) overflows
+sys.path.insert(0, str(REPO / "tests"))
+from sysdeps import require  # noqa: E402
+
+CC = "clang"  # clang's UBSan also sees x * (1 << e) overflows (gcc 12's misses them)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _tools():
+    require("clang")
 
 
 @pytest.fixture(scope="module")

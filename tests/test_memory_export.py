@@ -24,6 +24,7 @@ from export.quantize import QuantizationError  # noqa: E402
 from host_sim import parity  # noqa: E402
 from host_sim.binding import MEM_NONE, BindingError, CMemoryPolicy, Policy  # noqa: E402
 from training.model import TorchPolicy  # noqa: E402
+from sysdeps import require  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -232,7 +233,7 @@ def test_c_memory_policy_matches_torch_adapter_in_closed_loop(mw):
     assert cp.mem.prev[1, 0] == MEM_NONE and cp.mem.prev[0, 0] != MEM_NONE and cp.mem.prev[2, 0] != MEM_NONE
 
 
-ARM = __import__("shutil").which("arm-none-eabi-gcc")
+ARM = "arm-none-eabi-gcc"
 M0_STEP_MAIN = r"""
 #include "policy.h"
 int main(void);
@@ -253,12 +254,12 @@ int main(void)
 """
 
 
-@pytest.mark.skipif(ARM is None, reason="arm-none-eabi-gcc not installed (the CI installs gcc-arm-none-eabi)")
 @pytest.mark.parametrize("k", [0, 2])
 @pytest.mark.parametrize("dtype", ["int8", "int16", "float32"])
 def test_arm_strict_and_m0_step_api_links_no_float_helper(mw, tmp_path, k, dtype):
     """Memory and memoryless headers compile warning-free for Cortex-M4F/M0 with the step API, and the
     integer M0 image with the step API (argmax and sampled, with the shield) links no soft-float helper."""
+    require("arm-none-eabi-gcc")
     import subprocess
 
     WARN = list(CFLAGS)

@@ -1,9 +1,8 @@
 """cppcheck over firmware_c/*.c with each generated header (host_sim/fuzz/static_check.py):
-no finding outside the named, reasoned ACCEPTED list. Skipped if cppcheck is absent.
+no finding outside the named, reasoned ACCEPTED list. Fails, naming it, if cppcheck is absent.
 `make cppcheck` runs the same check on the real build/firmware/<dtype>/ headers."""
 from __future__ import annotations
 
-import shutil
 import sys
 from pathlib import Path
 
@@ -13,7 +12,14 @@ REPO = Path(__file__).resolve().parent.parent
 from host_sim.fuzz import static_check  # noqa: E402
 from host_sim.fuzz.headers import make_headers  # noqa: E402
 
-pytestmark = pytest.mark.skipif(not shutil.which("cppcheck"), reason="cppcheck not installed: apt-get install -y cppcheck")
+sys.path.insert(0, str(REPO / "tests"))
+from sysdeps import require  # noqa: E402
+
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _tools():
+    require("cppcheck")
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,7 @@
 """Cortex-M images under qemu (make target, small version): bit-exact with the host C, clean exits.
 
-Skipped, with the reason, when arm-none-eabi-gcc or qemu-system-arm is missing (.ci/run installs
-them). The firmware comes from a tiny model trained here (3 epochs on synthetic data) and exported
+Fails, naming what to install, when arm-none-eabi-gcc or qemu-system-arm is missing (`make test`
+installs them first: tests/sysdeps.sh). The firmware comes from a tiny model trained here (3 epochs on synthetic data) and exported
 with `python -m export --dtype all`, so the test does not depend on build/. The step images use
 the seeded short-memory stand-in (`--memory-model seeded`, what make target takes when
 build/model/policy.onnx is missing or memoryless), exported by host_sim/target.py itself.
@@ -20,11 +20,15 @@ ROOT = Path(__file__).resolve().parent.parent
 TARGET = ROOT / "firmware_c" / "target"
 RUN = [sys.executable, "-m", "host_sim.target"]
 
-_missing = [t for t in ("arm-none-eabi-gcc", "arm-none-eabi-objdump", "qemu-system-arm") if shutil.which(t) is None]
-pytestmark = pytest.mark.skipif(
-    bool(_missing),
-    reason=f"{', '.join(_missing)} not installed: apt-get install -y gcc-arm-none-eabi "
-           "libnewlib-arm-none-eabi qemu-system-arm (.ci/run does this)")
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from sysdeps import require  # noqa: E402
+
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _tools():
+    require("arm-none-eabi-gcc", "arm-none-eabi-objdump", "qemu-system-arm")
+
 
 M3 = ["-mthumb", "-mcpu=cortex-m3", "-mfloat-abi=soft"]
 QEMU = ["qemu-system-arm", "-M", "mps2-an385", "-nographic", "-monitor", "none",
