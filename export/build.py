@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from export import cc_cache
 from export.codegen import header_text, model_json_text
 from export.contract import D_MAX_PX, N_RANGES, N_SENSORS, SENSOR_COLUMNS
 from export.csources import FIRMWARE_C, HOST_PROGRAMS, REPO, host_cflags, policy_sources
@@ -170,10 +171,27 @@ def compile_c(cc: str, header_dir: Path, out: Path, kind: str, extra: list[str] 
 
 
 
+def _run_side_by_side(cmds: list[list[str]], binary: bool = False) -> list[tuple[int, bytes | str]]:
+    """Run the commands, as many at once as there are CPUs; [(exit status, stdout + stderr)] in order."""
+    width = max(1, min(len(cmds), os.cpu_count() or 1))
+    results: list = [None] * len(cmds)
+    pending, running = list(enumerate(cmds)), []
+    while pending or running:
+        while pending and len(running) < width:
+            i, c = pending.pop(0)
+            err = subprocess.DEVNULL if binary else subprocess.STDOUT
+            running.append((i, subprocess.Popen(c, stdout=subprocess.PIPE, stderr=err, text=not binary)))
+        i, pr = running.pop(0)
+        out, _ = pr.communicate()
+        results[i] = (pr.returncode, out)
+    return results
+
+
 def compile_set(cc: str, header_dir: Path, eval_tool: bool = True) -> list[str]:
     """libpolicy.so (and policy_eval) into header_dir: the firmware sources compiled once, as -fPIC
     objects in a temporary folder (the compiles run side by side), then linked into both. Returns the
-    names built. The same sources and flags as compile_c "so" / "eval" (+ -fPIC for the tool)."""
+    names built. The same sources and flags as compile_c "so" / "eval" (+ -fPIC for the tool). An object
+    whose preprocessed unit, flags and compiler were compiled before comes from export/cc_cache.py."""
     base = shlex.split(cc) + host_cflags() + ["-fPIC", "-I", str(header_dir), "-I", str(FIRMWARE_C)]
     srcs = policy_sources()
     with tempfile.TemporaryDirectory(prefix="navpolicy-objs-") as td:
@@ -183,18 +201,21 @@ def compile_set(cc: str, header_dir: Path, eval_tool: bool = True) -> list[str]:
             eo = Path(td) / "policy_eval.o"
             cmds.append(base + [f'-DPOLICY_HEADER_SHA256="{_sha256(header_dir / "policy_weights.h")}"',
                                 "-c", str(FIRMWARE_C / HOST_PROGRAMS["eval"]), "-o", str(eo)])
-        width = max(1, min(len(cmds), os.cpu_count() or 1))
-        pending, running, failed = list(cmds), [], None
-        while pending or running:
-            while pending and len(running) < width:
-                c = pending.pop(0)
-                running.append((c, subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)))
-            c, pr = running.pop(0)
-            out, _ = pr.communicate()
-            if pr.returncode != 0 and failed is None:
-                failed = (pr.returncode, c, out)
-        if failed is not None:
-            raise BuildError(f"compile failed ({failed[0]}): {' '.join(failed[1])}\n{failed[2]}")
+        cache = cc_cache.cache_dir()
+        keys: list[str | None] = [None] * len(cmds)
+        if cache is not None:  # the preprocessed units name the cached objects (export/cc_cache.py)
+            for i, (rc, out) in enumerate(_run_side_by_side([cc_cache.preprocess_cmd(c) for c in cmds], binary=True)):
+                if rc == 0:
+                    keys[i] = cc_cache.key(cmds[i], out)
+        todo = [i for i, c in enumerate(cmds)
+                if keys[i] is None or not cc_cache.fetch(cache, keys[i], Path(c[c.index("-o") + 1]))]
+        for i, (rc, out) in zip(todo, _run_side_by_side([cmds[i] for i in todo])):
+            if rc != 0:
+                raise BuildError(f"compile failed ({rc}): {' '.join(cmds[i])}\n{out}")
+            if keys[i] is not None:
+                cc_cache.store(cache, keys[i], Path(cmds[i][cmds[i].index("-o") + 1]))
+        if cache is not None and todo:
+            cc_cache.prune(cache)
         links = [(shlex.split(cc) + ["-shared", "-o", str(header_dir / "libpolicy.so")] + [str(o) for o in objs] + ["-lm"],
                   "libpolicy.so")]
         if eval_tool:
