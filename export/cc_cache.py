@@ -19,6 +19,7 @@ import hashlib
 import os
 import shutil
 import subprocess
+import time
 from pathlib import Path
 
 from export.csources import REPO
@@ -122,10 +123,17 @@ def store(root: Path, k: str, obj: Path) -> None:
 
 
 def prune(root: Path, max_entries: int = MAX_ENTRIES) -> None:
+    """Keep the max_entries most recently used objects; remove what a killed writer left (an hour old)."""
     try:
         objs = sorted(root.glob("*/*.o"), key=lambda p: p.stat().st_mtime)
+        litter = [p for p in root.glob("*/.*.tmp*") if time.time() - p.stat().st_mtime > 3600]
     except OSError:
         return
+    for p in litter:
+        try:
+            p.unlink()
+        except OSError:
+            pass
     for p in objs[: max(0, len(objs) - max_entries)]:
         try:
             p.unlink()
