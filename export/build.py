@@ -153,22 +153,44 @@ def default_out_dir(build: str | os.PathLike, dtype: str) -> Path:
 
 def compile_c(cc: str, header_dir: Path, out: Path, kind: str, extra: list[str] | None = None,
               float_api: bool = True) -> None:
-    """kind "so": libpolicy.so; "eval": policy_eval; "bench": policy_bench."""
-    srcs = [str(p) for p in policy_sources(float_api)]
-    if kind == "so":
-        cmd = shlex.split(cc) + host_cflags() + ["-fPIC", "-shared"]
-    else:
-        srcs.append(str(FIRMWARE_C / HOST_PROGRAMS[kind]))
-        cmd = shlex.split(cc) + host_cflags()
-    if kind != "so":  # the tool checks its set's manifest and that it was built from this very header
-        cmd += [f'-DPOLICY_HEADER_SHA256="{_sha256(header_dir / "policy_weights.h")}"']
-        if out.parent.resolve() != header_dir.resolve():  # a tool outside its set: name the set folder
-            cmd += [f'-DPOLICY_SET_DIR="{header_dir.absolute()}"']
-    cmd += (extra or []) + ["-I", str(header_dir), "-I", str(FIRMWARE_C), "-o", str(out)] + srcs + ["-lm"]
-    r = subprocess.run(cmd, capture_output=True, text=True)
-    if r.returncode != 0:
-        raise BuildError(f"compile failed ({r.returncode}): {' '.join(cmd)}\n{r.stdout}{r.stderr}")
+    """kind "so": libpolicy.so; "eval": policy_eval; "bench": policy_bench. Each source is compiled to an
+    object (side by side, through the cache of export/cc_cache.py), then linked; extra goes to both."""
+    extra = list(extra or [])
+    base = shlex.split(cc) + host_cflags() + ["-fPIC"] + extra + ["-I", str(header_dir), "-I", str(FIRMWARE_C)]
+    srcs = policy_sources(float_api)
+    with tempfile.TemporaryDirectory(prefix="navpolicy-objs-") as td:
+        objs = [Path(td) / f"{i}_{p.stem}.o" for i, p in enumerate(srcs)]
+        cmds = [base + ["-c", str(p), "-o", str(o)] for p, o in zip(srcs, objs)]
+        if kind != "so":  # the tool checks its set's manifest and that it was built from this very header
+            tool = [f'-DPOLICY_HEADER_SHA256="{_sha256(header_dir / "policy_weights.h")}"']
+            if out.parent.resolve() != header_dir.resolve():  # a tool outside its set: name the set folder
+                tool += [f'-DPOLICY_SET_DIR="{header_dir.absolute()}"']
+            objs.append(Path(td) / f"{kind}_main.o")
+            cmds.append(base + tool + ["-c", str(FIRMWARE_C / HOST_PROGRAMS[kind]), "-o", str(objs[-1])])
+        _compile_objects(cmds)
+        link = shlex.split(cc) + extra + (["-shared"] if kind == "so" else []) + ["-o", str(out)]
+        r = subprocess.run(link + [str(o) for o in objs] + ["-lm"], capture_output=True, text=True)
+        if r.returncode != 0:
+            raise BuildError(f"link failed ({r.returncode}): {' '.join(link)} ...\n{r.stdout}{r.stderr}")
 
+
+def _compile_objects(cmds: list[list[str]]) -> None:
+    """Run `cc ... -c src -o obj` commands side by side; an object already in the cache is copied instead."""
+    cache = cc_cache.cache_dir()
+    keys: list[str | None] = [None] * len(cmds)
+    if cache is not None:  # the preprocessed units name the cached objects (export/cc_cache.py)
+        for i, (rc, out) in enumerate(_run_side_by_side([cc_cache.preprocess_cmd(c) for c in cmds], binary=True)):
+            if rc == 0:
+                keys[i] = cc_cache.key(cmds[i], out)
+    todo = [i for i, c in enumerate(cmds)
+            if keys[i] is None or not cc_cache.fetch(cache, keys[i], Path(c[c.index("-o") + 1]))]
+    for i, (rc, out) in zip(todo, _run_side_by_side([cmds[i] for i in todo])):
+        if rc != 0:
+            raise BuildError(f"compile failed ({rc}): {' '.join(cmds[i])}\n{out}")
+        if keys[i] is not None:
+            cc_cache.store(cache, keys[i], Path(cmds[i][cmds[i].index("-o") + 1]))
+    if cache is not None and todo:
+        cc_cache.prune(cache)
 
 
 def _run_side_by_side(cmds: list[list[str]], binary: bool = False) -> list[tuple[int, bytes | str]]:
@@ -201,21 +223,7 @@ def compile_set(cc: str, header_dir: Path, eval_tool: bool = True) -> list[str]:
             eo = Path(td) / "policy_eval.o"
             cmds.append(base + [f'-DPOLICY_HEADER_SHA256="{_sha256(header_dir / "policy_weights.h")}"',
                                 "-c", str(FIRMWARE_C / HOST_PROGRAMS["eval"]), "-o", str(eo)])
-        cache = cc_cache.cache_dir()
-        keys: list[str | None] = [None] * len(cmds)
-        if cache is not None:  # the preprocessed units name the cached objects (export/cc_cache.py)
-            for i, (rc, out) in enumerate(_run_side_by_side([cc_cache.preprocess_cmd(c) for c in cmds], binary=True)):
-                if rc == 0:
-                    keys[i] = cc_cache.key(cmds[i], out)
-        todo = [i for i, c in enumerate(cmds)
-                if keys[i] is None or not cc_cache.fetch(cache, keys[i], Path(c[c.index("-o") + 1]))]
-        for i, (rc, out) in zip(todo, _run_side_by_side([cmds[i] for i in todo])):
-            if rc != 0:
-                raise BuildError(f"compile failed ({rc}): {' '.join(cmds[i])}\n{out}")
-            if keys[i] is not None:
-                cc_cache.store(cache, keys[i], Path(cmds[i][cmds[i].index("-o") + 1]))
-        if cache is not None and todo:
-            cc_cache.prune(cache)
+        _compile_objects(cmds)
         links = [(shlex.split(cc) + ["-shared", "-o", str(header_dir / "libpolicy.so")] + [str(o) for o in objs] + ["-lm"],
                   "libpolicy.so")]
         if eval_tool:
