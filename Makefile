@@ -22,6 +22,12 @@ SCAN_SECTOR ?= min
 EVAL_N     ?= 300
 EPISODES   ?= 200
 CC         ?= cc
+# the sensor layout of `make data` (training.collect --beams/--fov/...; empty: the paper's 17 x 180 deg);
+# training takes it from the dataset
+BEAMS      ?=
+FOV        ?=
+LAYOUT_ARGS ?=
+LAYOUT_FLAGS = $(strip $(if $(BEAMS),--beams $(BEAMS)) $(if $(FOV),--fov $(FOV)) $(LAYOUT_ARGS))
 comma      := ,
 export PYTHONHASHSEED := 0
 
@@ -90,10 +96,10 @@ test: setup       ## the test suite without the slow-marked tests (about 13 min 
 test-slow: setup  ## the long tests too (marker `slow`)
 	$(PY) -m pytest -q -n 2 -m ''
 
-data: $(DATA)     ## expert dataset -> build/data/expert.csv (+ .json); N=, SEED= override
+data: $(DATA)     ## expert dataset -> build/data/expert.csv (+ .json); N=, SEED= override; the sensor layout: BEAMS= FOV= (default 17, 180) LAYOUT_ARGS= (--d-max PX --no-phi --goal-dist --goal-dist-max PX)
 ifeq ($(DATA),$(BUILD)/data/expert.csv)
-$(DATA): $(call args,data,$(N) $(SEED)) | setup
-	$(PY) -m training.collect --n $(N) --seed $(SEED) --out $(DATA) --workers 2
+$(DATA): $(call args,data,$(N) $(SEED)$(if $(LAYOUT_FLAGS), $(LAYOUT_FLAGS))) | setup
+	$(PY) -m training.collect --n $(N) --seed $(SEED) --out $(DATA) --workers 2 $(LAYOUT_FLAGS)
 endif
 
 train: $(TRAIN_DIR)/policy.onnx ## train the shipped policy (short memory + DAgger + shield) -> build/model/ policy.pt, policy.onnx, visited.csv, metrics.json; PRESET=paper: the paper's Algorithm 1 -> build/model-paper/; TRAIN_ARGS= more options of python -m training.train

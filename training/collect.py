@@ -1,11 +1,14 @@
 """Expert dataset collection (section 3.1): random maps, random poses, the expert's label.
 
     python -m training.collect --n 20000 --seed 0 --out build/data/expert.csv [--workers 2] [--backend ray]
+    python -m training.collect --n 20000 --out build/b33/data/expert.csv --beams 33 --fov 270   # another sensor layout
 
 For each map (map j draws from SeedSequence(seed).spawn(n_maps)[j], so the bytes do not
 depend on --workers or --backend: one shard per map on world/backend.py), one geodesic field is built for its goal and `--per-map` samples are
 drawn, each at an independent pose (the robot is re-placed at random after every decision,
-as in the paper), sensed (17 ranges + phi) and labeled by the stateless expert.
+as in the paper), sensed (the sensor layout's inputs: by default the paper's 17 ranges over the
+front 180 deg + phi; --beams/--fov/--d-max/--no-phi/--goal-dist choose another, recorded in the
+sidecar's sensor_layout) and labeled by the stateless expert (it sees the map, never the beams).
 
 Pose sampling (`--sampling`):
   uniform  the paper's scheme only: position uniform over the free space reachable from
@@ -32,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from world.backend import Backend, add_backend_args, backend_from_args, run_shards
-from world.config import BEAM_ANGLES_DEG, D_MAX, N_BEAMS
+from world.config import PAPER_LAYOUT, LayoutError, SensorLayout
 from world.expert import Expert
 from world.planner import GeodesicField, PlannerConfig
 from world.sensors import observe
@@ -130,8 +133,9 @@ def _path_poses(world: World, expert: Expert, robot: RobotConfig, rng: np.random
 
 def collect_map(seed_seq: np.random.SeedSequence, n: int, wcfg: WorldConfig = WorldConfig(),
                 robot: RobotConfig = RobotConfig(), sc: SamplingConfig = SamplingConfig(),
-                pcfg: PlannerConfig = PlannerConfig(), return_poses: bool = False) -> tuple:
-    """n labeled samples on one random map -> X (n, 18) float64, y (n,) int64
+                pcfg: PlannerConfig = PlannerConfig(), return_poses: bool = False,
+                layout: SensorLayout = PAPER_LAYOUT) -> tuple:
+    """n labeled samples on one random map -> X (n, layout.n_inputs) float64, y (n,) int64
     (and the poses (n, 3) and the World when return_poses)."""
     rng = np.random.default_rng(seed_seq)
     world = generate_world(rng, wcfg, robot, pcfg)
@@ -147,9 +151,11 @@ def collect_map(seed_seq: np.random.SeedSequence, n: int, wcfg: WorldConfig = Wo
     poses = np.concatenate([np.concatenate([xy_u, xy_o]), wrap_deg(th)[:, None]], axis=1)
     poses = np.concatenate([poses, _path_poses(world, expert, robot, rng, npath, field, sc)])
     poses = poses[rng.permutation(poses.shape[0])]
-    X = observe(world, poses)
+    X = observe(world, poses, layout=layout)
     # the CSV keeps 3 decimals: a phi just above -180 would print as -180.000, outside (-180, 180]
-    X[:, N_BEAMS] = np.where(X[:, N_BEAMS] < -179.9995, X[:, N_BEAMS] + 360.0, X[:, N_BEAMS])
+    if layout.phi:
+        p = layout.phi_index
+        X[:, p] = np.where(X[:, p] < -179.9995, X[:, p] + 360.0, X[:, p])
     y = expert(poses)
     return (X, y, poses, world) if return_poses else (X, y)
 
@@ -163,14 +169,14 @@ def collect_shard(payload: tuple) -> dict[str, np.ndarray]:
 def collect(n: int, seed: int = 0, per_map: int = 800, workers: int = 1, wcfg: WorldConfig = WorldConfig(),
             robot: RobotConfig = RobotConfig(), sc: SamplingConfig = SamplingConfig(),
             pcfg: PlannerConfig = PlannerConfig(), progress: bool | None = None,
-            backend: Backend | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """n samples from ceil(n / per_map) maps -> X (n, 18) float64, y (n,) int64; identical for any backend
+            backend: Backend | None = None, layout: SensorLayout = PAPER_LAYOUT) -> tuple[np.ndarray, np.ndarray]:
+    """n samples from ceil(n / per_map) maps -> X (n, layout.n_inputs) float64, y (n,) int64; identical for any backend
     and worker count (backend None: local with `workers` processes). One shard per map, merged in map order."""
     if n < 1 or per_map < 1:
         raise ValueError(f"n={n}, per_map={per_map}: both must be >= 1")
     n_maps = -(-n // per_map)
     seqs = np.random.SeedSequence(seed).spawn(n_maps)
-    jobs = [(s, min(per_map, n - j * per_map), wcfg, robot, sc, pcfg) for j, s in enumerate(seqs)]
+    jobs = [(s, min(per_map, n - j * per_map), wcfg, robot, sc, pcfg, False, layout) for j, s in enumerate(seqs)]
     run = run_shards("training.collect:collect_shard", jobs, backend or Backend("local", max(1, workers)),
                      desc="collect", progress=progress, log=(lambda m: None) if progress is False else None,
                      keep_pool=False)  # its workers reaped: host_sim.bench_sim counts their CPU time
@@ -189,21 +195,48 @@ def _tool_version() -> str:
 
 
 def sidecar(seed: int, per_map: int, wcfg: WorldConfig, robot: RobotConfig, sc: SamplingConfig,
-            pcfg: PlannerConfig) -> dict[str, Any]:
+            pcfg: PlannerConfig, layout: SensorLayout = PAPER_LAYOUT) -> dict[str, Any]:
     return {
         "tool": "training.collect", "tool_version": _tool_version(), "seed": seed, "samples_per_map": per_map,
         "sampling": config_dict(sc), "world": config_dict(wcfg), "robot": config_dict(robot),
         "planner": config_dict(pcfg),
-        "sensor": {"n_beams": N_BEAMS, "d_max": D_MAX, "beam_angles_deg": [float(a) for a in BEAM_ANGLES_DEG],
+        "sensor": {"n_beams": layout.n_beams, "d_max": layout.d_max_px,
+                   "beam_angles_deg": [float(a) for a in layout.beam_angles_deg],
                    "origin": "robot centre", "phi": "deg in (-180, 180], + = goal to the left"},
         "labels": {"0": "ahead", "1": "left", "2": "right"},
     }
 
 
+def add_layout_args(ap: argparse.ArgumentParser) -> None:
+    """--beams, --fov, --d-max, --no-phi, --goal-dist, --goal-dist-max: the sensor layout (world.config.SensorLayout)."""
+    P = PAPER_LAYOUT
+    g = ap.add_argument_group("sensor layout (default: the paper's 17 beams over 180 deg, d_max 500 px, phi)")
+    g.add_argument("--beams", type=int, default=P.n_beams, help=f"number of beams N, columns d1..dN (default {P.n_beams})")
+    g.add_argument("--fov", type=float, default=P.fov_deg,
+                   help=f"field of view in deg, (0, 360] (default {P.fov_deg:g}); the beams spread evenly over it, "
+                        "centred on the heading, d1 the rightmost")
+    g.add_argument("--d-max", type=float, default=P.d_max_px, help=f"range limit in px (default {P.d_max_px:g})")
+    g.add_argument("--no-phi", action="store_true", help="no goal bearing input phi")
+    g.add_argument("--goal-dist", action="store_true", help="the goal distance (px, clamped) as an input, after phi")
+    g.add_argument("--goal-dist-max", type=float, default=P.goal_dist_max_px,
+                   help=f"the goal distance's clamp in px (default {P.goal_dist_max_px:g})")
+
+
+def layout_from_args(a: argparse.Namespace, ap: argparse.ArgumentParser) -> SensorLayout:
+    try:
+        return SensorLayout(n_beams=a.beams, fov_deg=a.fov, d_max_px=a.d_max, phi=not a.no_phi,
+                            goal_dist=a.goal_dist, goal_dist_max_px=a.goal_dist_max)
+    except LayoutError as e:
+        ap.error(f"--beams/--fov/--d-max/--goal-dist-max: {e}")
+        raise
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m training.collect",
-                                 description="Collect an expert-labeled dataset [d1..d17, phi, label] on random maps "
-                                             "and write it as CSV plus a JSON sidecar (<out>.json).")
+                                 description="Collect an expert-labeled dataset [d1..dN, phi, label] on random maps "
+                                             "and write it as CSV plus a JSON sidecar (<out>.json). The sensor layout "
+                                             "(default the paper's: 17 beams over the front 180 deg, d_max 500 px, phi) "
+                                             "is a property of the dataset: training takes it from there.")
     ap.add_argument("--n", type=int, required=True, help="number of samples (rows)")
     ap.add_argument("--seed", type=int, default=0, help="root seed (default 0); same seed -> identical bytes")
     ap.add_argument("--out", type=Path, required=True, help="output CSV path, e.g. build/data/expert.csv")
@@ -219,9 +252,11 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"the labeling expert's ahead band in deg (default {SamplingConfig.dead_band}; "
                          "world.expert's own is v_r / 2 = 5)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar (it shows only on a terminal anyway)")
+    add_layout_args(ap)
     add_backend_args(ap)  # --backend, --workers, --ray-address: the output does not depend on them
     a = ap.parse_args(argv)
     backend = backend_from_args(a, ap)
+    layout = layout_from_args(a, ap)
     if a.n < 1:
         ap.error(f"--n {a.n}: must be >= 1")
     if a.per_map < 1:
@@ -235,11 +270,11 @@ def main(argv: list[str] | None = None) -> int:
     wcfg, robot, pcfg = WorldConfig(), RobotConfig(), PlannerConfig()
     t = time.perf_counter()
     X, y = collect(a.n, a.seed, a.per_map, a.workers, wcfg, robot, sc, pcfg,
-                   progress=False if a.no_progress else None, backend=backend)
+                   progress=False if a.no_progress else None, backend=backend, layout=layout)
     dt = time.perf_counter() - t
-    path = write_csv(a.out, X, y, sidecar(a.seed, a.per_map, wcfg, robot, sc, pcfg))
+    path = write_csv(a.out, X, y, sidecar(a.seed, a.per_map, wcfg, robot, sc, pcfg, layout), layout=layout)
     counts = np.bincount(y, minlength=3)
-    print(f"collect: wrote {path} ({len(y)} rows, ahead {counts[0]}, left {counts[1]}, right {counts[2]}) "
+    print(f"collect: wrote {path} ({len(y)} rows of {layout.describe()}, ahead {counts[0]}, left {counts[1]}, right {counts[2]}) "
           f"and {path.with_suffix('.json')} in {dt:.1f} s ({len(y) / dt:.0f} samples/s)")
     return 0
 

@@ -33,6 +33,10 @@ shard per map, map j seeded SeedSequence([seed, j]) (the same rows for every bac
 other rows than closed_loop_rows' one stream over the maps); evaluate(..., backend=) runs an argmax
 TorchPolicy's maps in shards (the same figures as in-process); LoopSettings(backend=) uses both.
 
+Sensors: the rows' observations follow a sensor layout (world.config.SensorLayout): closed_loop_rows'
+`layout`, default the driving net's (TorchPolicy.layout) or, for the teacher, the paper's; evaluate
+drives a policy with the sensors of its `layout` attribute (the paper's if it has none).
+
 Spinning is world.metrics.spins (one definition for training and evaluation): a window of
 MetricConfig.spin_window decisions with >= 360 deg of rotation and < 20 px of geodesic progress.
 """
@@ -48,7 +52,7 @@ import torch
 import torch.nn.functional as F
 
 from world.backend import Backend, run_shards
-from world.config import N_ACTIONS, N_BEAMS
+from world.config import N_ACTIONS, PAPER_LAYOUT, SensorLayout
 from world.expert import Expert
 from world.metrics import MetricConfig, geodesic_field, spins
 from world.sim import STATUS_NAMES, BatchSim, rollout_batch
@@ -179,7 +183,7 @@ class OnPolicyData:
     paths: list[tuple[int, np.ndarray]] = field(default_factory=list)  # (world index, (T+1, 3) path) per episode
 
     def features(self, n_prev: int) -> np.ndarray:
-        """(N, 18 + 3 n_prev) network inputs (training.model.memory_features)."""
+        """(N, n + 3 n_prev) network inputs (training.model.memory_features; n = the sensor columns of X)."""
         return memory_features(self.X, self.prev_actions, n_prev)
 
     def concat(self, other: "OnPolicyData") -> "OnPolicyData":
@@ -194,9 +198,10 @@ class OnPolicyData:
 def closed_loop_rows(worlds: Sequence[tuple[str, World]], driver, rng: np.random.Generator,
                      teacher: TeacherConfig = TeacherConfig(), noise: float = 0.0, robot: RobotConfig = RobotConfig(),
                      starts_per_map: int = 4, per_episode: int = 200, max_steps: int = 600,
-                     near_per_map: int = 0) -> OnPolicyData:
+                     near_per_map: int = 0, layout: SensorLayout | None = None) -> OnPolicyData:
     """Drive each world from its start + near_per_map poses around it + random starts and label
-    every visited state with the teacher given the executed history.
+    every visited state with the teacher given the executed history. The rows' observations are of
+    `layout` (None: the driver's `layout`, else the paper's).
 
     driver: None (the teacher drives) or a TorchPolicy-like callable (reset(B), (poses, obs) ->
     actions; the learner drives: DAgger). With noise > 0 a share of the executed actions is
@@ -205,13 +210,15 @@ def closed_loop_rows(worlds: Sequence[tuple[str, World]], driver, rng: np.random
     if starts_per_map < 1 or per_episode < 1:
         raise DaggerError(f"starts per map {starts_per_map} and rows per episode {per_episode} must be >= 1")
     rb = RobotConfig(robot.radius, robot.v_m, robot.v_r, robot.epsilon, int(max_steps))
+    if layout is None:
+        layout = getattr(driver, "layout", None) or PAPER_LAYOUT
     Xs, ys, Ps, Ws, As, sts, paths = [], [], [], [], [], [], []
     for wi, (_, w) in enumerate(worlds):
         ex = teacher.expert(w, robot)
         starts = np.concatenate([w.start[None, :], near_starts(w, ex.field, rng, near_per_map, robot),
                                  random_starts(w, ex.field, rng, starts_per_map - 1, robot)])
         B = starts.shape[0]
-        sim = BatchSim(w, starts, rb)
+        sim = BatchSim(w, starts, rb, layout=layout)
         if driver is not None and hasattr(driver, "reset"):
             driver.reset(B)
         hist = np.full((B, 2), -1, dtype=np.int64)
@@ -244,8 +251,10 @@ def closed_loop_rows(worlds: Sequence[tuple[str, World]], driver, rng: np.random
             if len(idx) > per_episode:
                 idx = np.sort(rng.choice(idx, per_episode, replace=False))
             Ps.append(P[idx]); Xs.append(O[idx]); ys.append(L[idx]); As.append(H[idx]); Ws.append(np.full(len(idx), wi))
-    X = np.concatenate(Xs) if Xs else np.zeros((0, N_BEAMS + 1))
-    X[:, N_BEAMS] = np.where(X[:, N_BEAMS] < -179.9995, X[:, N_BEAMS] + 360.0, X[:, N_BEAMS])
+    X = np.concatenate(Xs) if Xs else np.zeros((0, layout.n_inputs))
+    if layout.phi:
+        p = layout.phi_index
+        X[:, p] = np.where(X[:, p] < -179.9995, X[:, p] + 360.0, X[:, p])
     cat = (lambda v, shape, dt: np.concatenate(v) if v else np.zeros(shape, dtype=dt))
     return OnPolicyData(X, cat(ys, (0,), np.int64), cat(Ps, (0, 3), np.float64), cat(Ws, (0,), np.int64),
                         cat(As, (0, 2), np.int64), sts, paths)
@@ -281,13 +290,15 @@ def rollout_shard(payload: dict) -> dict:
 def sharded_rows(worlds: Sequence[tuple[str, World]], driver, seed: int, backend: Backend,
                  teacher: TeacherConfig = TeacherConfig(), noise: float = 0.0, robot: RobotConfig = RobotConfig(),
                  starts_per_map: int = 4, per_episode: int = 200, max_steps: int = 600,
-                 near_per_map: int = 0) -> OnPolicyData:
+                 near_per_map: int = 0, layout: SensorLayout | None = None) -> OnPolicyData:
     """closed_loop_rows with one shard per map on the backend: map j draws its starts, noise and subsample
     from default_rng(SeedSequence([seed, j])), so the rows are the same for every backend and worker count
     (and differ from closed_loop_rows' one stream over the maps). driver: None or an argmax TorchPolicy."""
     spec = _driver_spec(driver)
+    if layout is None:
+        layout = getattr(driver, "layout", None) or PAPER_LAYOUT
     kw = {"teacher": teacher, "noise": noise, "robot": robot, "starts_per_map": starts_per_map,
-          "per_episode": per_episode, "max_steps": max_steps, "near_per_map": near_per_map}
+          "per_episode": per_episode, "max_steps": max_steps, "near_per_map": near_per_map, "layout": layout}
     payloads = [{"world": (t, _bare(w)), "driver": spec, "seed": np.random.SeedSequence([seed, j]), "kw": kw}
                 for j, (t, w) in enumerate(worlds)]
     run = run_shards("training.dagger:rollout_shard", payloads, backend, desc="rollouts", progress=None)
@@ -296,18 +307,18 @@ def sharded_rows(worlds: Sequence[tuple[str, World]], driver, seed: int, backend
     wi = np.concatenate([np.full(len(q["y"]), j, dtype=np.int64) for j, q in enumerate(parts)]) if parts else np.zeros(0, np.int64)
     paths = [(j, q) for j, p in enumerate(parts)
              for q in np.split(np.asarray(p["paths"]), np.cumsum(p["path_steps"])[:-1])]
-    return OnPolicyData(cat("X", (0, N_BEAMS + 1), np.float64), cat("y", (0,), np.int64), cat("poses", (0, 3), np.float64),
+    return OnPolicyData(cat("X", (0, layout.n_inputs), np.float64), cat("y", (0,), np.int64), cat("poses", (0, 3), np.float64),
                         wi, cat("prev", (0, 2), np.int64), [st for q in parts for st in q["status"]], paths)
 
 
 def noisy_expert_rollouts(worlds: Sequence[tuple[str, World]], rng: np.random.Generator, noise: float,
                           robot: RobotConfig = RobotConfig(), starts_per_map: int = 4, per_episode: int = 150,
                           max_steps: int = 600, teacher: TeacherConfig = TeacherConfig(),
-                          near_per_map: int = 0) -> OnPolicyData:
+                          near_per_map: int = 0, layout: SensorLayout = PAPER_LAYOUT) -> OnPolicyData:
     """The teacher drives, a share `noise` of the executed actions is random; rows keep the executed
-    history (prev_actions, last first) and the teacher's label of each visited state."""
+    history (prev_actions, last first) and the teacher's label of each visited state (sensors of `layout`)."""
     return closed_loop_rows(worlds, None, rng, teacher, noise, robot, starts_per_map, per_episode, max_steps,
-                            near_per_map)
+                            near_per_map, layout)
 
 
 # --------------------------------------------------------------------------- evaluation
@@ -322,7 +333,7 @@ def _episodes(worlds: Sequence[tuple[str, World]], policy: Policy, robot: RobotC
     for tier, w in worlds:
         if hasattr(policy, "reset"):
             policy.reset(1)
-        r = rollout_batch(w, policy, w.start[None, :], robot)
+        r = rollout_batch(w, policy, w.start[None, :], robot, layout=getattr(policy, "layout", None) or PAPER_LAYOUT)
         path = r["paths"][0]
         geo = geodesic_field(w, robot).cost_to_go(path[:, :2])
         eps.append({"tier": tier, "status": r["status"][0], "steps": int(r["steps"][0]),

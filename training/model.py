@@ -1,10 +1,11 @@
 """The policy network of section 3.2 (+ an optional short memory): a fully connected classifier on raw units.
 
-    x    (N, 18 + 3k) float32: d1..d17 in px [0, D_MAX], phi in degrees (-180, 180], then for
+    x    (N, n + 3k) float32: the sensor layout's n inputs (ModelConfig.layout, world.config.SensorLayout;
+         the paper's: n = 18, d1..d17 in px [0, D_MAX], phi in degrees (-180, 180]), then for
          k = n_prev previous actions a_{t-1}..a_{t-k} one one-hot block (ahead, left, right) each
          (an action that does not exist yet, the first decisions of an episode, is the zero block);
          k = 0 is the paper's 18-input model (memory_features builds x from obs and the history)
-    x = x * input_scale                        eq. 10: d_i / d_max, phi / 360, 1 for the one-hots (a constant buffer)
+    x = x * input_scale                        eq. 10: d_i / d_max, phi / 360, goal_dist / goal_dist_max, 1 for the one-hots
     for each hidden width r_i:                 eq. 11-13
         x = act(W_i (r_i, r_{i-1}) @ x + b_i)  act: RReLU (paper), LeakyReLU, ReLU or PReLU
     logits = W_out (3, r_k) @ x + b_out        (N, 3)
@@ -34,7 +35,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from world.config import D_MAX, LABELS, N_ACTIONS, N_BEAMS, N_INPUTS, PHI_SCALE
+import dataclasses
+
+from world.config import LABELS, N_ACTIONS, PAPER_LAYOUT, PHI_SCALE, LayoutError, SensorLayout
 from world.shield import Shield
 from training.dataset import columns as dataset_columns
 
@@ -51,7 +54,8 @@ class ModelError(ValueError):
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """Everything needed to rebuild the network (stored in policy.pt). n_prev = k previous actions."""
+    """Everything needed to rebuild the network (stored in policy.pt). n_prev = k previous actions;
+    layout: the sensor layout of the inputs (d_max None: the layout's d_max_px; a d_max given must equal it)."""
 
     n_prev: int = 0
     hidden: tuple[int, ...] = PAPER_HIDDEN
@@ -61,11 +65,18 @@ class ModelConfig:
     rrelu_upper: float = 1.0 / 3.0
     leaky_slope: float = 0.01  # for activation="leakyrelu"
     prelu_init: float = 0.25  # for activation="prelu" (one slope per layer)
-    d_max: float = D_MAX
+    d_max: float | None = None
     phi_scale: float = PHI_SCALE
     labels: tuple[str, ...] = field(default=LABELS)
+    layout: SensorLayout = PAPER_LAYOUT
 
     def __post_init__(self) -> None:
+        if not isinstance(self.layout, SensorLayout):
+            raise ModelError(f"layout {self.layout!r}: a world.config.SensorLayout")
+        if self.d_max is None:
+            object.__setattr__(self, "d_max", self.layout.d_max_px)
+        elif float(self.d_max) != self.layout.d_max_px:
+            raise ModelError(f"d_max={self.d_max} differs from the sensor layout's d_max_px={self.layout.d_max_px:g}")
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         object.__setattr__(self, "labels", tuple(str(s) for s in self.labels))
         if self.activation not in ACTIVATIONS:
@@ -84,12 +95,12 @@ class ModelConfig:
 
     @property
     def n_inputs(self) -> int:
-        """18 + 3 n_prev: d1..d17, phi, one one-hot block per previous action."""
-        return N_INPUTS + N_ACTIONS * self.n_prev
+        """layout.n_inputs + 3 n_prev (paper: 18 + 3 n_prev): the sensor columns, one one-hot block per previous action."""
+        return self.layout.n_inputs + N_ACTIONS * self.n_prev
 
     @property
     def input_columns(self) -> list[str]:
-        return input_columns(self.n_prev)
+        return input_columns(self.n_prev, self.layout)
 
     @property
     def eval_negative_slope(self) -> float | None:
@@ -105,15 +116,22 @@ class ModelConfig:
         d = asdict(self)
         d["hidden"] = list(self.hidden)
         d["labels"] = list(self.labels)
+        d["layout"] = self.layout.to_dict()
         return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "ModelConfig":
         d = dict(d)
         known = set(cls.__dataclass_fields__)
-        if "n_inputs" in d:  # derived (18 + 3 n_prev); accepted when consistent
+        if "layout" in d:  # absent (a checkpoint from before the layout was a parameter): the paper's
+            try:
+                d["layout"] = SensorLayout.from_dict(d["layout"], "model config layout")
+            except LayoutError as e:
+                raise ModelError(str(e)) from None
+        lay = d.get("layout", PAPER_LAYOUT)
+        if "n_inputs" in d:  # derived (layout.n_inputs + 3 n_prev); accepted when consistent
             n = d.pop("n_inputs")
-            if n != N_INPUTS + N_ACTIONS * int(d.get("n_prev", 0)):
+            if n != lay.n_inputs + N_ACTIONS * int(d.get("n_prev", 0)):
                 raise ModelError(f"model config n_inputs={n} does not match n_prev={d.get('n_prev', 0)}")
         unknown = set(d) - known
         if unknown:
@@ -121,24 +139,27 @@ class ModelConfig:
         return cls(**d)
 
 
-def input_columns(n_prev: int) -> list[str]:
+def input_columns(n_prev: int, layout: SensorLayout = PAPER_LAYOUT) -> list[str]:
     """The input column names for n_prev previous actions (the ONNX metadata input_columns, the CSV
-    header of memory rows): d1..d17, phi, prev<j>_ahead/left/right for j = 1..n_prev (a_{t-j})."""
-    return list(dataset_columns(n_prev)[:-1])
+    header of memory rows): the layout's d1..dN [, phi] [, goal_dist], prev<j>_ahead/left/right for
+    j = 1..n_prev (a_{t-j})."""
+    return list(dataset_columns(n_prev, layout)[:-1])
 
 
 def input_scale(config: ModelConfig) -> np.ndarray:
-    """(18 + 3k,) float32 multipliers of eq. 10: 1/d_max for d1..d17, 1/phi_scale for phi, 1 for the one-hots."""
+    """(n + 3k,) float32 multipliers of eq. 10: 1/d_max per range, 1/phi_scale for phi, 1/goal_dist_max_px
+    for goal_dist, 1 for the one-hots."""
     s = np.ones(config.n_inputs, dtype=np.float64)
-    s[:N_BEAMS] = 1.0 / config.d_max
-    s[N_BEAMS] = 1.0 / config.phi_scale
+    s[:config.layout.n_inputs] = config.layout.input_scale(config.phi_scale)
     return s.astype(np.float32)
 
 
-def memory_features(obs: np.ndarray, prev: np.ndarray, n_prev: int) -> np.ndarray:
-    """obs (B, 18) raw units, prev (B, >= n_prev) ints (column j = a_{t-1-j}, -1 = none)
-    -> (B, 18 + 3 n_prev) float32 network inputs."""
-    obs = np.asarray(obs, dtype=np.float32).reshape(-1, N_INPUTS)
+def memory_features(obs: np.ndarray, prev: np.ndarray, n_prev: int, n_sensors: int | None = None) -> np.ndarray:
+    """obs (B, n) raw units (n sensor inputs; default: obs's width, a 1-D obs: the paper's 18), prev (B, >= n_prev)
+    ints (column j = a_{t-1-j}, -1 = none) -> (B, n + 3 n_prev) float32 network inputs."""
+    obs = np.asarray(obs, dtype=np.float32)
+    ns = n_sensors if n_sensors is not None else obs.shape[1] if obs.ndim == 2 else PAPER_LAYOUT.n_inputs
+    obs = obs.reshape(-1, ns)
     prev = np.asarray(prev, dtype=np.int64).reshape(obs.shape[0], -1)
     if not 0 <= n_prev <= MAX_PREV:
         raise ModelError(f"n_prev={n_prev}: supported 0..{MAX_PREV}")
@@ -146,12 +167,12 @@ def memory_features(obs: np.ndarray, prev: np.ndarray, n_prev: int) -> np.ndarra
         raise ModelError(f"prev has {prev.shape[1]} columns, n_prev={n_prev} needs that many")
     if prev.size and (prev.min() < -1 or prev.max() >= N_ACTIONS):
         raise ModelError(f"previous actions must be -1 (none) or 0..{N_ACTIONS - 1}, got {np.unique(prev).tolist()}")
-    out = np.zeros((obs.shape[0], N_INPUTS + N_ACTIONS * n_prev), dtype=np.float32)
-    out[:, :N_INPUTS] = obs
+    out = np.zeros((obs.shape[0], ns + N_ACTIONS * n_prev), dtype=np.float32)
+    out[:, :ns] = obs
     for j in range(n_prev):
         a = prev[:, j]
         rows = np.flatnonzero(a >= 0)
-        out[rows, N_INPUTS + N_ACTIONS * j + a[rows]] = 1.0
+        out[rows, ns + N_ACTIONS * j + a[rows]] = 1.0
     return out
 
 
@@ -224,7 +245,7 @@ def seeded_net(n_prev: int = 1, seed: int = 1, hidden: Sequence[int] | None = No
             if isinstance(m, nn.Linear):
                 nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
                 nn.init.normal_(m.bias, std=0.1)
-        net.layers[0].weight[:, N_INPUTS:] *= 4.0
+        net.layers[0].weight[:, net.config.layout.n_inputs:] *= 4.0
     return net.eval()
 
 
@@ -244,9 +265,12 @@ class TorchPolicy:
         if mode not in ("argmax", "sample"):
             raise ModelError(f"mode {mode!r}: use 'argmax' or 'sample'")
         self.net, self.mode, self.k = net.eval(), mode, int(net.config.n_prev)
-        self.shield = Shield(**shield) if isinstance(shield, dict) else shield
+        self.layout = net.config.layout
+        self.shield = Shield(**shield, layout=self.layout) if isinstance(shield, dict) else shield
         if self.shield is not None and not callable(self.shield):
             raise ModelError(f"shield {shield!r}: a world.shield.Shield, a dict of its parameters or None")
+        if isinstance(self.shield, Shield) and self.shield.layout != self.layout:  # the net's sensors
+            self.shield = dataclasses.replace(self.shield, layout=self.layout)
         self.gen = torch.Generator().manual_seed(int(seed))
         self.prev = np.full((1, max(1, self.k)), -1, dtype=np.int64)
 
@@ -262,7 +286,7 @@ class TorchPolicy:
                 self.reset(obs.shape[0])
             idx = slice(None)
         prev = self.prev[idx]
-        x = torch.from_numpy(memory_features(obs, prev, self.k))
+        x = torch.from_numpy(memory_features(obs, prev, self.k, self.layout.n_inputs))
         with torch.no_grad():
             logits = self.net(x)
             if self.mode == "argmax":

@@ -3,12 +3,15 @@
     python -m training.onnx_export --model build/model/policy.pt --out build/model/policy.onnx
 
 Graph (legacy exporter, opset 17, weights inline, eval mode), the same for every n_prev = k:
-    obs (N, 18 + 3k) float32 raw units (+ one-hots) -> Mul(input_scale) -> [Gemm, LeakyRelu] x depth
+    obs (N, n + 3k) float32 raw units (+ one-hots; n = the sensor layout's inputs, 18 for the paper's) -> Mul(input_scale) -> [Gemm, LeakyRelu] x depth
         -> Gemm -> logits (N, 3) -> Softmax -> probs (N, 3)
 Outputs in this order: probs, logits. N is a dynamic batch dimension. metadata_props (strings,
 JSON for lists) describe the input for every k: n_prev, input_columns (training.model.input_columns:
-d1..d17, phi, prev<j>_ahead/left/right), labels, input_rescale_float32, d_max, phi_scale, ...
-(build_metadata); export/onnx_reader.py checks n_prev and input_columns against the input width.
+d1..dN [, phi] [, goal_dist], prev<j>_ahead/left/right), labels, input_rescale_float32, d_max,
+phi_scale, n_beams, beam_angles_deg, and sensor_layout: the layout's JSON (world.config.SensorLayout
+to_json: n_beams, fov_deg, beam_angles_deg, d_max_px, phi, goal_dist, goal_dist_max_px), which the
+other keys agree with; a model without sensor_layout is of the paper's layout (build_metadata).
+export/onnx_reader.py checks n_prev and input_columns against the input width.
 
 Check (before the file appears): onnxruntime on the test set saved by training (test.csv
 next to the checkpoint, with the memory columns for k > 0, sha256 checked against the
@@ -35,7 +38,7 @@ import numpy as np
 import onnx
 import torch
 
-from world.config import BEAM_ANGLES_DEG, D_MAX, N_ACTIONS, N_BEAMS, PHI_SCALE
+from world.config import N_ACTIONS, PAPER_LAYOUT, PHI_SCALE
 from training.dataset import read_csv
 from world.fileio import atomic_write_text, sha256_file
 from training.model import PolicyNet, PolicyWithProbs, load_checkpoint, memory_features, seeded_net, weights_sha256
@@ -73,22 +76,30 @@ def build_metadata(model: PolicyNet, ckpt: dict[str, Any]) -> dict[str, str]:
     scale = model.input_scale.numpy()
     summary = ckpt.get("summary", {})
     slope = cfg.eval_negative_slope
+    L = cfg.layout
+    units = (f"d1..d{L.n_beams}: px (1 px = 1 cm), 0..d_max; " + ("phi: degrees in (-180, 180]; " if L.phi else "")
+             + (f"goal_dist: px, 0..{L.goal_dist_max_px:g} (clamped); " if L.goal_dist else ""))
+    if L == PAPER_LAYOUT:
+        order = "d1 rightmost (-90 deg) .. d9 ahead .. d17 leftmost (+90 deg), relative to the heading"
+    else:
+        order = (f"d1 rightmost ({L.beam_angles_deg[0]:+g} deg) .. d{L.n_beams} leftmost ({L.beam_angles_deg[-1]:+g} deg), "
+                 "ascending angles relative to the heading (beam_angles_deg)")
     meta: dict[str, Any] = {
         "navpolicy.metadata_version": METADATA_VERSION,
         "input_name": INPUT_NAME,
         "n_prev": cfg.n_prev,
         "n_inputs": cfg.n_inputs,
         "input_columns": cfg.input_columns,
-        "input_units": "d1..d17: px (1 px = 1 cm), 0..d_max; phi: degrees in (-180, 180]; prev<j>_<label>: "
-                       "one-hot of the action a_(t-j) (all 0: none yet)",
+        "input_units": units + "prev<j>_<label>: one-hot of the action a_(t-j) (all 0: none yet)",
         "phi_convention": "signed angle from heading to goal, positive = goal to the left (counter-clockwise, y up)",
-        "n_beams": N_BEAMS,
-        "beam_angles_deg": [float(a) for a in BEAM_ANGLES_DEG],
-        "beam_order": "d1 rightmost (-90 deg) .. d9 ahead .. d17 leftmost (+90 deg), relative to the heading",
+        "n_beams": L.n_beams,
+        "beam_angles_deg": [float(a) for a in L.beam_angles_deg],
+        "beam_order": order,
+        "sensor_layout": L.to_json(),
         "d_max": float(cfg.d_max),
         "phi_scale": float(cfg.phi_scale),
-        "input_rescale": "x = obs * input_rescale_float32 (eq. 10: d_i / d_max, phi / phi_scale, 1 for the one-hots), "
-                         "first node of the graph",
+        "input_rescale": "x = obs * input_rescale_float32 (eq. 10: d_i / d_max, phi / phi_scale, "
+                         + ("goal_dist / goal_dist_max_px, " if L.goal_dist else "") + "1 for the one-hots), first node of the graph",
         "input_rescale_float32": [float(v) for v in scale],
         "output_names": list(OUTPUT_NAMES),
         "labels": list(cfg.labels),
@@ -113,8 +124,8 @@ def build_metadata(model: PolicyNet, ckpt: dict[str, Any]) -> dict[str, str]:
         "torch_version": str(torch.__version__),
         "opset": OPSET,
     }
-    if cfg.d_max != D_MAX or cfg.phi_scale != PHI_SCALE:
-        meta["warning"] = f"d_max/phi_scale differ from world.config ({D_MAX}, {PHI_SCALE})"
+    if cfg.phi_scale != PHI_SCALE:
+        meta["warning"] = f"phi_scale differs from world.config ({PHI_SCALE})"
     return {k: (v if isinstance(v, str) else json.dumps(v)) for k, v in meta.items()}
 
 
@@ -203,7 +214,9 @@ def export_model(model: PolicyNet, ckpt: dict[str, Any], out_path: str | os.Path
         raise ExportCheckError(f"check rows have shape {X.shape}, the model takes {model.config.n_inputs} inputs")
     meta = build_metadata(model, ckpt)
     k = model.config.n_prev
-    doc = (f"navpolicy policy: obs float32 [N,{model.config.n_inputs}] raw units (d1..d17 px, phi deg"
+    L = model.config.layout
+    doc = (f"navpolicy policy: obs float32 [N,{model.config.n_inputs}] raw units (d1..d{L.n_beams} px"
+           + (", phi deg" if L.phi else "") + (", goal_dist px" if L.goal_dist else "")
            + (f", {k} one-hot block(s) of the previous actions" if k else "")
            + ") -> probs [N,3], logits [N,3]; labels ahead/left/right. See metadata_props.")
     m = add_metadata(export_bytes(model), meta, doc)
@@ -241,7 +254,7 @@ def export(model_path: str | os.PathLike, out_path: str | os.PathLike, test_csv:
     model_path, out_path = Path(model_path), Path(out_path)
     model, ckpt = load_checkpoint(model_path)
     test_csv = Path(test_csv) if test_csv is not None else model_path.with_name("test.csv")
-    data = read_csv(test_csv, n_prev=model.config.n_prev)
+    data = read_csv(test_csv, n_prev=model.config.n_prev, layout=model.config.layout)
     want = ckpt.get("test_csv_sha256")
     got = sha256_file(test_csv)
     if want is not None and got != want:
@@ -271,7 +284,8 @@ def export_seeded(out: str | os.PathLike, n_prev: int = 1, seed: int = 1,
     seeded random rows (uniform ranges and phi, random histories). Same seed, same bytes."""
     torch.set_num_threads(1)
     rng = np.random.default_rng(seed)
-    obs = np.c_[rng.uniform(0, D_MAX, (500, N_BEAMS)), rng.uniform(-180, 180, (500, 1))]
+    L = PAPER_LAYOUT  # seeded_net's
+    obs = np.c_[rng.uniform(0, L.d_max_px, (500, L.n_beams)), rng.uniform(-180, 180, (500, 1))]
     X = memory_features(obs, rng.integers(-1, N_ACTIONS, (500, max(n_prev, 1))), n_prev)
     net = seeded_net(n_prev, seed, hidden)
     return export_model(net, {"preset": "seeded (untrained)", "seed": seed}, out, X)

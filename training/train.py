@@ -55,7 +55,7 @@ import torch
 import torch.nn.functional as F
 
 from world.backend import Backend, add_backend_args, backend_from_args
-from world.config import LABELS, N_ACTIONS
+from world.config import LABELS, N_ACTIONS, PAPER_LAYOUT, SensorLayout
 from world.fileio import atomic_write_text, sha256_file
 from world.shield import DEFAULT_SHIELD
 from world.world import RobotConfig
@@ -112,8 +112,8 @@ class TrainConfig:
         if self.activation not in ACTIVATIONS:
             raise TrainError(f"activation {self.activation!r}: use one of {', '.join(ACTIVATIONS)}")
 
-    def model_config(self) -> ModelConfig:
-        return ModelConfig(hidden=self.hidden, activation=self.activation)
+    def model_config(self, layout: SensorLayout = PAPER_LAYOUT) -> ModelConfig:
+        return ModelConfig(hidden=self.hidden, activation=self.activation, layout=layout)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -231,7 +231,7 @@ def train(cfg: TrainConfig, data: Dataset, seed: int = 0, progress: bool = True,
     Xte, yte = X[split.test], y[split.test]
     Xva, yva = X[split.val], y[split.val]
 
-    model = build_model(cfg.model_config(), seed=seed)
+    model = build_model(cfg.model_config(data.layout), seed=seed)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs) if cfg.lr_schedule == "cosine" else None
     gen = torch.Generator().manual_seed(seed + 1)  # batch order when reshuffling
@@ -432,6 +432,7 @@ def write_outputs(result: TrainResult, data: Dataset, data_path: Path, out_dir: 
     test_csv = write_csv(
         out_dir / "test.csv", data.X[result.split.test], data.y[result.split.test],
         sidecar={"source": "training.train: the test split", "data": data_info, "seed": result.seed, "preset": result.config.preset},
+        layout=data.layout,
     )
     test_sha = sha256_file(test_csv)
     extra = {
@@ -552,8 +553,10 @@ LOOP_PRESETS: dict[str, LoopConfig] = {
 
 
 def train_closed_loop(cfg: LoopConfig, seed: int = 0, log=print,
-                      backend: Backend | None = None) -> tuple[dg.LoopResult, dict[str, Any]]:
+                      backend: Backend | None = None,
+                      layout: SensorLayout = PAPER_LAYOUT) -> tuple[dg.LoopResult, dict[str, Any]]:
     """The closed-loop recipe (module doc) -> (the loop's result, the final evaluation rows).
+    layout: the sensors of the rollouts and the net's inputs (main: the dataset's).
     backend (world/backend.py): the rollouts one shard per map, each seeded by its own stream
     (training.dagger.sharded_rows), the evaluations in shards; the same bytes for every backend and worker
     count, other bytes than backend None (the rollouts' one stream over the maps, in this process)."""
@@ -567,14 +570,14 @@ def train_closed_loop(cfg: LoopConfig, seed: int = 0, log=print,
     start_maps = dg.mixed_worlds(cfg.maps, seed * 1000 + 500, mix, robot)
     if backend is None:
         d = dg.noisy_expert_rollouts(start_maps, rng, cfg.noise, robot, cfg.starts_per_map, cfg.per_episode,
-                                     teacher=cfg.teacher, near_per_map=cfg.near_starts)
+                                     teacher=cfg.teacher, near_per_map=cfg.near_starts, layout=layout)
     else:
         d = dg.sharded_rows(start_maps, None, int(rng.integers(2**63)), backend, cfg.teacher, cfg.noise, robot,
-                            cfg.starts_per_map, cfg.per_episode, 600, cfg.near_starts)
+                            cfg.starts_per_map, cfg.per_episode, 600, cfg.near_starts, layout=layout)
     test = np.random.default_rng([8, seed, k]).random(len(d.y)) < 0.1
     log(f"train[{cfg.preset}] k={k}: {len(d.y)} closed-loop rows from the teacher ({cfg.teacher}, noise {cfg.noise}) "
         f"on {cfg.maps} maps [{time.perf_counter() - t0:.0f} s]")
-    model = build_model(ModelConfig(n_prev=k, hidden=cfg.hidden, activation=cfg.activation), seed=seed)
+    model = build_model(ModelConfig(n_prev=k, hidden=cfg.hidden, activation=cfg.activation, layout=layout), seed=seed)
     Xf = d.features(k)
     model = dg.finetune(model, Xf[~test], d.y[~test], cfg.epochs, cfg.lr, cfg.batch_size, seed)
     shield = DEFAULT_SHIELD if cfg.shield else None
@@ -612,7 +615,7 @@ def write_closed_loop_outputs(cfg: LoopConfig, res: dg.LoopResult, finals: dict[
     te = np.flatnonzero(res.test)
     test_csv = write_csv(out_dir / "test.csv", Xf[te], res.data.y[te],
                          sidecar={"source": f"training.train[{cfg.preset}]: the held-out closed-loop rows",
-                                  "n_prev": k, "seed": seed, "preset": cfg.preset})
+                                  "n_prev": k, "seed": seed, "preset": cfg.preset}, layout=res.model.config.layout)
     test_sha = sha256_file(test_csv)
     acc = {"train_accuracy": dg.accuracy(res.model, Xf[~res.test], res.data.y[~res.test]),
            "test_accuracy": dg.accuracy(res.model, Xf[te], res.data.y[te]),
@@ -809,8 +812,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = config_from_args(a)
         data_path = Path(a.data)
-        data = read_csv(data_path)
+        data = read_csv(data_path)  # its sensor layout: the sidecar's (training.dataset.read_csv), checked on the header
         warn_missing_classes(data, data_path)
+        print(f"training.train: sensor layout {data.layout.describe()} (the dataset's, {data_path})", flush=True)
         for name in ("policy.pt", "policy.onnx", "train_state.pt"):
             remove_stale_temps(out_dir / name)  # what a killed run of this folder left
         if out_dir.exists() and not out_dir.is_dir():
@@ -826,7 +830,8 @@ def main(argv: list[str] | None = None) -> int:
                              "presets (default, demo) only")
         if isinstance(cfg, LoopConfig):
             torch.set_num_threads(a.threads)
-            res, finals = train_closed_loop(cfg, a.seed, log=lambda m: print(m, flush=True), backend=backend)
+            res, finals = train_closed_loop(cfg, a.seed, log=lambda m: print(m, flush=True), backend=backend,
+                                            layout=data.layout)
         else:
             state_path = out_dir / "train_state.pt"
             result = train(cfg, data, seed=a.seed, progress=not a.no_progress, threads=a.threads,

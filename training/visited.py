@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from world.config import N_ACTIONS, N_BEAMS, N_INPUTS
+from world.config import N_ACTIONS
 from world.sim import BatchSim
 from world.suite import episode_starts
 from world.world import RobotConfig
@@ -46,7 +46,7 @@ def visited_states(model, maps: int = 20, starts: int = 10, seed: int = 0, progr
     """(N, 18 + 3k) float64 network inputs the model meets driving itself (TorchPolicy argmax,
     through `shield` if given: a world.shield.Shield or its parameters)."""
     pol = TorchPolicy(model, "argmax", shield=shield)
-    k = pol.k
+    k, ns = pol.k, pol.layout.n_inputs
     robot = RobotConfig()
     out: list[np.ndarray] = []
     it = range(maps)
@@ -57,22 +57,22 @@ def visited_states(model, maps: int = 20, starts: int = 10, seed: int = 0, progr
     for w in it:
         world = generate_world(np.random.SeedSequence([seed, VISITED_TAG, w]), robot=robot)
         st = episode_starts(world, np.random.default_rng([seed, VISITED_TAG, w]), starts, robot)
-        sim = BatchSim(world, st, robot)
+        sim = BatchSim(world, st, robot, layout=pol.layout)
         pol.reset(len(st))
         obs = sim.observe()
         seen: set[tuple] = set()
         while sim.running.any():
             run = np.flatnonzero(sim.running)
-            x = memory_features(obs, pol.prev, k).astype(np.float64)  # the inputs of this decision
-            x[:, :N_INPUTS] = obs
+            x = memory_features(obs, pol.prev, k, ns).astype(np.float64)  # the inputs of this decision
+            x[:, :ns] = obs
             a = pol(sim.poses, obs)
             for b in run:
-                key = (int(b),) + tuple(np.rint(sim.poses[b]).astype(np.int64).tolist()) + tuple(x[b, N_INPUTS:].tolist())
+                key = (int(b),) + tuple(np.rint(sim.poses[b]).astype(np.int64).tolist()) + tuple(x[b, ns:].tolist())
                 if key not in seen:
                     seen.add(key)
                     out.append(x[b])
             obs, _ = sim.step(a)
-    return np.array(out, dtype=np.float64).reshape(-1, N_INPUTS + N_ACTIONS * k)
+    return np.array(out, dtype=np.float64).reshape(-1, ns + N_ACTIONS * k)
 
 
 def write_visited(model, out: Path, maps: int = 20, starts: int = 10, seed: int = 0, shield=None,
@@ -80,14 +80,17 @@ def write_visited(model, out: Path, maps: int = 20, starts: int = 10, seed: int 
     """visited_states -> a dataset CSV at out (+ sidecar). -> {"path", "rows", "seconds"}."""
     t = time.perf_counter()
     X = visited_states(model, maps, starts, seed, progress=progress, shield=shield)
-    X[:, N_BEAMS] = np.where(X[:, N_BEAMS] <= -180.0, X[:, N_BEAMS] + 360.0, X[:, N_BEAMS])
+    lay = model.config.layout
+    if lay.phi:
+        p = lay.phi_index
+        X[:, p] = np.where(X[:, p] <= -180.0, X[:, p] + 360.0, X[:, p])
     with torch.no_grad():
         y = model(torch.from_numpy(X.astype(np.float32))).argmax(1).numpy()
     write_csv(Path(out), X, y, sidecar={"source": "training.visited: closed-loop states of the model (labels: its argmax)",
                                         "model": source, "maps": maps, "starts": starts, "seed": seed,
                                         "seed_tag": VISITED_TAG, "n_prev": int(model.config.n_prev),
                                         "shield": None if shield is None else dict(shield) if isinstance(shield, dict)
-                                        else shield.params()})
+                                        else shield.params()}, layout=lay)
     return {"path": str(out), "rows": int(len(X)), "maps": maps, "starts": starts, "seed": seed,
             "seconds": round(time.perf_counter() - t, 1)}
 

@@ -1,6 +1,8 @@
 """Classical local planners on the network's own inputs: APF and a discrete DWA.
 
-Both see only what the network sees, obs (B, 18) = [d1..d17 (px), phi (deg)] per robot,
+Both see only what the network sees, obs (B, n_inputs) = [d1..dN (px), phi (deg), ...] per robot
+(the sensor layout's columns, world.config.SensorLayout, default the paper's 17 beams + phi; a layout
+without phi cannot drive them),
 plus (DWA) the actions they took themselves (dead reckoning); never the map or the pose.
 Both are batch policies for world.sim.rollout_batch / host_sim.evaluate:
 
@@ -9,7 +11,7 @@ Both are batch policies for world.sim.rollout_batch / host_sim.evaluate:
     dwa = DWA(DWAConfig())            # keeps per-robot state (stuck detection); dwa.reset() between batches
     actions = dwa(poses, obs)         # or dwa(poses, obs, idx) with idx (b,) the robots' slots in the batch
 
-Robot frame: x ahead, y to the left; beam i points at BEAM_ANGLES_DEG[i] (d1 = -90 deg, right),
+Robot frame: x ahead, y to the left; beam i points at layout.beam_angles_deg[i] (paper: d1 = -90 deg, right),
 a reading d < d_max is a laser hit point at d * (cos b, sin b). The goal direction is phi.
 
 APF (artificial potential field): force = attraction + repulsion,
@@ -47,17 +49,26 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from world.config import AHEAD, BEAM_ANGLES_DEG, D_MAX, LEFT, N_BEAMS, RIGHT
+from world.config import AHEAD, D_MAX, LEFT, PAPER_LAYOUT, RIGHT, LayoutError, SensorLayout
 from world.world import RobotConfig, wrap_deg
 
-_BC = np.cos(np.deg2rad(BEAM_ANGLES_DEG))  # (17,)
-_BS = np.sin(np.deg2rad(BEAM_ANGLES_DEG))
+
+def _trig(layout: SensorLayout) -> tuple[np.ndarray, np.ndarray]:
+    """cos, sin (n_beams,) of the layout's beam angles."""
+    return np.cos(np.deg2rad(layout.angles)), np.sin(np.deg2rad(layout.angles))
 
 
-def hit_points(obs: np.ndarray, d_max: float = D_MAX) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Robot-frame hit points of obs (B, 18): hx, hy (B, 17) and valid (B, 17) (d < d_max)."""
-    d = np.asarray(obs, dtype=np.float64)[:, :N_BEAMS]
-    return d * _BC[None, :], d * _BS[None, :], d < d_max
+def _need_phi(layout: SensorLayout, who: str) -> None:
+    if not layout.phi:
+        raise LayoutError(f"{who}: the sensor layout ({layout.describe()}) has no phi input; the planner steers by it")
+
+
+def hit_points(obs: np.ndarray, d_max: float = D_MAX,
+               layout: SensorLayout = PAPER_LAYOUT) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Robot-frame hit points of obs (B, n_inputs): hx, hy (B, n_beams) and valid (B, n_beams) (d < d_max)."""
+    d = np.asarray(obs, dtype=np.float64)[:, :layout.n_beams]
+    bc, bs = _trig(layout)
+    return d * bc[None, :], d * bs[None, :], d < d_max
 
 
 def _rule(psi: np.ndarray, dead_band: float) -> np.ndarray:
@@ -78,26 +89,30 @@ class APFConfig:
 
 
 class APF:
-    """Artificial potential field on the 17 ranges + phi; batch policy (state: the last action, for `commit`)."""
+    """Artificial potential field on the layout's ranges + phi; batch policy (state: the last action, for `commit`)."""
 
-    def __init__(self, cfg: APFConfig = APFConfig(), robot: RobotConfig = RobotConfig()) -> None:
-        self.cfg, self.robot = cfg, robot
+    def __init__(self, cfg: APFConfig = APFConfig(), robot: RobotConfig = RobotConfig(),
+                 layout: SensorLayout = PAPER_LAYOUT) -> None:
+        _need_phi(layout, "APF")
+        self.cfg, self.robot, self.layout = cfg, robot, layout
+        self._bc, self._bs = _trig(layout)
         self.dead_band = robot.v_r / 2.0 if cfg.dead_band is None else float(cfg.dead_band)
         self.reset(0)
 
     def force(self, obs: np.ndarray) -> np.ndarray:
         """The APF force (B, 2) in the robot frame."""
         c = self.cfg
-        obs = np.asarray(obs, dtype=np.float64).reshape(-1, N_BEAMS + 1)
-        phi = np.deg2rad(obs[:, N_BEAMS])
+        L = self.layout
+        obs = np.asarray(obs, dtype=np.float64).reshape(-1, L.n_inputs)
+        phi = np.deg2rad(obs[:, L.phi_index])
         fx, fy = c.k_att * np.cos(phi), c.k_att * np.sin(phi)
-        d = obs[:, :N_BEAMS]
+        d = obs[:, :L.n_beams]
         rho = np.maximum(d - self.robot.radius, c.rho_min)
-        mag = np.where((d < c.d_max) & (rho < c.rho0), c.k_rep * (1.0 / rho - 1.0 / c.rho0) / rho ** 2, 0.0)
+        mag = np.where((d < min(c.d_max, L.d_max_px)) & (rho < c.rho0), c.k_rep * (1.0 / rho - 1.0 / c.rho0) / rho ** 2, 0.0)
         if c.taper:
-            mag = mag * np.maximum(_BC, 0.0)[None, :] ** c.taper
-        fx = fx - (mag * _BC[None, :]).sum(axis=1)
-        fy = fy - (mag * _BS[None, :]).sum(axis=1)
+            mag = mag * np.maximum(self._bc, 0.0)[None, :] ** c.taper
+        fx = fx - (mag * self._bc[None, :]).sum(axis=1)
+        fy = fy - (mag * self._bs[None, :]).sum(axis=1)
         return np.stack([fx, fy], axis=1)
 
     def __call__(self, poses: np.ndarray | None, obs: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
@@ -137,10 +152,14 @@ class DWAConfig:
 
 
 class DWA:
-    """Discrete dynamic-window planner on the 17 ranges + phi with a stuck rule; batch policy with state."""
+    """Discrete dynamic-window planner on the layout's ranges + phi with a stuck rule; batch policy with state."""
 
-    def __init__(self, cfg: DWAConfig = DWAConfig(), robot: RobotConfig = RobotConfig()) -> None:
-        self.cfg, self.robot = cfg, robot
+    def __init__(self, cfg: DWAConfig = DWAConfig(), robot: RobotConfig = RobotConfig(),
+                 layout: SensorLayout = PAPER_LAYOUT) -> None:
+        _need_phi(layout, "DWA")
+        self.cfg, self.robot, self.layout = cfg, robot, layout
+        self._left = layout.angles > 0  # the beams of the left / right half (open side)
+        self._right = layout.angles < 0
         K, H = cfg.max_rot_steps, cfg.horizon
         self.k = np.arange(-K, K + 1)  # (nc,)
         self.rot = self.k * robot.v_r  # deg, robot frame direction of each candidate
@@ -172,8 +191,8 @@ class DWA:
     def scores(self, obs: np.ndarray, phi_target: np.ndarray) -> np.ndarray:
         """Candidate scores (B, nc); -inf for inadmissible ones."""
         c, r = self.cfg, self.robot
-        hx, hy, valid = hit_points(obs, c.d_max)  # (B, 17)
-        dx = self.px[None, :, :, None] - hx[:, None, None, :]  # (B, nc, H, 17)
+        hx, hy, valid = hit_points(obs, min(c.d_max, self.layout.d_max_px), self.layout)  # (B, n_beams)
+        dx = self.px[None, :, :, None] - hx[:, None, None, :]  # (B, nc, H, n_beams)
         dy = self.py[None, :, :, None] - hy[:, None, None, :]
         dist = np.sqrt(dx * dx + dy * dy)
         dist = np.where(valid[:, None, None, :], dist, np.inf)
@@ -187,13 +206,14 @@ class DWA:
 
     def __call__(self, poses: np.ndarray | None, obs: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
         c = self.cfg
-        obs = np.asarray(obs, dtype=np.float64).reshape(-1, N_BEAMS + 1)
+        L = self.layout
+        obs = np.asarray(obs, dtype=np.float64).reshape(-1, L.n_inputs)
         B = obs.shape[0]
         idx = np.arange(B) if idx is None else np.asarray(idx, dtype=np.int64).reshape(-1)
         self._grow(int(idx.max()) + 1 if idx.size else 0)
-        phi = obs[:, N_BEAMS]
-        d = obs[:, :N_BEAMS]
-        open_left = d[:, N_BEAMS // 2 + 1:].sum(axis=1) >= d[:, : N_BEAMS // 2].sum(axis=1)
+        phi = obs[:, L.phi_index]
+        d = obs[:, :L.n_beams]
+        open_left = d[:, self._left].sum(axis=1) >= d[:, self._right].sum(axis=1)
         # stuck rule: too little progress over the window and not escaping -> start an escape
         prog = self._hist[idx].sum(axis=1)
         full = self._t[idx] >= c.stuck_window

@@ -7,8 +7,9 @@
     obs, info = env.reset(seed=0, options={"family": "office"})      # or per reset: "family" / "map_file" / "world"
     obs, reward, terminated, truncated, info = env.step(action)     # action 0 ahead, 1 left, 2 right
 
-A gymnasium.Env: observation_space Box(18) float32 (d1..d17 in [0, d_max] px, phi in [-180, 180]
-deg), action_space Discrete(3). Maps: `map_file` (a map JSON, loaded and checked by
+A gymnasium.Env: observation_space Box(layout.n_inputs) float32 in the sensor layout's columns
+(world.config.SensorLayout, `layout=`; default the paper's Box(18): d1..d17 in [0, d_max] px, phi in
+[-180, 180] deg; goal_dist, if the layout has it, in [0, goal_dist_max_px] px), action_space Discrete(3). Maps: `map_file` (a map JSON, loaded and checked by
 world.maps.load_map, with its own robot and d_max), `family` (one of world.families.FAMILIES, or
 "random" / a suite tier / a trap kind: world.families.make_kind_world), or `world` (a World); at most
 one, else a new random map (world.generate) per reset. A reset option of the same name replaces the
@@ -33,7 +34,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from world.config import D_MAX, N_ACTIONS, N_INPUTS
+from world.config import N_ACTIONS, PAPER_LAYOUT, SensorLayout
 from world.expert import Expert
 from world.families import make_kind_world
 from world.generate import generate_world
@@ -51,16 +52,25 @@ class NavEnv(gymnasium.Env):
 
     def __init__(self, world_cfg: WorldConfig = WorldConfig(), robot: RobotConfig = RobotConfig(),
                  world: World | None = None, expert: bool = False, map_file: str | Path | None = None,
-                 family: str | None = None, d_max: float = D_MAX, render_mode: str | None = None) -> None:
+                 family: str | None = None, d_max: float | None = None, render_mode: str | None = None,
+                 layout: SensorLayout = PAPER_LAYOUT) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r}: supported {self.metadata['render_modes']} or None")
-        self.world_cfg, self.robot, self.d_max, self.with_expert = world_cfg, robot, float(d_max), expert
+        if not isinstance(layout, SensorLayout):
+            raise ValueError(f"layout {layout!r}: a world.config.SensorLayout")
+        if d_max is not None and float(d_max) != layout.d_max_px:
+            layout = SensorLayout(**{**layout.to_dict(), "d_max_px": float(d_max)})
+        self.layout = layout
+        self.world_cfg, self.robot, self.d_max, self.with_expert = world_cfg, robot, layout.d_max_px, expert
         self.render_mode = render_mode
         self._source: dict[str, Any] = {}
         self._set_source({"map_file": map_file, "family": family, "world": world})
-        low = np.zeros(N_INPUTS, dtype=np.float32)
-        high = np.full(N_INPUTS, self.d_max, dtype=np.float32)
-        low[-1], high[-1] = -180.0, 180.0
+        low = np.zeros(layout.n_inputs, dtype=np.float32)
+        high = np.full(layout.n_inputs, self.d_max, dtype=np.float32)
+        if layout.phi:
+            low[layout.phi_index], high[layout.phi_index] = -180.0, 180.0
+        if layout.goal_dist:
+            high[layout.goal_dist_index] = layout.goal_dist_max_px
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Discrete(N_ACTIONS)
         self.world: World | None = None
@@ -90,7 +100,7 @@ class NavEnv(gymnasium.Env):
         return info
 
     def _obs(self, obs: np.ndarray) -> np.ndarray:
-        return np.asarray(obs, dtype=np.float32).reshape(N_INPUTS)
+        return np.asarray(obs, dtype=np.float32).reshape(self.layout.n_inputs)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
@@ -109,7 +119,7 @@ class NavEnv(gymnasium.Env):
         else:
             self.world = generate_world(self.np_random, self.world_cfg, robot)
         self._robot_now = robot
-        self._sim = BatchSim(self.world, self.world.start[None, :], robot, d_max=self.d_max)
+        self._sim = BatchSim(self.world, self.world.start[None, :], robot, layout=self.layout)
         self._expert = Expert(self.world, robot) if self.with_expert else None
         return self._obs(self._sim.observe()[0]), self._info()
 
@@ -129,7 +139,7 @@ class NavEnv(gymnasium.Env):
     def _figure(self, out: str | Path | None = None):
         if self._sim is None:
             raise RuntimeError("call reset() before render()")
-        return render_map(self.world, robot_pose=self._sim.poses[0], out=out, robot=self._robot_now, d_max=self.d_max)
+        return render_map(self.world, robot_pose=self._sim.poses[0], out=out, robot=self._robot_now, layout=self.layout)
 
     def render(self) -> np.ndarray | None:
         """rgb_array: (H, W, 3) uint8 of the map, robot and beams; render_mode None: None."""

@@ -1,5 +1,5 @@
 """Render a world to PNG (matplotlib, Agg): obstacles, start (red), goal (green), the
-robot with its 17 beams coloured per eq. 19, and any number of named paths.
+robot with the beams of its sensor layout (default the paper's 17) coloured per eq. 19, and any number of named paths.
 
     render_map(world, paths={"expert": path, "policy": path2}, out="build/map.png")
 
@@ -14,7 +14,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from world.config import D_MAX
+from world.config import D_MAX, PAPER_LAYOUT, SensorLayout
 from world.expert import Expert
 from world.sensors import beam_angles, sense_ranges
 from world.sim import rollout
@@ -32,7 +32,7 @@ def beam_colours(d: np.ndarray, d_max: float = D_MAX) -> list[str]:
 def render_map(world: World, paths: np.ndarray | Mapping[str, np.ndarray] | None = None,
                robot_pose: Sequence[float] | None = None, out: str | Path | None = None,
                robot: RobotConfig = RobotConfig(), show_beams: bool = True, title: str | None = None,
-               d_max: float = D_MAX, dpi: int = 100):
+               d_max: float | None = None, dpi: int = 100, layout: SensorLayout = PAPER_LAYOUT):
     """Draw the world; returns the matplotlib Figure (and writes a PNG when `out` is given).
 
     paths       one (T, 3) or (T, 2) array, or {name: array} drawn in distinct colours with a legend
@@ -66,8 +66,9 @@ def render_map(world: World, paths: np.ndarray | Mapping[str, np.ndarray] | None
         robot_pose = first[-1] if first is not None and first.size and first.shape[1] == 3 else world.start
     pose = np.asarray(robot_pose, dtype=np.float64).reshape(3)
     if show_beams:
-        d = sense_ranges(world, pose[None, :], d_max)[0]
-        ang = np.deg2rad(beam_angles(pose[2:3])[0])
+        d_max = layout.d_max_px if d_max is None else d_max
+        d = sense_ranges(world, pose[None, :], d_max, layout)[0]
+        ang = np.deg2rad(beam_angles(pose[2:3], layout)[0])
         for di, ai, ci in zip(d, ang, beam_colours(d, d_max)):
             ax.plot([pose[0], pose[0] + di * np.cos(ai)], [pose[1], pose[1] + di * np.sin(ai)], "-", lw=0.8, color=ci)
     ax.add_patch(Circle((pose[0], pose[1]), robot.radius, fc="tab:blue", ec="black", lw=0.8, alpha=0.8, zorder=5))

@@ -1,7 +1,13 @@
-"""The robot's sensors: 17 laser ranges (exact ray casting) and the goal bearing phi.
+"""The robot's sensors: the laser ranges of a sensor layout (exact ray casting), the goal bearing phi
+and, if the layout has it, the goal distance.
+
+    observe(world, poses, layout=PAPER_LAYOUT)   # (B, layout.n_inputs): d1..dN px, [phi deg], [goal_dist px]
 
 Beams start at the robot centre. Beam i (1-based, column d<i>) points at
-theta + BEAM_ANGLES_DEG[i-1] (d1 rightmost at -90 deg, d9 ahead, d17 leftmost at +90 deg).
+theta + layout.beam_angles_deg[i-1] (world/config.py SensorLayout; the paper's 17 beams: d1
+rightmost at -90 deg, d9 ahead, d17 leftmost at +90 deg; any angle in (-180, 180] works, e.g. a
+270 or 360 deg laser). The goal distance is the Euclidean distance from the centre to the goal,
+clamped to [0, goal_dist_max_px].
 A range is the distance from the centre to the first wall, polygon edge or circle the
 ray meets, clipped to d_max (d_max when nothing is hit within d_max). A robot touching
 an obstacle therefore reads its radius along the normal, not 0; 0 appears only when
@@ -15,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from world.config import BEAM_ANGLES_DEG, D_MAX
+from world.config import D_MAX, PAPER_LAYOUT, SensorLayout
 from world.world import World, wrap_deg
 
 _EPS_S = 1e-9  # tolerance on the segment parameter, so a ray through a vertex hits
@@ -71,15 +77,16 @@ def ray_cast(world: World, origins: np.ndarray, angles_deg: np.ndarray, d_max: f
     return out
 
 
-def beam_angles(theta_deg: np.ndarray) -> np.ndarray:
-    """Absolute beam angles (deg) for headings (B,) -> (B, 17), d1 first (rightmost)."""
-    return np.asarray(theta_deg, dtype=np.float64).reshape(-1, 1) + BEAM_ANGLES_DEG[None, :]
+def beam_angles(theta_deg: np.ndarray, layout: SensorLayout = PAPER_LAYOUT) -> np.ndarray:
+    """Absolute beam angles (deg) for headings (B,) -> (B, n_beams), d1 first (rightmost)."""
+    return np.asarray(theta_deg, dtype=np.float64).reshape(-1, 1) + layout.angles[None, :]
 
 
-def sense_ranges(world: World, poses: np.ndarray, d_max: float = D_MAX) -> np.ndarray:
-    """The 17 ranges d1..d17 (px) for poses (B, 3) -> (B, 17) float64 in [0, d_max]."""
+def sense_ranges(world: World, poses: np.ndarray, d_max: float | None = None,
+                 layout: SensorLayout = PAPER_LAYOUT) -> np.ndarray:
+    """The ranges d1..dN (px) for poses (B, 3) -> (B, n_beams) float64 in [0, d_max] (default layout.d_max_px)."""
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
-    return ray_cast(world, poses[:, :2], beam_angles(poses[:, 2]), d_max)
+    return ray_cast(world, poses[:, :2], beam_angles(poses[:, 2], layout), layout.d_max_px if d_max is None else d_max)
 
 
 def goal_angle(poses: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -90,7 +97,21 @@ def goal_angle(poses: np.ndarray, goal: np.ndarray) -> np.ndarray:
     return wrap_deg(bearing - poses[:, 2])
 
 
-def observe(world: World, poses: np.ndarray, goal: np.ndarray | None = None, d_max: float = D_MAX) -> np.ndarray:
-    """The network input [d1..d17, phi] for poses (B, 3) -> (B, 18) float64 (raw units)."""
+def goal_distance(poses: np.ndarray, goal: np.ndarray, dist_max: float) -> np.ndarray:
+    """The goal distance (px) from the robot centre, clamped to [0, dist_max] -> (B,) float64."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    goal = np.asarray(goal, dtype=np.float64).reshape(-1, 2)
+    return np.minimum(np.hypot(goal[:, 0] - poses[:, 0], goal[:, 1] - poses[:, 1]), dist_max)
+
+
+def observe(world: World, poses: np.ndarray, goal: np.ndarray | None = None, d_max: float | None = None,
+            layout: SensorLayout = PAPER_LAYOUT) -> np.ndarray:
+    """The network input [d1..dN, phi?, goal_dist?] of the layout for poses (B, 3)
+    -> (B, layout.n_inputs) float64 (raw units; the paper's layout: (B, 18) d1..d17, phi)."""
     g = world.goal if goal is None else goal
-    return np.concatenate([sense_ranges(world, poses, d_max), goal_angle(poses, g)[:, None]], axis=1)
+    parts = [sense_ranges(world, poses, d_max, layout)]
+    if layout.phi:
+        parts.append(goal_angle(poses, g)[:, None])
+    if layout.goal_dist:
+        parts.append(goal_distance(poses, g, layout.goal_dist_max_px)[:, None])
+    return np.concatenate(parts, axis=1)

@@ -1,12 +1,14 @@
 """The batched simulator: advance and sense many robots on one world in one call.
 
     sim = BatchSim(world, poses)        # poses (B, 3) x, y, theta(deg)
-    obs = sim.observe()                 # (B, 18) d1..d17, phi (raw units, float64)
+    obs = sim.observe()                 # (B, layout.n_inputs): d1..dN [, phi] [, goal_dist] (raw units, float64)
     obs, status = sim.step(actions)     # actions (B,) in {0 ahead, 1 left, 2 right}
 
 Only robots whose status is RUNNING move. After each move a robot is checked, in this
 order: collision (its disc touches an obstacle or a wall: clearance <= radius), success
 (centre within epsilon of the goal, eq. 4), truncation (max_steps decisions taken).
+The sensors follow `layout` (world.config.SensorLayout; default the paper's 17 x 180 deg + phi:
+(B, 18) d1..d17, phi).
 """
 from __future__ import annotations
 
@@ -14,20 +16,22 @@ from typing import Callable
 
 import numpy as np
 
-from world.config import D_MAX
+from world.config import PAPER_LAYOUT, SensorLayout
 from world.sensors import observe
 from world.world import RobotConfig, World, apply_actions, clearance
 
 RUNNING, SUCCESS, COLLISION, TIMEOUT = 0, 1, 2, 3
 STATUS_NAMES: tuple[str, ...] = ("running", "success", "collision", "timeout")
 
-Policy = Callable[[np.ndarray, np.ndarray | None], np.ndarray]  # (poses (B,3), obs (B,18) or None) -> actions (B,)
+Policy = Callable[[np.ndarray, np.ndarray | None], np.ndarray]  # (poses (B,3), obs (B, n_inputs) or None) -> actions (B,)
 
 
 class BatchSim:
     def __init__(self, world: World, poses: np.ndarray, robot: RobotConfig = RobotConfig(),
-                 goal: np.ndarray | None = None, d_max: float = D_MAX) -> None:
-        self.world, self.robot, self.d_max = world, robot, d_max
+                 goal: np.ndarray | None = None, d_max: float | None = None,
+                 layout: SensorLayout = PAPER_LAYOUT) -> None:
+        self.world, self.robot, self.layout = world, robot, layout
+        self.d_max = layout.d_max_px if d_max is None else d_max
         self.goal = np.asarray(world.goal if goal is None else goal, dtype=np.float64).reshape(2)
         self.poses = np.array(poses, dtype=np.float64).reshape(-1, 3)
         B = self.poses.shape[0]
@@ -52,8 +56,8 @@ class BatchSim:
         return self.status == RUNNING
 
     def observe(self) -> np.ndarray:
-        """(B, 18): d1..d17 (px), phi (deg) of every robot (running or not)."""
-        return observe(self.world, self.poses, self.goal, self.d_max)
+        """(B, layout.n_inputs): d1..dN (px) [, phi (deg)] [, goal_dist (px)] of every robot (running or not)."""
+        return observe(self.world, self.poses, self.goal, self.d_max, self.layout)
 
     def step(self, actions: np.ndarray, sense: bool = True) -> tuple[np.ndarray | None, np.ndarray]:
         """Apply eq. 18 to the running robots; returns (obs (B, 18) or None, status (B,))."""
@@ -67,20 +71,20 @@ class BatchSim:
 
 
 def rollout(world: World, policy: Policy, robot: RobotConfig = RobotConfig(), start: np.ndarray | None = None,
-            sense: bool = True) -> dict:
+            sense: bool = True, layout: SensorLayout = PAPER_LAYOUT) -> dict:
     """Drive one robot from start (default world.start) until success, collision or max_steps.
 
     Returns {"path": (T+1, 3) poses, "actions": (T,), "status": name, "steps": T}.
     `sense=False` skips the ray casting when the policy does not use the observation.
     """
-    res = rollout_batch(world, policy, np.asarray(world.start if start is None else start).reshape(1, 3), robot, sense)
+    res = rollout_batch(world, policy, np.asarray(world.start if start is None else start).reshape(1, 3), robot, sense, layout)
     return {"path": res["paths"][0], "actions": res["actions"][0], "status": res["status"][0], "steps": int(res["steps"][0])}
 
 
 def rollout_batch(world: World, policy: Policy, starts: np.ndarray, robot: RobotConfig = RobotConfig(),
-                  sense: bool = True) -> dict:
-    """Drive B robots at once; returns paths (list of (T_i+1, 3)), actions, status names, steps (B,)."""
-    sim = BatchSim(world, starts, robot)
+                  sense: bool = True, layout: SensorLayout = PAPER_LAYOUT) -> dict:
+    """Drive B robots at once (sensors of `layout`); returns paths (list of (T_i+1, 3)), actions, status names, steps (B,)."""
+    sim = BatchSim(world, starts, robot, layout=layout)
     B = sim.poses.shape[0]
     hist = [sim.poses.copy()]
     acts = []
