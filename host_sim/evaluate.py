@@ -20,6 +20,11 @@ Policies (`--policies`, comma separated; the grammar is NET[+shield][~sample] fo
     expert               the privileged planner (world.expert)
     apf, dwa             the classical baselines (world.baselines)
     NAME=module:factory  factory() -> callable(poses, obs) -> actions, or a BatchPolicy (per-episode state)
+Sensors: the robot senses with the sensor layout of the model (world.config.SensorLayout): the
+ONNX metadata sensor_layout of --onnx (default --model with .onnx; a model without the key, or no
+ONNX, means the paper's 17 x 180 deg), read by model_layout; the torch policies use their
+checkpoint's layout, APF / DWA and the C builds the model's (a C build whose input width does not
+fit it is skipped with the reason). Suite and family maps take the layout's d_max, map files their own.
 Default: the shipped policy as a user runs it (int8 C argmax + shield, bare, sampled + shield) beside the
 expert, APF and DWA. A policy whose artefact is missing is skipped with the reason printed. Every policy
 runs every episode (one per map, from the map's start pose); all the episodes of a policy advance
@@ -48,7 +53,7 @@ import numpy as np
 from host_sim.binding import DTYPES, CMemoryPolicy, CSampledPolicy, Policy, Shield, prng_seed, prng_states
 from world.backend import Backend, ShardStore, add_backend_args, backend_from_args, run_shards
 from world.baselines import APF, DWA, APFConfig, DWAConfig
-from world.config import BEAM_ANGLES_DEG, D_MAX, N_BEAMS
+from world.config import D_MAX, N_ACTIONS, PAPER_LAYOUT, LayoutError, SensorLayout, layout_from_metadata
 from world.expert import Expert
 from world.fileio import atomic_write_text, sha256_file
 from world.maps import MapFormatError, find_map_files, load_map, save_map
@@ -80,12 +85,14 @@ class MultiSim:
 
     Same model as world.sim.BatchSim (the tests check equal observations and statuses):
     eq. 18 motion, exact ray casting of walls, polygon edges and circles from the robot centre,
-    collision when the exact signed clearance <= radius, checked before success.
+    collision when the exact signed clearance <= radius, checked before success. The sensors are
+    those of `layout` (d_max None: the layout's d_max_px).
     """
 
     def __init__(self, worlds: list[World], starts: np.ndarray, robot: RobotConfig = RobotConfig(),
-                 d_max: float = D_MAX) -> None:
-        self.worlds, self.robot, self.d_max = list(worlds), robot, float(d_max)
+                 d_max: float | None = None, layout: SensorLayout = PAPER_LAYOUT) -> None:
+        self.worlds, self.robot, self.layout = list(worlds), robot, layout
+        self.d_max = float(layout.d_max_px if d_max is None else d_max)
         B = len(self.worlds)
         self.poses = np.array(starts, dtype=np.float64).reshape(B, 3)
         E = max(w.segments.shape[0] for w in self.worlds)
@@ -143,15 +150,17 @@ class MultiSim:
         return np.minimum(d, dc.min(axis=1))
 
     def observe(self, idx: np.ndarray | None = None) -> np.ndarray:
-        """(b, 18) [d1..d17 px, phi deg] of robots idx (default all), as world.sensors.observe."""
+        """(b, layout.n_inputs) [d1..dN px, phi deg, goal_dist px] of robots idx (default all), as world.sensors.observe."""
         idx = np.arange(self.poses.shape[0]) if idx is None else np.asarray(idx)
-        out = np.empty((idx.shape[0], N_BEAMS + 1))
+        L = self.layout
+        out = np.empty((idx.shape[0], L.n_inputs))
+        angles = L.angles
         step = 64
         for a in range(0, idx.shape[0], step):
             ii = idx[a:a + step]
             p = self.poses[ii]
             o = p[:, :2]
-            th = np.deg2rad(p[:, 2:3] + BEAM_ANGLES_DEG[None, :])
+            th = np.deg2rad(p[:, 2:3] + angles[None, :])
             ux, uy = np.cos(th)[:, :, None], np.sin(th)[:, :, None]  # (b, K, 1)
             seg = self.seg[ii]
             a0x, a0y = seg[:, :, 0], seg[:, :, 1]
@@ -176,10 +185,14 @@ class MultiSim:
             tc = np.where(t1 >= 0, t1, np.where(t2 >= 0, t2, np.inf))
             tc = np.where(disc >= 0, tc, np.inf)
             best = np.minimum(best, tc.min(axis=2))
-            out[a:a + step, :N_BEAMS] = np.minimum(best, self.d_max)
+            out[a:a + step, :L.n_beams] = np.minimum(best, self.d_max)
             g = self.goal[ii]
-            bearing = np.rad2deg(np.arctan2(g[:, 1] - p[:, 1], g[:, 0] - p[:, 0]))
-            out[a:a + step, N_BEAMS] = wrap_deg(bearing - p[:, 2])
+            if L.phi:
+                bearing = np.rad2deg(np.arctan2(g[:, 1] - p[:, 1], g[:, 0] - p[:, 0]))
+                out[a:a + step, L.phi_index] = wrap_deg(bearing - p[:, 2])
+            if L.goal_dist:
+                out[a:a + step, L.goal_dist_index] = np.minimum(np.hypot(g[:, 0] - p[:, 0], g[:, 1] - p[:, 1]),
+                                                                L.goal_dist_max_px)
         return out
 
     def _check(self, idx: np.ndarray, count_steps: bool = True) -> None:
@@ -204,7 +217,8 @@ class MultiSim:
 # ----------------------------------------------------------------------------- policies
 
 class BatchPolicy:
-    """The evaluation's policy interface: __call__(poses (b,3), obs (b,18), idx (b,)) -> actions (b,);
+    """The evaluation's policy interface: __call__(poses (b,3), obs (b, layout.n_inputs), idx (b,)) -> actions (b,);
+    `layout` is the sensor layout the policy reads (run_policy senses with it; default the paper's);
     idx are the robots' slots (0..B-1) in the batch, so stateful policies keep per-episode state.
     Before a batch of episodes (robot i on worlds[i]) run_policy calls reset_episodes(worlds, robot,
     episode_ids), which also says which episodes the slots run (the ~sample policies seed by them);
@@ -213,6 +227,7 @@ class BatchPolicy:
 
     name = "policy"
     info: dict = {}
+    layout: SensorLayout = PAPER_LAYOUT
 
     def reset(self, worlds: list[World], robot: RobotConfig) -> None:
         pass
@@ -303,6 +318,7 @@ class TorchNet(BatchPolicy):
         torch.set_num_threads(1)
         self.TorchPolicy = TorchPolicy
         self.net, ckpt = load_checkpoint(model_path)
+        self.layout = self.net.config.layout  # its own sensors
         self.name, self.shield, self.sample_seed = name, shield, sample_seed
         self.k = int(self.net.n_prev)
         self.info = {"model": str(model_path), "n_prev": self.k, "weights_sha256": ckpt.get("weights_sha256"),
@@ -332,6 +348,10 @@ def _c_policy(name: str, dtype: str, args: "PolicyArgs", shield: dict | None, sa
     if not (fw / "libpolicy.so").is_file():
         raise FileNotFoundError(f"{fw}/libpolicy.so not found (run `make export DTYPE={dtype}`)")
     pol = Policy(fw)
+    want = args.layout.n_inputs + N_ACTIONS * pol.n_prev
+    if pol.n_inputs != want:
+        raise ValueError(f"{fw}: the C build takes {pol.n_inputs} inputs; the model's sensor layout "
+                         f"({args.layout.describe()}) with n_prev {pol.n_prev} means {want}")
     info: dict[str, Any] = {"firmware": str(fw), "n_prev": pol.n_prev, "shield": shield, "sample_seed": sample_seed}
     onnx = args.onnx if args.onnx is not None else args.model.with_suffix(".onnx")
     if onnx.is_file():
@@ -343,8 +363,11 @@ def _c_policy(name: str, dtype: str, args: "PolicyArgs", shield: dict | None, sa
             print(f"evaluate: warning: {name}: {e}", file=sys.stderr)
     cshield = Shield(**shield) if shield else None
     if sample_seed is not None:
-        return CSampled(name, pol, cshield, sample_seed, info)
-    return Baseline(name, lambda robot: CMemoryPolicy(pol, "f32", cshield), info)
+        out: BatchPolicy = CSampled(name, pol, cshield, sample_seed, info)
+    else:
+        out = Baseline(name, lambda robot: CMemoryPolicy(pol, "f32", cshield), info)
+    out.layout = args.layout
+    return out
 
 
 @dataclass
@@ -354,6 +377,18 @@ class PolicyArgs:
     onnx: Path | None = None  # the ONNX the C builds are checked against; None: model with .onnx
     shield: dict = field(default_factory=lambda: dict(DEFAULT_SHIELD))  # world.shield args of the +shield policies
     sample_seed: int = 0  # the ~sample policies: episode i starts from binding.prng_seed(sample_seed, i)
+    layout: SensorLayout = PAPER_LAYOUT  # the robot's sensors (main: model_layout, the model's)
+
+
+def model_layout(onnx_path: Path | None) -> SensorLayout:
+    """The sensor layout of an ONNX model (metadata sensor_layout, world.config.layout_from_metadata);
+    the paper's for a model without the key or a path that is None or no file."""
+    if onnx_path is None or not Path(onnx_path).is_file():
+        return PAPER_LAYOUT
+    import onnx
+
+    m = onnx.load(str(onnx_path), load_external_data=False)
+    return layout_from_metadata({p.key: p.value for p in m.metadata_props}, str(onnx_path))
 
 
 def parse_network(spec: str) -> tuple[str, bool, bool] | None:
@@ -378,6 +413,7 @@ def build_policy(spec: str, args: PolicyArgs = PolicyArgs()) -> BatchPolicy:
             return fn
         pol = Stateless(name, fn, {"factory": target})
         pol.spec = spec
+        pol.layout = args.layout
         return pol
     pol = _build_named(spec, args)
     pol.spec = spec  # what a worker rebuilds it from (run_shard)
@@ -387,10 +423,14 @@ def build_policy(spec: str, args: PolicyArgs = PolicyArgs()) -> BatchPolicy:
 def _build_named(spec: str, args: PolicyArgs) -> BatchPolicy:
     if spec == "expert":
         return ExpertPolicy()
-    if spec == "apf":
-        return Baseline("apf", lambda robot: APF(robot=robot), {"config": asdict(APFConfig())})
-    if spec == "dwa":
-        return Baseline("dwa", lambda robot: DWA(robot=robot), {"config": asdict(DWAConfig())})
+    lay = args.layout
+    if spec in ("apf", "dwa"):
+        if not lay.phi:
+            raise LayoutError(f"{spec}: the sensor layout ({lay.describe()}) has no phi input; the planner steers by it")
+        cls, cfg = (APF, APFConfig()) if spec == "apf" else (DWA, DWAConfig())
+        b = Baseline(spec, lambda robot: cls(robot=robot, layout=lay), {"config": asdict(cfg)})
+        b.layout = lay
+        return b
     parsed = parse_network(spec)
     if parsed is None:
         hint = (" (the -mem policies are gone: the model is the model, and c-<dtype> / torch evaluate it "
@@ -410,13 +450,13 @@ def _build_named(spec: str, args: PolicyArgs) -> BatchPolicy:
 
 @dataclass
 class Episode:
-    """One map of the suite: its world, tier, the robot / d_max it runs with, a label."""
+    """One map of the suite: its world, tier, the robot / d_max it runs with (None: the policy's layout's), a label."""
 
     world: World
     tier: str
     label: str
     robot: RobotConfig = RobotConfig()
-    d_max: float = D_MAX
+    d_max: float | None = None
     info: dict = field(default_factory=dict)
 
 
@@ -432,7 +472,7 @@ def run_policy(policy: BatchPolicy, episodes: list[Episode], episode_ids: np.nda
         groups.setdefault((e.robot, e.d_max), []).append(i)
     for (robot, d_max), ids in groups.items():
         worlds = [episodes[i].world for i in ids]
-        sim = MultiSim(worlds, np.stack([w.start for w in worlds]), robot, d_max)
+        sim = MultiSim(worlds, np.stack([w.start for w in worlds]), robot, d_max, layout=policy_layout(policy))
         if hasattr(policy, "reset_episodes"):  # with the episode indices: the ~sample policies' seeds
             policy.reset_episodes(worlds, robot, gid[ids])
         else:  # a plugin with reset(worlds, robot) only
@@ -454,6 +494,12 @@ def run_policy(policy: BatchPolicy, episodes: list[Episode], episode_ids: np.nda
     return {"paths": paths, "status": status, "policy_seconds": t_pol, "decisions": n_dec}
 
 
+def policy_layout(policy: Any) -> SensorLayout:
+    """The sensors a policy reads: its `layout` attribute, the paper's if it has none."""
+    lay = getattr(policy, "layout", None)
+    return lay if isinstance(lay, SensorLayout) else PAPER_LAYOUT
+
+
 def single_call_us(policy: BatchPolicy, episodes: list[Episode], k: int = 100, seed: int = 0) -> float:
     """Mean wall time (us) of one policy call on one robot (B = 1), over k free poses drawn on the
     first maps (after the batched run, so it does not disturb the episodes), after an untimed warm-up
@@ -463,7 +509,8 @@ def single_call_us(policy: BatchPolicy, episodes: list[Episode], k: int = 100, s
     worlds = [e.world for e in eps]
     robot = eps[0].robot
     poses = np.stack([np.r_[sample_free_points(w, rng, 1, robot.radius + 5)[0], rng.uniform(-180, 180)] for w in worlds])
-    obs = np.concatenate([observe(w, p[None, :], d_max=e.d_max) for w, p, e in zip(worlds, poses, eps)])
+    lay = policy_layout(policy)
+    obs = np.concatenate([observe(w, p[None, :], d_max=e.d_max, layout=lay) for w, p, e in zip(worlds, poses, eps)])
     t = 0.0
     for timed in (False, True):  # a warm-up pass first (lazy initialisation, per-map set-up of the expert)
         if timed:
@@ -790,12 +837,12 @@ def plot_paths(episodes: list[Episode], result: dict[str, Any], ids: list[int], 
 
 def suite_episodes(n: int, seed: int, robot: RobotConfig = RobotConfig()) -> list[Episode]:
     """The n suite maps of world.suite.make_suite(n, seed) as episodes (labels <tier>-<index>)."""
-    return [Episode(w, t, f"{t}-{info['index']}", robot, D_MAX, info) for t, w, info in make_suite(n, seed, robot)]
+    return [Episode(w, t, f"{t}-{info['index']}", robot, None, info) for t, w, info in make_suite(n, seed, robot)]
 
 
 def family_episodes(families: list[str], n: int, seed: int, robot: RobotConfig = RobotConfig()) -> list[Episode]:
     """n maps of each world.families family (make_family_suite(families, n, seed)); labels <family>-<index>."""
-    return [Episode(w, f, f"{f}-{info['index']}", robot, D_MAX, info) for f, w, info in make_family_suite(families, n, seed, robot)]
+    return [Episode(w, f, f"{f}-{info['index']}", robot, None, info) for f, w, info in make_family_suite(families, n, seed, robot)]
 
 
 def file_episodes(specs: list[str]) -> list[Episode]:
@@ -892,9 +939,18 @@ def main(argv: list[str] | None = None) -> int:
     t_maps = time.perf_counter() - t0
     if a.save_maps is not None:
         for e in episodes[: len(episodes) - len(files)]:
-            save_map(a.save_maps / f"{e.label}.json", e.world, e.robot, e.d_max, name=e.label, tier=e.tier,
+            save_map(a.save_maps / f"{e.label}.json", e.world, e.robot, D_MAX if e.d_max is None else e.d_max, name=e.label, tier=e.tier,
                      meta={k: v for k, v in e.info.items()} | {"suite_seed": a.seed, "suite_n": a.n})
-    pargs = PolicyArgs(a.model, a.firmware, a.onnx, dict(DEFAULT_SHIELD, margin_px=a.shield_margin), a.sample_seed)
+    onnx_path = a.onnx if a.onnx is not None else a.model.with_suffix(".onnx")
+    try:
+        layout = model_layout(onnx_path)
+    except (LayoutError, OSError, ValueError) as e:
+        print(f"evaluate: error: {e}", file=sys.stderr)
+        return 2
+    print(f"evaluate: sensor layout {layout.describe()} (of {onnx_path if onnx_path.is_file() else 'the paper: no ONNX'})",
+          file=sys.stderr)
+    pargs = PolicyArgs(a.model, a.firmware, a.onnx, dict(DEFAULT_SHIELD, margin_px=a.shield_margin), a.sample_seed,
+                       layout)
     policies, skipped = [], {}
     requested = [s.strip() for s in a.policies.split(",") if s.strip()]
     for spec in requested:
@@ -926,6 +982,7 @@ def main(argv: list[str] | None = None) -> int:
         "format": EVAL_FORMAT, "version": EVAL_VERSION, "seed": a.seed, "n_suite": a.n, "map_files": a.maps,
         "families": families, "family_n": a.family_n if families else 0,
         "sample_seed": a.sample_seed, "model": str(a.model), "firmware": str(a.firmware),
+        "sensor_layout": layout.to_dict(),
         "policies_requested": requested, "policies": [p.name for p in policies], "skipped": skipped,
         "policy_info": {p.name: getattr(p, "info", {}) for p in policies},
         "robot": asdict(robot), "metric_config": asdict(mcfg),

@@ -73,7 +73,7 @@ from export.contract import D_MAX_PX, MEM_NONE, N_ACTIONS, N_RANGES, N_SENSORS, 
 from export.quantize import CONTRACT_VERSION
 from host_sim.binding import BindingError, CMemoryPolicy, Policy, PRNGState, Shield as CShield, raw_from_sim_obs
 from world.backend import Backend, add_backend_args, backend_from_args, run_shards
-from world.config import D_MAX
+from world.config import D_MAX, PAPER_LAYOUT, SensorLayout, layout_from_metadata
 from world.sensors import observe
 from world.shield import DEFAULT_SHIELD, Shield
 from world.sim import STATUS_NAMES, BatchSim, rollout_batch
@@ -647,9 +647,41 @@ def closed_loop_summary(ident: list, first_div: list, status: dict, steps_f: lis
                                            "kinds": {k_: div_kind.count(k_) for k_ in sorted(set(div_kind))}}}
 
 
+_LAYOUTS: dict[tuple, SensorLayout] = {}
+
+
+def model_layout(onnx_path: Path) -> SensorLayout:
+    """The sensor layout tier 3 senses with: the ONNX metadata sensor_layout of the model
+    (world.config.layout_from_metadata; absent: the paper's 17 x 180 deg), read once per file version."""
+    key = _stamp(Path(onnx_path))
+    if key not in _LAYOUTS:
+        import onnx
+
+        meta = {p.key: p.value for p in onnx.load(str(onnx_path), load_external_data=False).metadata_props}
+        _LAYOUTS[key] = layout_from_metadata(meta, str(onnx_path))
+    return _LAYOUTS[key]
+
+
+def raw_from_layout_obs(obs: np.ndarray, layout: SensorLayout) -> np.ndarray:
+    """Simulator obs (B, >= layout.n_inputs) float -> the raw int16 sensors of the C API: ranges and
+    goal_dist in px, phi in centidegrees (float64, round half away from zero; a phi of -18000 is +18000),
+    clipped to int16. The paper's layout: raw_from_sim_obs's numbers."""
+    o = np.asarray(obs, dtype=np.float64)[:, :layout.n_inputs]
+    unit = np.ones(layout.n_inputs)
+    if layout.phi:
+        unit[layout.phi_index] = 100.0
+    r = np.sign(o) * np.floor(np.abs(o) * unit + 0.5)
+    if layout.phi:
+        p = layout.phi_index
+        r[:, p] = np.where(r[:, p] <= -PHI_RAW_MAX, r[:, p] + 2 * PHI_RAW_MAX, r[:, p])
+    return np.clip(r, -32768, 32767).astype(np.int16)
+
+
 def _tier3_world(pol: Policy, fm: FloatModel, seed: int, w: int, k: int, want_visited: bool) -> dict:
-    """World w of tier 3 for a memoryless model: its k starts run twice (float model, C float entry)."""
+    """World w of tier 3 for a memoryless model: its k starts run twice (float model, C float entry),
+    sensed with the model's sensor layout (model_layout)."""
     robot = RobotConfig()
+    lay = model_layout(fm.onnx_path)
     c_act = pol.sim_policy("f32")
     out = {"ident": [], "first_div": [], "status_f": [], "status_c": [], "steps_f": [], "on_traj_agree": 0,
            "on_traj_n": 0, "div_margin": [], "div_kind": []}
@@ -659,7 +691,7 @@ def _tier3_world(pol: Policy, fm: FloatModel, seed: int, w: int, k: int, want_vi
     starts = episode_starts(world, rng, k, robot)
     k = len(starts)
 
-    sim = BatchSim(world, np.concatenate([starts, starts]), robot)
+    sim = BatchSim(world, np.concatenate([starts, starts]), robot, layout=lay)
     obs = sim.observe()
     hist = []
     same = np.ones(k, dtype=bool)  # pair i identical so far
@@ -692,7 +724,7 @@ def _tier3_world(pol: Policy, fm: FloatModel, seed: int, w: int, k: int, want_vi
         sim.step(a, sense=False)
         still = sim.running
         if still.any():  # sense only the robots still driving (BatchSim.observe would cast for all)
-            obs[still] = observe(world, sim.poses[still], sim.goal, sim.d_max)
+            obs[still] = observe(world, sim.poses[still], sim.goal, sim.d_max, lay)
     H = np.stack(hist) if hist else np.zeros((0, 2 * k), dtype=np.int64)
     for i in range(k):
         af, ac = H[: sim.steps[i], i], H[: sim.steps[k + i], k + i]
@@ -705,7 +737,7 @@ def _tier3_world(pol: Policy, fm: FloatModel, seed: int, w: int, k: int, want_vi
         out["status_f"].append(STATUS_NAMES[sim.status[i]])
         out["status_c"].append(STATUS_NAMES[sim.status[k + i]])
         out["steps_f"].append(int(sim.steps[i]))
-    out["visited"] = np.concatenate(visited) if visited else np.zeros((0, N_SENSORS), dtype=np.float32)
+    out["visited"] = np.concatenate(visited) if visited else np.zeros((0, lay.n_inputs), dtype=np.float32)
     return out
 
 
@@ -776,11 +808,12 @@ def tier3(pol: Policy, fm: FloatModel, episodes: int, seed: int, visited_out: Pa
     visited = [p["visited"] for p in parts if len(p["visited"])]
     if visited_out is not None and visited:
         V = np.concatenate(visited).astype(np.float64)
-        hdr = ",".join([f"d{i}" for i in range(1, 18)] + ["phi", "label"])
+        lay = model_layout(fm.onnx_path)
+        hdr = ",".join(list(lay.columns) + ["label"])
         lab = fm.decide(V.astype(np.float32))
         visited_out.parent.mkdir(parents=True, exist_ok=True)
         np.savetxt(visited_out, np.c_[V, lab], delimiter=",", header=hdr, comments="",
-                   fmt=["%.3f"] * 18 + ["%d"])
+                   fmt=["%.3f"] * lay.n_inputs + ["%d"])
         res["visited_csv"] = str(visited_out)
     return res
 
@@ -813,12 +846,13 @@ class FloatStepPolicy:
 
 class LockstepStep:
     """The C side of tier 3 for memory models: CMemoryPolicy through policy_step_shielded_raw (the entry
-    firmware calls), each decision recomputed the reference way: raw sensors (raw_from_sim_obs) + the
+    firmware calls), each decision recomputed the reference way: raw sensors (raw_from_layout_obs) + the
     one-hots of the memory before the step -> policy_forward_raw -> world.shield.Shield. Any differing
-    action is a mismatch (tolerance 0)."""
+    action is a mismatch (tolerance 0). layout: the sensors (raw_from_layout_obs, the shield's cone)."""
 
-    def __init__(self, pol: Policy, shield: dict) -> None:
-        self.pol, self.spec = pol, Shield(**shield)
+    def __init__(self, pol: Policy, shield: dict, layout: SensorLayout = PAPER_LAYOUT) -> None:
+        self.layout = layout
+        self.pol, self.spec = pol, Shield(**shield, layout=layout)
         self.c = CMemoryPolicy(pol, "raw", CShield(**shield))
         self.decisions = self.mismatches = 0
         self.first: dict | None = None
@@ -827,7 +861,7 @@ class LockstepStep:
         self.c.reset(n)
 
     def __call__(self, poses: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        raw = raw_from_sim_obs(np.asarray(obs)[:, :N_SENSORS])
+        raw = raw_from_layout_obs(obs, self.layout)
         before = self.c.mem.prev.copy() if len(self.c.mem) == len(raw) else emu.memory_reset(len(raw), self.pol.n_prev)
         a = self.c(poses, obs)
         full, _ = emu.step_inputs(raw.astype(np.int64), before, self.pol.n_prev)
@@ -854,18 +888,20 @@ def _tier3_memory_world(pol: Policy, fm: FloatModel, seed: int, w: int, n: int, 
     """World w of tier 3 for a short-memory model: torch / FloatStepPolicy vs the lockstep-checked step entry."""
     robot = RobotConfig()
     k = pol.n_prev
+    lay = model_layout(fm.onnx_path)  # the sensors of the model
     out = {"ident": [], "first_div": [], "status_f": [], "status_c": [], "steps_f": [], "div_margin": [],
            "div_kind": [], "lock_decisions": 0, "lock_mismatches": 0, "lock_first": None}
     world = generate_world(np.random.SeedSequence([seed, 0x70A1, w]), robot=robot)
     starts = episode_starts(world, np.random.default_rng([seed, 0x5747, w]), n, robot)
     if not len(starts):
         return out
-    lock = LockstepStep(pol, shield)
-    flt = _torch_step_policy(fm, shield) if fm.kind == "torch" else FloatStepPolicy(fm, k, Shield(**shield))
+    lock = LockstepStep(pol, shield, lay)
+    flt = (_torch_step_policy(fm, shield) if fm.kind == "torch"
+           else FloatStepPolicy(fm, k, Shield(**shield, layout=lay)))
     flt.reset(len(starts))
-    rf = rollout_batch(world, flt, starts, robot)
+    rf = rollout_batch(world, flt, starts, robot, layout=lay)
     lock.reset(len(starts))
-    rc = rollout_batch(world, lock, starts, robot)
+    rc = rollout_batch(world, lock, starts, robot, layout=lay)
     for i in range(len(starts)):
         af, ac = np.asarray(rf["actions"][i]), np.asarray(rc["actions"][i])
         same = len(af) == len(ac) and np.array_equal(af, ac)
@@ -877,7 +913,7 @@ def _tier3_memory_world(pol: Policy, fm: FloatModel, seed: int, w: int, n: int, 
             out["first_div"].append(t)
             if t < m:  # the state both sides decided on: the float model's margin there
                 pose = rf["paths"][i][t][None, :]
-                o = observe(world, pose, world.goal, D_MAX).astype(np.float32)
+                o = observe(world, pose, world.goal, None, lay).astype(np.float32)
                 mem = emu.memory_reset(1, k)
                 for a_prev in af[max(0, t - k):t]:
                     mem = emu.memory_shift(mem, [a_prev], k)
@@ -913,7 +949,7 @@ def tier3_memory(pol: Policy, fm: FloatModel, episodes: int, seed: int, log=prin
                              "check": "policy_step_shielded_raw vs policy_forward_raw on the numpy-built input + world.shield"},
                 "shield": shield, "float_side": "training.model.TorchPolicy" if fm.kind == "torch" else "FloatStepPolicy",
                 "entry": f"step entry policy_step_shielded_raw (memory k={k}, shield {shield}), obs rounded by "
-                         "raw_from_sim_obs"})
+                         "raw_from_layout_obs", "sensor_layout": model_layout(fm.onnx_path).to_dict()})
     return res
 
 
