@@ -26,16 +26,16 @@ from typing import Any
 
 import numpy as np
 
-from world.config import D_MAX, LABELS, N_BEAMS, PHI_SCALE
+from world.config import LABELS, PAPER_LAYOUT, SensorLayout
 from training.dataset import Dataset, read_csv
 from world.fileio import atomic_write_text, sha256_file
 
 RADII = (0.005, 0.01, 0.02, 0.05, 0.1)
 
 
-def rescale(X: np.ndarray) -> np.ndarray:
-    s = np.full(X.shape[1], 1.0 / D_MAX)
-    s[N_BEAMS] = 1.0 / PHI_SCALE
+def rescale(X: np.ndarray, layout: SensorLayout = PAPER_LAYOUT) -> np.ndarray:
+    """eq. 10 on the sensor columns of the layout (training.model.input_scale's factors)."""
+    s = layout.input_scale()
     return (X.astype(np.float64) * s).astype(np.float32)
 
 
@@ -91,7 +91,7 @@ def held_out(data: Dataset, Z: np.ndarray, train_idx: np.ndarray, test_idx: np.n
 
     y = data.y
     res: dict[str, Any] = {}
-    phi = data.X[:, N_BEAMS]
+    phi = data.X[:, data.layout.phi_index]
     rule = max((float((turn_toward_goal(phi[train_idx], b) == y[train_idx]).mean()), b) for b in (0.0, 2.5, 5.0, 10.0, 20.0))
     ok = turn_toward_goal(phi[test_idx], rule[1]) == y[test_idx]
     res["rule_turn_toward_goal"] = {"band_deg": rule[1], "test_accuracy": float(ok.mean()),
@@ -105,7 +105,7 @@ def held_out(data: Dataset, Z: np.ndarray, train_idx: np.ndarray, test_idx: np.n
     gb = _gb(seed).fit(Z[train_idx], y[train_idx])
     gb_pred = gb.predict(Z[test_idx])
     res["gradient_boosting"] = {"test_accuracy": float((gb_pred == y[test_idx]).mean()),
-                                "test_accuracy_by_abs_phi": by_abs_phi(data.X[test_idx, N_BEAMS], gb_pred == y[test_idx]),
+                                "test_accuracy_by_abs_phi": by_abs_phi(data.X[test_idx, data.layout.phi_index], gb_pred == y[test_idx]),
                                 "train_accuracy": float((gb.predict(Z[train_idx]) == y[train_idx]).mean()),
                                 "seconds": round(time.perf_counter() - t, 2)}
     if big_mlp:
@@ -148,7 +148,7 @@ def map_grouped(Z: np.ndarray, y: np.ndarray, per_map: int, seed: int) -> dict[s
 def more_data(Z: np.ndarray, y: np.ndarray, train_idx: np.ndarray, test_idx: np.ndarray, extra: Dataset,
               seed: int) -> list[dict[str, Any]]:
     """Gradient boosting on the train rows plus growing shares of other rows, tested on the same test rows."""
-    Ze = rescale(extra.X)
+    Ze = rescale(extra.X, extra.layout)
     out = []
     for n in sorted({0, len(extra) // 4, len(extra) // 2, len(extra)}):
         gb = _gb(seed).fit(np.concatenate([Z[train_idx], Ze[:n]]), np.concatenate([y[train_idx], extra.y[:n]]))
@@ -176,10 +176,12 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     try:
         data = read_csv(a.data)
+        if not data.layout.phi:
+            raise ValueError(f"{a.data}: its sensor layout ({data.layout.describe()}) has no phi; the study needs it")
     except ValueError as e:
         print(f"training.ceiling: error: {e}", file=sys.stderr)
         return 2
-    Z = rescale(data.X)
+    Z = rescale(data.X, data.layout)
     if a.split:
         sp = json.loads(Path(a.split).read_text())
         if sp["data"]["sha256"] != sha256_file(a.data):
@@ -207,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
     if per_map:
         res["map_grouped"] = map_grouped(Z, data.y, int(per_map), a.seed)
     if a.extra_data:
-        res["more_data"] = more_data(Z, data.y, train_idx, test_idx, read_csv(a.extra_data), a.seed)
+        res["more_data"] = more_data(Z, data.y, train_idx, test_idx, read_csv(a.extra_data, layout=data.layout), a.seed)
     model_path = Path(a.model) if a.model else (Path(a.split).with_name("policy.pt") if a.split else None)
     if model_path is not None and model_path.is_file():
         from training.model import load_checkpoint
@@ -217,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
             pred = model(torch.from_numpy(data.X[test_idx])).argmax(1).numpy()
         ok = pred == data.y[test_idx]
         res["policy"] = {"model": str(model_path), "test_accuracy": float(ok.mean()),
-                         "test_accuracy_by_abs_phi": by_abs_phi(data.X[test_idx, N_BEAMS], ok)}
+                         "test_accuracy_by_abs_phi": by_abs_phi(data.X[test_idx, data.layout.phi_index], ok)}
     res["best_held_out"] = max(((k, v["test_accuracy"]) for k, v in res["held_out"].items()), key=lambda kv: kv[1])
     res["seconds"] = round(time.perf_counter() - t0, 1)
     atomic_write_text(a.out, json.dumps(res, indent=1) + "\n")

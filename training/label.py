@@ -6,7 +6,8 @@
 
 The window shows only what the robot senses, heading up (the robot's frame): the half
 disc of radius d_max in front of it (the rear half is covered, as in the paper), the 17
-beams coloured per eq. 19 (green > 0.6 d_max, yellow > 0.3 d_max, red below), the obstacle
+beams (another sensor layout: --beams/--fov/..., its sector and beams, recorded in the
+sidecar's sensor_layout) coloured per eq. 19 (green > 0.6 d_max, yellow > 0.3 d_max, red below), the obstacle
 surface only where a beam hits it, and an arrow at phi towards the goal. The arrow keys
 record the decision (eq. 20): Up = 0 ahead, Left = 1 rotate left, Right = 2 rotate right.
 The robot is then re-placed at a new random free pose (uniform position connected to the
@@ -44,7 +45,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from world.config import BEAM_ANGLES_DEG, CSV_COLUMNS, D_MAX, LABELS, N_BEAMS
+from world.config import CSV_COLUMNS, LABELS, PAPER_LAYOUT, SensorLayout
 from world.planner import GeodesicField
 from world.sensors import observe
 from world.world import RobotConfig, World, WorldConfig, config_dict, sample_free_points, wrap_deg
@@ -55,7 +56,12 @@ from world.fileio import atomic_write_text, sha256_file
 LABEL_VERSION = 1
 KEY_NAMES: dict[str, int] = {"up": 0, "left": 1, "right": 2}  # eq. 20
 QUIT_KEYS = ("esc", "escape")
-HEADER = ",".join(CSV_COLUMNS) + "\n"
+HEADER = ",".join(CSV_COLUMNS) + "\n"  # the paper layout's; another layout: header(layout)
+
+
+def header(layout: SensorLayout = PAPER_LAYOUT) -> str:
+    """The dataset header line of the layout (the paper's: HEADER)."""
+    return ",".join(layout.columns + ("label",)) + "\n"
 
 
 class LabelError(ValueError):
@@ -70,14 +76,16 @@ class Scene:
     map_index: int  # how many maps were drawn before this one in this session (0-based)
     world: World
     pose: np.ndarray  # (3,) x, y, theta (deg)
-    obs: np.ndarray  # (18,) d1..d17 (px), phi (deg), float64, as written to the CSV (before rounding)
+    obs: np.ndarray  # (n_inputs,) the layout's d1..dN (px), phi (deg), ..., float64, as written to the CSV (before rounding)
+    layout: SensorLayout = PAPER_LAYOUT
 
 
-def format_row(obs: np.ndarray, label: int) -> str:
+def format_row(obs: np.ndarray, label: int, layout: SensorLayout = PAPER_LAYOUT) -> str:
     """One dataset line, as training.dataset writes it: 3 decimals, then the label."""
     obs = np.asarray(obs, dtype=np.float64).reshape(-1)
-    if obs.shape[0] != N_BEAMS + 1:
-        raise LabelError(f"observation of length {obs.shape[0]}, expected {N_BEAMS + 1} (d1..d17, phi)")
+    if obs.shape[0] != layout.n_inputs:
+        raise LabelError(f"observation of length {obs.shape[0]}, expected {layout.n_inputs} "
+                         f"({','.join(layout.columns[:2])}..{layout.columns[-1]})")
     if int(label) not in (0, 1, 2):
         raise LabelError(f"label {label!r} is not one of 0 (ahead), 1 (left), 2 (right)")
     return ",".join(f"{v:.3f}" for v in obs) + f",{int(label)}\n"
@@ -86,15 +94,15 @@ def format_row(obs: np.ndarray, label: int) -> str:
 class CsvAppender:
     """Append-only dataset CSV: one os.write + fsync per row on an O_APPEND descriptor."""
 
-    def __init__(self, path: str | os.PathLike) -> None:
-        self.path = Path(path)
+    def __init__(self, path: str | os.PathLike, layout: SensorLayout = PAPER_LAYOUT) -> None:
+        self.path, self.layout, self.header = Path(path), layout, header(layout)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         existed = self.path.is_file() and self.path.stat().st_size > 0
         if existed:
             self._check_existing()
         self.fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
         if not existed:
-            self._write(HEADER)
+            self._write(self.header)
             dfd = os.open(self.path.parent, os.O_RDONLY)  # make the new file's directory entry durable too
             try:
                 os.fsync(dfd)
@@ -108,8 +116,8 @@ class CsvAppender:
             first = f.readline().decode("utf-8", "replace")
             f.seek(-1, os.SEEK_END)
             last = f.read(1)
-        if first.strip().replace(" ", "") != HEADER.strip():
-            raise LabelError(f"{self.path}:1: header {first.strip()!r} is not the dataset header {HEADER.strip()!r}; "
+        if first.strip().replace(" ", "") != self.header.strip():
+            raise LabelError(f"{self.path}:1: header {first.strip()!r} is not the dataset header {self.header.strip()!r}; "
                              f"choose another --out or fix the file")
         if last != b"\n":
             raise LabelError(f"{self.path}: the last line is not terminated by a newline (a partial row?); "
@@ -127,7 +135,7 @@ class CsvAppender:
         os.fsync(self.fd)
 
     def append(self, obs: np.ndarray, label: int) -> str:
-        line = format_row(obs, label)
+        line = format_row(obs, label, self.layout)
         self._write(line)
         self.rows_written += 1
         return line
@@ -146,10 +154,12 @@ class LabelSession:
     """
 
     def __init__(self, out: str | os.PathLike | None = None, seed: int = 0, new_map_prob: float = 0.1,
-                 wcfg: WorldConfig = WorldConfig(), robot: RobotConfig = RobotConfig()) -> None:
+                 wcfg: WorldConfig = WorldConfig(), robot: RobotConfig = RobotConfig(),
+                 layout: SensorLayout = PAPER_LAYOUT) -> None:
         if not 0.0 <= new_map_prob <= 1.0:
             raise LabelError(f"new_map_prob={new_map_prob}: must be in [0, 1]")
         self.seed, self.new_map_prob, self.wcfg, self.robot = int(seed), float(new_map_prob), wcfg, robot
+        self.layout = layout
         ss = np.random.SeedSequence(self.seed)
         self._map_seeds, self._pose_seed = ss.spawn(2)
         self._rng = np.random.default_rng(self._pose_seed)  # poses and the new-map coin
@@ -160,7 +170,7 @@ class LabelSession:
         self.n_scenes = 0
         self.scene: Scene | None = None
         self.counts = [0, 0, 0]
-        self.appender = CsvAppender(out) if out is not None else None
+        self.appender = CsvAppender(out, layout) if out is not None else None
         self._sidecar_slot: int | None = None  # this session's entry in the sidecar's "sessions"
 
     def _new_map(self) -> None:
@@ -186,10 +196,11 @@ class LabelSession:
             self._new_map()
         assert self.world is not None
         pose = self._random_pose()
-        obs = observe(self.world, pose[None, :])[0]
-        if obs[N_BEAMS] < -179.9995:  # prints as -180.000, outside (-180, 180]: it is +180
-            obs[N_BEAMS] += 360.0
-        self.scene = Scene(self.n_scenes, self.n_maps - 1, self.world, pose, obs)
+        L = self.layout
+        obs = observe(self.world, pose[None, :], layout=L)[0]
+        if L.phi and obs[L.phi_index] < -179.9995:  # prints as -180.000, outside (-180, 180]: it is +180
+            obs[L.phi_index] += 360.0
+        self.scene = Scene(self.n_scenes, self.n_maps - 1, self.world, pose, obs, L)
         self.n_scenes += 1
         return self.scene
 
@@ -208,7 +219,8 @@ class LabelSession:
             "tool": "training.label", "tool_version": f"label v{LABEL_VERSION}", "format_version": FORMAT_VERSION,
             "seed": self.seed, "new_map_prob": self.new_map_prob,
             "world": config_dict(self.wcfg), "robot": config_dict(self.robot),
-            "sensor": {"n_beams": N_BEAMS, "d_max": D_MAX, "beam_angles_deg": [float(a) for a in BEAM_ANGLES_DEG],
+            "sensor": {"n_beams": self.layout.n_beams, "d_max": self.layout.d_max_px,
+                       "beam_angles_deg": [float(a) for a in self.layout.beam_angles_deg],
                        "origin": "robot centre", "phi": "deg in (-180, 180], + = goal to the left"},
             "labels": {str(i): name for i, name in enumerate(LABELS)},
             "keys": {"up": 0, "left": 1, "right": 2, "esc": "quit"},
@@ -237,6 +249,8 @@ class LabelSession:
         else:
             sessions[self._sidecar_slot] = me
         meta: dict[str, Any] = {"tool": "training.label", "format_version": FORMAT_VERSION, "sessions": sessions}
+        if self.layout != PAPER_LAYOUT:  # where training.dataset.read_csv finds it (absent: the paper's)
+            meta["sensor_layout"] = self.layout.to_dict()
         if final:
             n = self.appender.rows_before + self.appender.rows_written
             meta["n"] = n
@@ -261,7 +275,7 @@ def import_pygame():
     return pygame
 
 
-def beam_colour(d: float, d_max: float = D_MAX) -> tuple[int, int, int]:
+def beam_colour(d: float, d_max: float = PAPER_LAYOUT.d_max_px) -> tuple[int, int, int]:
     """Eq. 19: green if d > 0.6 d_max, yellow if d > 0.3 d_max, red otherwise."""
     if d > 0.6 * d_max:
         return (40, 170, 60)
@@ -321,35 +335,46 @@ class LabelWindow:
     def draw(self, scene: Scene, n_labeled: int, last: str = "") -> None:
         pg, s = self.pg, self.screen
         s.fill((60, 60, 64))  # outside the sensed region: nothing is known
-        R = D_MAX * self.SCALE
-        d = scene.obs[:N_BEAMS]
-        phi = float(scene.obs[N_BEAMS])
-        # the sensed half disc (front); the rear half is covered
-        front = [self._to_screen(a, D_MAX) for a in np.linspace(-90, 90, 91)]
+        L = scene.layout
+        dm = L.d_max_px
+        R = dm * self.SCALE
+        d = scene.obs[:L.n_beams]
+        phi = float(scene.obs[L.phi_index]) if L.phi else None
+        # the sensed sector (the paper's: the front half disc); the rest is covered
+        half = L.fov_deg / 2.0
+        front = [self._to_screen(a, dm) for a in np.linspace(-half, half, 181)]
         pg.draw.polygon(s, (235, 235, 228), [(self.cx, self.cy)] + front)
         # free space as far as the beams see: the polygon through the beam end points
-        ends = [self._to_screen(float(a), float(di)) for a, di in zip(BEAM_ANGLES_DEG, d)]
+        ends = [self._to_screen(float(a), float(di)) for a, di in zip(L.beam_angles_deg, d)]
         pg.draw.polygon(s, (250, 250, 250), [(self.cx, self.cy)] + ends)
         # obstacle surface where beams hit it: dots at the hits, joined between neighbouring hits
-        hit = d < D_MAX - 1e-6
-        for i in range(N_BEAMS - 1):
+        hit = d < dm - 1e-6
+        for i in range(L.n_beams - 1):
             if hit[i] and hit[i + 1] and abs(d[i] - d[i + 1]) < 60.0:
                 pg.draw.line(s, (25, 25, 25), ends[i], ends[i + 1], 4)
         for i in np.flatnonzero(hit):
             pg.draw.circle(s, (25, 25, 25), (int(ends[i][0]), int(ends[i][1])), 5)
         # the beams, coloured per eq. 19
-        for i in range(N_BEAMS):
-            pg.draw.line(s, beam_colour(float(d[i])), (self.cx, self.cy), ends[i], 2)
-        pg.draw.arc(s, (120, 120, 120), pg.Rect(self.cx - R, self.cy - R, 2 * R, 2 * R), 0, math.pi, 1)
-        # the covered rear half (the beams do not see behind the robot)
-        pg.draw.rect(s, (60, 60, 64), pg.Rect(0, self.cy + 1, self.W, self.H - self.cy))
-        pg.draw.circle(s, (45, 45, 48), (self.cx, self.cy), int(R), draw_bottom_left=True, draw_bottom_right=True)
-        s.blit(self.small.render("rear half: not sensed", True, (150, 150, 150)), (self.cx + 40, self.cy + 30))
+        for i in range(L.n_beams):
+            pg.draw.line(s, beam_colour(float(d[i]), dm), (self.cx, self.cy), ends[i], 2)
+        if L.fov_deg <= 180.0:
+            pg.draw.arc(s, (120, 120, 120), pg.Rect(self.cx - R, self.cy - R, 2 * R, 2 * R), 0, math.pi, 1)
+            # the covered rear half (the beams do not see behind the robot)
+            pg.draw.rect(s, (60, 60, 64), pg.Rect(0, self.cy + 1, self.W, self.H - self.cy))
+            pg.draw.circle(s, (45, 45, 48), (self.cx, self.cy), int(R), draw_bottom_left=True, draw_bottom_right=True)
+            s.blit(self.small.render("rear half: not sensed", True, (150, 150, 150)), (self.cx + 40, self.cy + 30))
         # the robot disc and its heading
         rr = max(4, int(RobotConfig().radius * self.SCALE))
         pg.draw.circle(s, (30, 90, 200), (self.cx, self.cy), rr)
         pg.draw.line(s, (255, 255, 255), (self.cx, self.cy), (self.cx, self.cy - rr), 2)
         # the goal direction: an arrow at phi (drawn over the cover when the goal is behind)
+        self._goal_arrow(phi)
+        self._text(scene, n_labeled, last, phi)
+
+    def _goal_arrow(self, phi: float | None) -> None:
+        if phi is None:  # a layout without phi: no goal direction to show
+            return
+        pg, s = self.pg, self.screen
         tip = self._to_screen(phi, 150.0)
         base = self._to_screen(phi, 25.0)
         pg.draw.line(s, (30, 60, 230), base, tip, 5)
@@ -357,9 +382,13 @@ class LabelWindow:
             wing = (tip[0] - 22 * math.sin(math.radians(phi + 180 + side * 25)),
                     tip[1] - 22 * math.cos(math.radians(phi + 180 + side * 25)))
             pg.draw.line(s, (30, 60, 230), tip, wing, 5)
-        # text
+
+    def _text(self, scene: Scene, n_labeled: int, last: str, phi: float | None) -> None:
+        pg, s = self.pg, self.screen
+        d = scene.obs[:scene.layout.n_beams]
+        goal = f"goal direction phi = {phi:+.1f} deg   " if phi is not None else ""
         lines = [f"scene {scene.index + 1}   labeled {n_labeled}   map {scene.map_index + 1}",
-                 f"goal direction phi = {phi:+.1f} deg   nearest obstacle {float(d.min()):.0f} px"]
+                 f"{goal}nearest obstacle {float(d.min()):.0f} px"]
         for k, t in enumerate(lines):
             s.blit(self.font.render(t, True, (255, 255, 255)), (12, 10 + 24 * k))
         help_ = "Up: ahead (0)   Left: rotate left (1)   Right: rotate right (2)   Esc: quit"
@@ -448,12 +477,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-rows", type=int, default=None, help="quit after this many rows (0: draw the first scene, then quit)")
     ap.add_argument("--script", type=Path, default=None, help="file of key names (up/left/right/esc), posted as key events")
     ap.add_argument("--script-interval", type=float, default=0.05, help="seconds between scripted key events")
+    from training.collect import add_layout_args, layout_from_args
+
+    add_layout_args(ap)
     a = ap.parse_args(argv)
+    layout = layout_from_args(a, ap)
     try:
         script = read_script(a.script) if a.script is not None else []
         if a.max_rows is not None and a.max_rows < 0:
             raise LabelError(f"--max-rows {a.max_rows}: must be >= 0")
-        session = LabelSession(a.out, seed=a.seed, new_map_prob=a.new_map_prob)
+        session = LabelSession(a.out, seed=a.seed, new_map_prob=a.new_map_prob, layout=layout)
     except (LabelError, OSError) as e:
         print(f"training.label: error: {e}", file=sys.stderr)
         return 2

@@ -35,13 +35,24 @@ import numpy as np
 import torch
 from torch import nn
 
-from world.config import D_MAX, FEATURE_COLUMNS, N_BEAMS
+from world.config import PAPER_LAYOUT, SensorLayout
 from training.dataset import read_csv
 from training.model import PolicyNet, load_checkpoint, save_checkpoint
 from training.onnx_export import export as onnx_export
 
-RAW_UNIT = np.array([1.0] * N_BEAMS + [0.01])  # real units per raw integer unit (px, centidegrees)
-RAW_BOUND = np.array([D_MAX] * N_BEAMS + [18000.0])
+def raw_unit(layout: SensorLayout = PAPER_LAYOUT) -> np.ndarray:
+    """Real units per raw integer unit of each sensor input: px for the ranges and goal_dist, centidegrees for phi."""
+    return np.array([1.0] * layout.n_beams + ([0.01] if layout.phi else []) + ([1.0] if layout.goal_dist else []))
+
+
+def raw_bound(layout: SensorLayout = PAPER_LAYOUT) -> np.ndarray:
+    """The largest raw magnitude of each sensor input: d_max_px, 18000 centidegrees, goal_dist_max_px."""
+    return np.array([layout.d_max_px] * layout.n_beams + ([18000.0] if layout.phi else [])
+                    + ([layout.goal_dist_max_px] if layout.goal_dist else []))
+
+
+RAW_UNIT = raw_unit()  # the paper layout's
+RAW_BOUND = raw_bound()
 
 
 def _ste_round(x: torch.Tensor) -> torch.Tensor:
@@ -80,9 +91,14 @@ class FakeQuant:
         self.w0_qmax = 127 if dtype == "int8" else 32767
         self.linears = [m for m in net.layers if isinstance(m, nn.Linear)]
         self.acts = [m for m in net.layers if not isinstance(m, nn.Linear)]
-        k = np.floor(np.log2(32767.0 / RAW_BOUND)) if dtype == "int8" else np.zeros(len(RAW_BOUND))
+        if net.config.n_prev:
+            raise ValueError(f"QAT models the memoryless contract; the model has n_prev={net.config.n_prev}")
+        lay = net.config.layout
+        self.raw_unit = raw_unit(lay)
+        bound = raw_bound(lay)
+        k = np.floor(np.log2(32767.0 / bound)) if dtype == "int8" else np.zeros(len(bound))
         # column factor of the folded first layer: input_scale * raw unit * 2^-k (export/quantize.py)
-        self.col0 = torch.tensor(net.input_scale.numpy() * RAW_UNIT * 2.0 ** -k, dtype=torch.float32)
+        self.col0 = torch.tensor(net.input_scale.numpy() * self.raw_unit * 2.0 ** -k, dtype=torch.float32)
         self.ranges: list[tuple[float, float]] = []
 
     def _slope(self, act: nn.Module) -> float:
@@ -100,7 +116,8 @@ class FakeQuant:
             self.ranges.append((lo, hi))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        raw = _ste_round(obs / torch.tensor(RAW_UNIT, dtype=torch.float32)) * torch.tensor(RAW_UNIT, dtype=torch.float32)
+        unit = torch.tensor(self.raw_unit, dtype=torch.float32)
+        raw = _ste_round(obs / unit) * unit
         h = raw * self.net.input_scale
         n = len(self.linears)
         for i, L in enumerate(self.linears):
@@ -119,8 +136,8 @@ def kl(p_logits: torch.Tensor, q_logits: torch.Tensor) -> torch.Tensor:
     return (lp.exp() * (lp - torch.log_softmax(q_logits, dim=1))).sum(dim=1).mean()
 
 
-def read_X(path: Path) -> np.ndarray:
-    return read_csv(path).X.astype(np.float32)
+def read_X(path: Path, layout: SensorLayout | None = None) -> np.ndarray:
+    return read_csv(path, layout=layout).X.astype(np.float32)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -142,13 +159,13 @@ def main(argv: list[str] | None = None) -> int:
     torch.manual_seed(a.seed)
     teacher, ckpt = load_checkpoint(a.model)
     student, _ = load_checkpoint(a.model)
-    X = read_X(Path(a.data))
+    X = read_X(Path(a.data), teacher.config.layout)  # the model's sensor layout; a dataset of another fails
     split = ckpt.get("split", {})
     if split.get("train"):
         X = X[np.asarray(split["train"], dtype=np.int64)]
     parts = [X]
     if a.visited:
-        parts.append(read_X(Path(a.visited)))
+        parts.append(read_X(Path(a.visited), teacher.config.layout))
     X = torch.from_numpy(np.concatenate(parts))
     with torch.no_grad():
         T = teacher(X)
@@ -185,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
                     "float_teacher_agreement": keep}
     save_checkpoint(out / "policy.pt", student, extra)
     # the rows the fq path was calibrated on: pass them to the generator (CALIB=) so the ranges match
-    hdr = ",".join(FEATURE_COLUMNS)
+    hdr = ",".join(teacher.config.layout.columns)
     np.savetxt(out / "calib.csv", X.numpy(), delimiter=",", header=hdr, comments="", fmt="%.3f")
     if (src / "test.csv").is_file():
         shutil.copy(src / "test.csv", out / "test.csv")
