@@ -238,6 +238,13 @@ def test_nine_beam_dataset_trains_and_exports_with_its_layout(tmp_path):
     net, _ = load_checkpoint(out / "policy.pt")
     assert net.config.layout == L
     assert read_csv(out / "visited.csv").layout == L and read_csv(out / "test.csv").X.shape[1] == 11
+    # the evaluation senses with the model's layout (its ONNX metadata): torch and APF drive 9 beams + phi + goal_dist
+    r = _run("host_sim.evaluate", "--n", "3", "--policies", "torch+shield,apf", "--model", str(out / "policy.pt"),
+             "--out-dir", str(tmp_path / "eval"), "--no-figures")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "sensor layout 9 beams over 120 deg" in r.stderr
+    doc = json.loads((tmp_path / "eval" / "eval.json").read_text())
+    assert SensorLayout.from_dict(doc["sensor_layout"]) == L and doc["policies"] == ["torch+shield", "apf"]
 
 
 def test_a_dataset_of_another_layout_without_or_against_its_sidecar_is_refused(tmp_path):
