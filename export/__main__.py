@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounding", default="double", choices=ROUNDINGS,
                     help="requantization rounding, written into the header (default %(default)s)")
     ap.add_argument("--calib", default=None,
-                    help="calibration dataset CSV (d1..d17,phi[,label]), or several separated by commas (rows "
+                    help="calibration dataset CSV (nav: the layout's d1..dN[,phi][,goal_dist][,label]; generic: numeric columns), or several separated by commas (rows "
                          "concatenated); default build/data/expert.csv (make export adds the model's visited.csv)")
     ap.add_argument("--calib-method", default="auto", choices=CALIB_METHODS,
                     help="activation ranges from the calibration outputs; auto = percentile for int8, "
@@ -49,6 +49,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--qdq-act", default="separate", choices=("separate", "fused"),
                     help="a QDQ model's activation between two grids: its own layer (separate, honours both grids) "
                          "or fused into the layer before (one rounding; export/README.md) (default %(default)s)")
+    ap.add_argument("--contract", default="auto", choices=("auto", "nav", "generic"),
+                    help="nav: a navigation policy (inputs of its sensor_layout metadata, the paper's without it); "
+                         "generic: any MLP, a plain input vector with ranges from --calib (a CSV of numeric columns, "
+                         "header optional, optional trailing label column); auto (default): nav when the model "
+                         "carries navpolicy metadata, or has none and exactly 18 inputs and 3 outputs, else generic")
     ap.add_argument("--output", default=None, help="graph output to compile (default: probs/logits/first)")
     ap.add_argument("--out-dir", default=None, help="output folder (default build/firmware/<dtype>/); with several "
                     "dtypes the parent of one <dtype>/ folder each")
@@ -67,7 +72,8 @@ def main(argv: list[str] | None = None) -> int:
         mirror = (Path(a.build) / "firmware",) if (d == "int8" and not a.out_dir) else ()
         try:
             qm = export(a.model, d, a.rounding, a.calib, out, a.cc, a.calib_method, a.percentile, a.output, mirror,
-                        weights=a.weights, first_weights=a.first_weights, scan_sector=a.scan_sector, qdq_act=a.qdq_act)
+                        weights=a.weights, first_weights=a.first_weights, scan_sector=a.scan_sector, qdq_act=a.qdq_act,
+                        contract=a.contract)
         except (UnsupportedModelError, QuantizationError, BuildError, ManifestError, OSError, ValueError) as e:
             msg = str(e)
             if not isinstance(e, OSError) and str(a.model) not in msg and not (a.calib and any(p.strip() and p.strip() in msg for p in str(a.calib).split(","))):
@@ -75,6 +81,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"export: error: {msg}", file=sys.stderr)
             print(f"export: nothing was written for {d}: {set_state(out)}", file=sys.stderr)
             return 1
+        kind = qm.get("kind", "nav")
+        print(f"export: contract {kind}" + (" (chosen by --contract auto)" if a.contract == "auto" else ""))
         print(f"export: {d} ({qm['rounding']}) -> {set_state(out)}  [{qm['n_in']} -> "
               f"{' -> '.join(str(L['n_out']) for L in qm['layers'])}; {weight_bytes(qm)} B constants, "
               f"{scratch_bytes(qm)} B scratch]" + (f" (+ mirrored to {mirror[0]}/)" if mirror else ""))

@@ -34,7 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from export.codegen import header_text, model_json_text
-from export.contract import D_MAX_PX, N_RANGES, N_SENSORS, SENSOR_COLUMNS
+from export.contract import N_ACTIONS, N_SENSORS, PAPER_LAYOUT, SENSOR_COLUMNS, SensorLayout, generic_inputs
+from export.emulator import InputSpec
 from export.csources import FIRMWARE_C, HOST_PROGRAMS, REPO, host_cflags, policy_sources
 from export.onnx_reader import load_model, memory_columns
 from export.qdq_in import is_qdq, quantize_qdq
@@ -50,13 +51,17 @@ class BuildError(RuntimeError):
     """A compile step failed; the message carries the command and the compiler's output."""
 
 
-def read_inputs_csv(path: str | os.PathLike, n_prev: int = 0) -> np.ndarray:
-    """Raw-unit inputs (N, 18) float64 from a dataset CSV (d1..d17,phi[,label]); no training import.
+def read_inputs_csv(path: str | os.PathLike, n_prev: int = 0, layout: SensorLayout = PAPER_LAYOUT) -> np.ndarray:
+    """Float-entry inputs (N, n_sensors) float64 from a dataset CSV (the layout's sensor columns
+    d1..dN[,phi][,goal_dist], then optional columns such as label); no training import.
 
-    n_prev > 0 (a short-memory model): if the columns after phi are the model's memory columns
+    n_prev > 0 (a short-memory model): if the columns after the sensors are the model's memory columns
     (prev1_ahead, prev1_left, prev1_right, ..., the ONNX `input_columns`), they are read too and
-    must be 0/1: (N, 18 + 3 n_prev). Otherwise only the 18 sensor columns are returned and the
+    must be 0/1: (N, n_sensors + 3 n_prev). Otherwise only the sensor columns are returned and the
     quantizer adds synthetic memory columns (export.quantize.memory_calibration)."""
+    CSV_HEADER = tuple(layout.sensor_columns())
+    N_SENSORS = len(CSV_HEADER)
+    N_RANGES, D_MAX_PX = layout.n_beams, layout.d_max_px
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such calibration CSV (make data writes build/data/expert.csv; "
@@ -80,8 +85,9 @@ def read_inputs_csv(path: str | os.PathLike, n_prev: int = 0) -> np.ndarray:
     if X.shape[0] == 0:
         raise ValueError(f"{path}: no rows")
     if X.shape[1] < N_SENSORS:
-        raise ValueError(f"{path}:2: {X.shape[1]} columns, expected 18 (d1..d17,phi) or 19 (+label)")
-    mem_names = tuple(memory_columns(n_prev)[N_SENSORS:]) if n_prev else ()
+        raise ValueError(f"{path}:2: {X.shape[1]} columns, expected {N_SENSORS} ({','.join(CSV_HEADER[:2])}.."
+                         f"{CSV_HEADER[-1]}) or {N_SENSORS + 1} (+label)")
+    mem_names = tuple(memory_columns(n_prev, layout)[N_SENSORS:]) if n_prev else ()
     n_mem = len(mem_names) if mem_names and header[N_SENSORS:N_SENSORS + len(mem_names)] == mem_names else 0
     if n_mem and X.shape[1] < N_SENSORS + n_mem:
         raise ValueError(f"{path}:2: {X.shape[1]} columns, the header names {N_SENSORS + n_mem} (+ memory columns)")
@@ -94,10 +100,17 @@ def read_inputs_csv(path: str | os.PathLike, n_prev: int = 0) -> np.ndarray:
     if len(bad_d):
         r, c = (int(v) for v in bad_d[0])
         raise ValueError(f"{path}:{r + 2}: column d{c + 1}: range {X[r, c]:g} outside [0, {D_MAX_PX}]")
-    bad_p = np.argwhere(~((X[:, N_RANGES] > -180) & (X[:, N_RANGES] <= 180)))
-    if len(bad_p):
-        r = int(bad_p[0][0])
-        raise ValueError(f"{path}:{r + 2}: column phi: {X[r, N_RANGES]:g} outside (-180, 180]")
+    if layout.phi:
+        bad_p = np.argwhere(~((X[:, N_RANGES] > -180) & (X[:, N_RANGES] <= 180)))
+        if len(bad_p):
+            r = int(bad_p[0][0])
+            raise ValueError(f"{path}:{r + 2}: column phi: {X[r, N_RANGES]:g} outside (-180, 180]")
+    if layout.goal_dist:
+        g = layout.goal_index
+        bad_g = np.argwhere((X[:, g] < 0) | (X[:, g] > layout.goal_dist_max_px))
+        if len(bad_g):
+            r = int(bad_g[0][0])
+            raise ValueError(f"{path}:{r + 2}: column goal_dist: {X[r, g]:g} outside [0, {layout.goal_dist_max_px}]")
     if n_mem:
         bad_m = np.argwhere(~((M == 0) | (M == 1)))
         if len(bad_m):
@@ -107,20 +120,95 @@ def read_inputs_csv(path: str | os.PathLike, n_prev: int = 0) -> np.ndarray:
     return X
 
 
-def read_calib(calib: str | os.PathLike | list | tuple, n_prev: int = 0) -> np.ndarray:
-    """Calibration inputs (N, 18) from one CSV, or several: a list or a comma-separated string
-    ("build/data/expert.csv,build/model/visited.csv"), rows concatenated in that order. For a memory
-    model, a sensors-only CSV beside one with the memory columns gets synthetic memory columns
-    (export.quantize.memory_calibration), as a sensors-only calibration as a whole does."""
+def _csv_parts(calib) -> list[Path]:
     if isinstance(calib, (list, tuple)):
         parts = [Path(p) for p in calib]
     else:
         parts = [Path(p.strip()) for p in str(calib).split(",") if p.strip()]
     if not parts:
         raise ValueError(f"--calib {calib!r}: no CSV named")
-    blocks = [read_inputs_csv(p, n_prev) for p in parts]
+    return parts
+
+
+def read_generic_csv(path: str | os.PathLike, n_in: int) -> np.ndarray:
+    """A generic model's calibration rows (N, n_in) float64 from a CSV of plain numeric columns.
+    Header: optional, detected as a first line with a cell that is not a number (its names are not
+    checked). Label: a row of n_in + 1 columns has a trailing label column, which is dropped (any
+    other width is an error naming it). Every input value must be finite."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such calibration CSV")
+    try:
+        lines = path.read_text().splitlines()
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not a text (UTF-8) file ({e.reason} at byte {e.start})") from None
+    rows, start = [], 0
+    if lines:
+        try:
+            [float(c) for c in lines[0].split(",")]
+        except ValueError:
+            start = 1  # a header line
+    for lineno, line in enumerate(lines[start:], start=start + 1):
+        if not line.strip():
+            continue
+        cells = line.split(",")
+        if len(cells) not in (n_in, n_in + 1):
+            raise ValueError(f"{path}:{lineno}: {len(cells)} columns; the model has {n_in} inputs "
+                             f"(expected {n_in}, or {n_in + 1} with a trailing label)")
+        try:
+            v = [float(c) for c in cells[:n_in]]
+        except ValueError:
+            bad = next(i for i, c in enumerate(cells[:n_in]) if not _is_float(c))
+            raise ValueError(f"{path}:{lineno}: column {bad + 1}: {cells[bad].strip()!r} is not a number") from None
+        if not all(np.isfinite(v)):
+            bad = int(np.flatnonzero(~np.isfinite(v))[0])
+            raise ValueError(f"{path}:{lineno}: column {bad + 1}: non-finite value {cells[bad].strip()!r}")
+        rows.append(v)
+    if not rows:
+        raise ValueError(f"{path}: no rows")
+    return np.asarray(rows, dtype=np.float64)
+
+
+def _is_float(c: str) -> bool:
+    try:
+        float(c)
+        return True
+    except ValueError:
+        return False
+
+
+def read_generic_calib(calib, n_in: int) -> np.ndarray:
+    """read_generic_csv of one CSV or several (a list or a comma-separated string), rows concatenated."""
+    return np.concatenate([read_generic_csv(p, n_in) for p in _csv_parts(calib)])
+
+
+CONTRACTS = ("auto", "nav", "generic")
+
+
+def choose_contract(fm, contract: str = "auto") -> str:
+    """auto: nav when the model carries navigation metadata (onnx_reader NAV_METADATA_KEYS), or has
+    none and exactly the paper's 18 inputs and 3 outputs; generic otherwise."""
+    if contract not in CONTRACTS:
+        raise ValueError(f"--contract {contract!r} is not one of {', '.join(CONTRACTS)}")
+    if contract != "auto":
+        if contract == "generic" and fm.n_prev:
+            raise ValueError(f"--contract generic: the model declares n_prev={fm.n_prev} (a short-memory navigation "
+                             "policy); export it with --contract nav")
+        return contract
+    if fm.nav_meta:
+        return "nav"
+    return "nav" if (fm.n_in == N_SENSORS and fm.n_out == N_ACTIONS) else "generic"
+
+
+def read_calib(calib: str | os.PathLike | list | tuple, n_prev: int = 0, layout: SensorLayout = PAPER_LAYOUT) -> np.ndarray:
+    """Calibration inputs (N, 18) from one CSV, or several: a list or a comma-separated string
+    ("build/data/expert.csv,build/model/visited.csv"), rows concatenated in that order. For a memory
+    model, a sensors-only CSV beside one with the memory columns gets synthetic memory columns
+    (export.quantize.memory_calibration), as a sensors-only calibration as a whole does."""
+    parts = _csv_parts(calib)
+    blocks = [read_inputs_csv(p, n_prev, layout) for p in parts]
     if len({b.shape[1] for b in blocks}) > 1:  # sensors-only CSVs beside ones with the memory columns
-        blocks = [b if b.shape[1] > N_SENSORS else np.concatenate([b, memory_calibration(len(b), n_prev)], axis=1)
+        blocks = [b if b.shape[1] > layout.n_sensors else np.concatenate([b, memory_calibration(len(b), n_prev)], axis=1)
                   for b in blocks]
     return np.concatenate(blocks)
 
@@ -135,8 +223,8 @@ def _first_bad_line(path: Path, err: Exception) -> str:
                 continue
             cells = line.rstrip("\r\n").split(",")
             n_first = n_first or len(cells)
-            if len(cells) != n_first or len(cells) < N_SENSORS:
-                return f"{path}:{lineno}: {len(cells)} columns, expected {max(n_first, N_SENSORS)}"
+            if len(cells) != n_first:
+                return f"{path}:{lineno}: {len(cells)} columns, expected {n_first}"
             for i, c in enumerate(cells):
                 try:
                     float(c)
@@ -418,9 +506,11 @@ def export(model: str | os.PathLike, dtype: str = "int8", rounding: str = "doubl
            cc: str | None = None, calib_method: str = "auto", percentile: float | None = None,
            output: str | None = None, mirror_dirs: tuple = (), compile_c_too: bool = True,
            calib_X: np.ndarray | None = None, weights: str = "gptq", first_weights: str = "auto",
-           eval_tool: bool = True, scan_sector: str = "min", qdq_act: str = "separate") -> dict:
-    """Run the whole export for one dtype; returns the quantized model dict. Raises on any error, and
-    then out_dir holds what it held before (set_state(out_dir) says what)."""
+           eval_tool: bool = True, scan_sector: str = "min", qdq_act: str = "separate",
+           contract: str = "auto") -> dict:
+    """Run the whole export for one dtype; returns the quantized model dict (its "kind" key is
+    "generic" for the generic contract; choose_contract). Raises on any error, and then out_dir
+    holds what it held before (set_state(out_dir) says what)."""
     cc = cc or os.environ.get("CC", "cc")
     if scan_sector not in SECTORS:
         raise ValueError(f"scan sector rule {scan_sector!r}: supported {', '.join(SECTORS)}")
@@ -431,13 +521,28 @@ def export(model: str | os.PathLike, dtype: str = "int8", rounding: str = "doubl
         qm = quantize_qdq(model, rounding=rounding, act=qdq_act, output=output)
     else:
         fm = load_model(model, output=output)
-        if calib_X is None:
-            if dtype == "float32":  # no calibration in the float build
-                calib_X = np.zeros((1, N_SENSORS))
-            else:
-                calib_X = read_calib(calib if calib is not None else REPO / "build/data/expert.csv", fm.n_prev)
+        kind = choose_contract(fm, contract)
+        layout = fm.layout or PAPER_LAYOUT
+        if kind == "generic":  # the input domain comes from the calibration rows (also for float32)
+            if calib_X is None:
+                if calib is None:
+                    raise ValueError(f"{model}: a generic model ({fm.n_in} inputs, {fm.n_out} outputs) needs --calib: "
+                                     "its input ranges come from the calibration CSV")
+                calib_X = read_generic_calib(calib, fm.n_in)
+            calib_X = np.asarray(calib_X, dtype=np.float64)
+            if calib_X.ndim != 2 or calib_X.shape[1] != fm.n_in or not len(calib_X):
+                raise ValueError(f"calibration inputs have shape {calib_X.shape}, expected (N>0, {fm.n_in})")
+            spec = InputSpec(None, generic_inputs(calib_X.min(axis=0), calib_X.max(axis=0)))
+        else:
+            spec = InputSpec(layout)
+            if calib_X is None:
+                if dtype == "float32":  # no calibration in the float build
+                    calib_X = np.zeros((1, layout.n_sensors))
+                else:
+                    calib_X = read_calib(calib if calib is not None else REPO / "build/data/expert.csv", fm.n_prev,
+                                         layout)
         qm = quantize(fm, calib_X, dtype=dtype, rounding=rounding, calib=calib_method, percentile=percentile,
-                      weights=weights, first_weights=first_weights)
+                      weights=weights, first_weights=first_weights, spec=spec)
     qm["scan_sector"] = scan_sector  # policy_weights.h POLICY_SCAN_SECTOR (firmware_c/policy_scan.h)
     out_dir = Path(out_dir) if out_dir is not None else default_out_dir(REPO / "build", dtype)
     if out_dir.exists() and not out_dir.is_dir():

@@ -25,7 +25,10 @@ from typing import Callable
 
 import numpy as np
 
-from export.contract import D_MAX_PX, MEM_NONE, N_ACTIONS, N_SENSORS, PHI_RAW_MAX  # noqa: F401 (re-exported)
+from dataclasses import replace
+
+from export.contract import (D_MAX_PX, MEM_NONE, N_ACTIONS, N_SENSORS, PAPER_LAYOUT, PHI_RAW_MAX,  # noqa: F401
+                             PHI_UNIT, GenericInputs, SensorLayout)
 
 INT32_MIN = -(1 << 31)
 INT32_MAX = (1 << 31) - 1
@@ -103,20 +106,94 @@ def quantize_multiplier(r: float, bits: int = 31) -> tuple[int, int]:
 
 # --- input sanitization (C: policy.c policy_sanitize_raw, policy_f32.c policy_raw_from_f32) --
 
-def sanitize_raw(raw, d_max: int = D_MAX_PX) -> tuple[np.ndarray, np.ndarray]:
-    """Integer entry: ranges clamped to [0, d_max] px, phi wrapped once into (-18000, 18000],
-    memory one-hot entries (columns 18..) clamped to [0, 1]."""
+class InputSpec:
+    """The input domain of one contract (export/contract.py): a nav layout (+ n_prev one-hot blocks)
+    or a generic model's per-input [lo, hi] and raw units. spec_of() builds it from a quantized model
+    dict, a SensorLayout or a d_max (the paper layout with that d_max)."""
+
+    def __init__(self, layout: SensorLayout | None = PAPER_LAYOUT, generic: GenericInputs | None = None) -> None:
+        self.layout, self.generic = (None, generic) if generic is not None else (layout or PAPER_LAYOUT, None)
+        self.kind = "generic" if generic is not None else "nav"
+        if self.layout is not None:
+            L = self.layout
+            self.nb, self.d_max, self.phi, self.goal = L.n_beams, L.d_max_px, L.phi_index, L.goal_index
+            self.goal_max, self.n_sensors = L.goal_dist_max_px, L.n_sensors
+        else:
+            self.raw_lo = np.asarray(generic.raw_lo(), dtype=np.int64)
+            self.raw_hi = np.asarray(generic.raw_hi(), dtype=np.int64)
+            self.lo32 = np.asarray(generic.lo, dtype=np.float32)
+            self.hi32 = np.asarray(generic.hi, dtype=np.float32)
+            self.scale32 = np.asarray([2.0 ** p for p in generic.p], dtype=np.float32)
+            self.nan32 = np.clip(np.float32(0), self.lo32, self.hi32).astype(np.float32)
+
+    def raw_bounds(self, n_in: int) -> tuple[np.ndarray, np.ndarray]:
+        """The raw domain per input (int): ranges [0, d_max], phi [-18000, 18000], goal [0, max], one-hots [0, 1]."""
+        if self.generic is not None:
+            return self.raw_lo.copy(), self.raw_hi.copy()
+        lo, hi = np.zeros(n_in, dtype=np.int64), np.ones(n_in, dtype=np.int64)
+        hi[:self.nb] = self.d_max
+        if self.phi is not None:
+            lo[self.phi], hi[self.phi] = -PHI_RAW_MAX, PHI_RAW_MAX
+        if self.goal is not None:
+            hi[self.goal] = self.goal_max
+        return lo, hi
+
+    def raw_unit(self, n_in: int) -> np.ndarray:
+        """Real (float-entry) units per raw unit: px 1, phi 1/100 deg, one-hots 1; generic 2^-p."""
+        if self.generic is not None:
+            return np.asarray([2.0 ** -p for p in self.generic.p])
+        u = np.ones(n_in)
+        if self.phi is not None:
+            u[self.phi] = 1.0 / PHI_UNIT
+        return u
+
+
+def spec_of(arg) -> InputSpec:
+    """InputSpec from a quantized model dict (its `sensor_layout` / `generic_inputs`), an InputSpec,
+    a SensorLayout, or an int d_max (the paper layout with that range bound)."""
+    if isinstance(arg, InputSpec):
+        return arg
+    if isinstance(arg, SensorLayout):
+        return InputSpec(arg)
+    if isinstance(arg, dict):
+        if arg.get("kind") == "generic":
+            return InputSpec(None, GenericInputs.from_dict(arg["generic_inputs"]))
+        if "sensor_layout" in arg:
+            return InputSpec(SensorLayout.from_dict(arg["sensor_layout"]))
+        arg = arg.get("d_max_px", D_MAX_PX)
+    d = int(arg)
+    return InputSpec(PAPER_LAYOUT if d == D_MAX_PX else replace(PAPER_LAYOUT, d_max_px=d))
+
+
+def sanitize_raw(raw, d_max=D_MAX_PX) -> tuple[np.ndarray, np.ndarray]:
+    """Integer entry (d_max: an int, a model dict or an InputSpec, spec_of): nav: ranges clamped to
+    [0, d_max] px, phi wrapped once into (-18000, 18000], goal_dist clamped to [0, goal_dist_max] px,
+    memory one-hot entries (after the sensors) clamped to [0, 1]; generic: each input clamped to its
+    raw domain [raw_lo, raw_hi]."""
+    sp = spec_of(d_max)
     r = _i64(raw).copy()
-    d = r[:, :N_SENSORS - 1]
-    dc = np.clip(d, 0, d_max)
-    p = r[:, N_SENSORS - 1]
-    pw = np.where(p > PHI_RAW_MAX, p - 2 * PHI_RAW_MAX, np.where(p <= -PHI_RAW_MAX, p + 2 * PHI_RAW_MAX, p))
-    m = r[:, N_SENSORS:]
+    if sp.generic is not None:
+        rc = np.clip(r, sp.raw_lo, sp.raw_hi)
+        return rc, np.any(rc != r, axis=1)
+    nb, ns = sp.nb, sp.n_sensors
+    d = r[:, :nb]
+    dc = np.clip(d, 0, sp.d_max)
+    bad = np.any(dc != d, axis=1)
+    r[:, :nb] = dc
+    if sp.phi is not None:
+        p = r[:, sp.phi]
+        pw = np.where(p > PHI_RAW_MAX, p - 2 * PHI_RAW_MAX, np.where(p <= -PHI_RAW_MAX, p + 2 * PHI_RAW_MAX, p))
+        bad |= pw != p
+        r[:, sp.phi] = pw
+    if sp.goal is not None:
+        g = r[:, sp.goal]
+        gc = np.clip(g, 0, sp.goal_max)
+        bad |= gc != g
+        r[:, sp.goal] = gc
+    m = r[:, ns:]
     mc = np.clip(m, 0, 1)
-    bad = np.any(dc != d, axis=1) | (pw != p) | np.any(mc != m, axis=1)
-    r[:, :N_SENSORS - 1] = dc
-    r[:, N_SENSORS - 1] = pw
-    r[:, N_SENSORS:] = mc
+    bad |= np.any(mc != m, axis=1)
+    r[:, ns:] = mc
     return r, bad
 
 
@@ -133,30 +210,65 @@ def _round_clamped_f32(d: np.ndarray, hi: int) -> tuple[np.ndarray, np.ndarray]:
     return rd, np.any(nan_d | lo | over, axis=1)
 
 
-def raw_from_f32(X, d_max: int = D_MAX_PX) -> tuple[np.ndarray, np.ndarray]:
-    """Float entry (px, degrees[, one-hots]) -> raw int (px, centidegrees[, 0/1]), float32 arithmetic
-    exactly as the C. Memory entries: NaN / < 0 -> 0, > 1 -> 1, then rounded half up to 0 / 1."""
+def _round_half_away_f32(c: np.ndarray) -> np.ndarray:
+    """C: c >= 0 ? (int32)(c + 0.5f) : -(int32)(-c + 0.5f), in float32."""
+    fh = np.float32(0.5)
+    pos = np.floor((c + fh).astype(np.float32))
+    neg = -np.floor((-c + fh).astype(np.float32))
+    return np.where(c >= np.float32(0), pos, neg).astype(np.int64)
+
+
+def sanitize_f32(X, d_max=D_MAX_PX) -> tuple[np.ndarray, np.ndarray]:
+    """The float entry's sanitizing of a generic model (C: policy_f32.c policy_sanitize_f32):
+    NaN -> clamp(0, lo, hi), then clamp to [lo, hi] (float32); + changed mask. Nav models: see
+    raw_from_f32 (the float32 build's nav sanitizing is policy_sanitize_f32 too, not mirrored here)."""
+    sp = spec_of(d_max)
+    if sp.generic is None:
+        raise ValueError("sanitize_f32 is the generic contract's; a nav model's float entry is raw_from_f32")
     X = np.asarray(X, dtype=np.float32)
-    rd, bad_d = _round_clamped_f32(X[:, :N_SENSORS - 1], d_max)
-    rm, bad_m = _round_clamped_f32(X[:, N_SENSORS:], 1)
-    phi = X[:, N_SENSORS - 1]
-    f0, fh = np.float32(0.0), np.float32(0.5)
     with np.errstate(invalid="ignore"):
-        fin = np.isfinite(phi)
-        p = np.where(fin, phi, f0).astype(np.float32)
-        out = fin & ((p > np.float32(180)) | (p <= np.float32(-180)))
-        w = np.fmod(p, np.float32(360)).astype(np.float32)
-        w = np.where(w > np.float32(180), (w - np.float32(360)).astype(np.float32), w)
-        w = np.where(w <= np.float32(-180), (w + np.float32(360)).astype(np.float32), w).astype(np.float32)
-        p = np.where(out, w, p).astype(np.float32)
-        c = (p * np.float32(100)).astype(np.float32)
-        pos = np.floor((c + fh).astype(np.float32))
-        neg = -np.floor((-c + fh).astype(np.float32))
-        rp = np.where(c >= f0, pos, neg).astype(np.int64)
-    rp = np.where(rp <= -PHI_RAW_MAX, rp + 2 * PHI_RAW_MAX, rp)
-    bad = bad_d | ~fin | out | bad_m
-    raw = np.concatenate([rd, rp[:, None], rm], axis=1)
-    return raw, bad
+        nan = np.isnan(X)
+        x = np.where(nan, sp.nan32, X).astype(np.float32)
+        xc = np.minimum(np.maximum(x, sp.lo32), sp.hi32).astype(np.float32)
+        bad = np.any(nan | (xc != x), axis=1)
+    return xc, bad
+
+
+def raw_from_f32(X, d_max=D_MAX_PX) -> tuple[np.ndarray, np.ndarray]:
+    """Float entry (px, degrees[, px][, one-hots]) -> raw int (px, centidegrees[, px][, 0/1]), float32
+    arithmetic exactly as the C. Memory entries: NaN / < 0 -> 0, > 1 -> 1, then rounded half up to 0 / 1.
+    goal_dist: as a range with its own max. Generic: sanitize_f32, then round_half_away(x * 2^p) in float32."""
+    sp = spec_of(d_max)
+    X = np.asarray(X, dtype=np.float32)
+    if sp.generic is not None:
+        xc, bad = sanitize_f32(X, sp)
+        return _round_half_away_f32((xc * sp.scale32).astype(np.float32)), bad
+    nb, ns = sp.nb, sp.n_sensors
+    rd, bad = _round_clamped_f32(X[:, :nb], sp.d_max)
+    cols = [rd]
+    if sp.phi is not None:
+        phi = X[:, sp.phi]
+        f0 = np.float32(0.0)
+        with np.errstate(invalid="ignore"):
+            fin = np.isfinite(phi)
+            p = np.where(fin, phi, f0).astype(np.float32)
+            out = fin & ((p > np.float32(180)) | (p <= np.float32(-180)))
+            w = np.fmod(p, np.float32(360)).astype(np.float32)
+            w = np.where(w > np.float32(180), (w - np.float32(360)).astype(np.float32), w)
+            w = np.where(w <= np.float32(-180), (w + np.float32(360)).astype(np.float32), w).astype(np.float32)
+            p = np.where(out, w, p).astype(np.float32)
+            c = (p * np.float32(100)).astype(np.float32)
+            rp = _round_half_away_f32(c)
+        rp = np.where(rp <= -PHI_RAW_MAX, rp + 2 * PHI_RAW_MAX, rp)
+        bad = bad | ~fin | out
+        cols.append(rp[:, None])
+    if sp.goal is not None:
+        rg, bad_g = _round_clamped_f32(X[:, sp.goal:sp.goal + 1], sp.goal_max)
+        bad = bad | bad_g
+        cols.append(rg)
+    rm, bad_m = _round_clamped_f32(X[:, ns:], 1)
+    cols.append(rm)
+    return np.concatenate(cols, axis=1), bad | bad_m
 
 
 # --- the step API's memory (C: policy.c policy_memory_reset, policy_step_raw) -------------
@@ -203,7 +315,7 @@ def step_raw(qm: dict, mem, sensors) -> tuple[np.ndarray, np.ndarray, np.ndarray
     """policy_step_raw for N independent memories: build the input, decide (argmax), shift the action in."""
     k = int(qm.get("n_prev", 0))
     x, bad_m = step_inputs(_i64(np.atleast_2d(sensors)), mem, k)
-    _, bad_s = sanitize_raw(x, qm["d_max_px"])
+    _, bad_s = sanitize_raw(x, qm)
     act, _ = forward(qm, x)
     return act, memory_shift(mem, act, k), bad_s | bad_m
 
@@ -246,7 +358,7 @@ def forward(qm: dict, raw, dump: bool = False, sanitize: bool = True):
         raise ValueError("forward() is the integer emulator; use forward_f32 for the float32 build")
     raw = _i64(np.atleast_2d(raw))
     if sanitize:
-        raw, _ = sanitize_raw(raw, qm["d_max_px"])
+        raw, _ = sanitize_raw(raw, qm)
     x = quantize_input(qm, raw)
     stages = [("raw", raw), ("q_in", x)]
     n = len(qm["layers"])
@@ -323,11 +435,11 @@ def step_sample(qm: dict, mem, sensors, state, shield: Callable | None = None):
     k = int(qm.get("n_prev", 0))
     s = np.atleast_2d(np.asarray(sensors))
     x, _ = step_inputs(s, mem, k)
-    raw = x if np.issubdtype(x.dtype, np.integer) else raw_from_f32(x, qm["d_max_px"])[0]
+    raw = x if np.issubdtype(x.dtype, np.integer) else raw_from_f32(x, qm)[0]
     _, acc = forward(qm, raw)
     act, probs, new = sample_from_weights(softmax_q16(qm, acc), state)
     if shield is not None:
-        act = np.asarray(shield(s[:, :N_SENSORS - 1], act, acc[:, 1] >= acc[:, 2]), dtype=np.int64)
+        act = np.asarray(shield(s[:, :spec_of(qm).nb], act, acc[:, 1] >= acc[:, 2]), dtype=np.int64)
     return act, probs, memory_shift(mem, act, k), new
 
 
@@ -355,7 +467,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.raw:
         raw = np.array([vals])
     else:
-        raw, bad = raw_from_f32(np.array([vals], dtype=np.float32), qm["d_max_px"])
+        raw, bad = raw_from_f32(np.array([vals], dtype=np.float32), qm)
         print(f"raw_from_f32: {raw[0].tolist()} (sanitized: {bool(bad[0])})")
     if raw.shape != (1, qm["n_in"]):
         ap.error(f"expected {qm['n_in']} values, got {raw.shape[1]}")

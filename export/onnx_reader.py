@@ -15,11 +15,15 @@ The graph must be a chain from the one data input to the chosen output; the
 subgraph that does not feed the chosen output (e.g. skl2onnx's ArgMax/label
 branch) is ignored.
 
-Short-memory models (training/memory.py): metadata_props `n_prev` = k (1..MAX_PREV) declares
-that the input is d1..d17, phi followed by k one-hot blocks of N_ACTIONS (a_{t-1} .. a_{t-k});
-the input width must then be N_SENSORS + N_ACTIONS * k (and `input_columns`, if present, name
-exactly those columns), else UnsupportedModelError naming the values. FloatModel.n_prev is 0
-for every other model.
+Navigation metadata (training/onnx_export.py; metadata_props): `sensor_layout` (JSON, the sensor
+layout of export/contract.py; absent = the paper's 17 x 180 deg, phi), `n_prev` = k (0..MAX_PREV:
+k one-hot blocks of N_ACTIONS after the sensors, a_{t-1} .. a_{t-k}), `input_columns`, `n_inputs`.
+When the model has any of them the input width must be the layout's sensors + N_ACTIONS * k (and
+`input_columns`, if present, name exactly those columns: d1..dN, [phi], [goal_dist], prev<j>_<a>),
+else UnsupportedModelError naming the numbers. FloatModel.nav_meta says whether it has them,
+FloatModel.layout is the parsed layout (None without `sensor_layout`), FloatModel.n_prev is 0
+for every other model. A model without them is a nav model or a generic one as the exporter's
+--contract decides (export/build.py choose_contract).
 """
 from __future__ import annotations
 
@@ -31,7 +35,7 @@ import numpy as np
 import onnx
 from onnx import numpy_helper
 
-from export.contract import MAX_PREV, N_ACTIONS, N_SENSORS, input_columns
+from export.contract import MAX_PREV, N_ACTIONS, PAPER_LAYOUT, ContractError, SensorLayout, input_columns
 
 SUPPORTED_OPS = (
     "Gemm", "MatMul", "Add", "Sub", "Mul", "Div", "Relu", "LeakyRelu", "PRelu",
@@ -40,9 +44,12 @@ SUPPORTED_OPS = (
 _FOLDABLE = {"Identity", "Transpose", "Reshape", "Flatten", "Mul", "Div", "Add", "Sub", "Cast", "Squeeze", "Unsqueeze"}
 
 
-def memory_columns(n_prev: int) -> list[str]:
+NAV_METADATA_KEYS = ("sensor_layout", "n_prev", "input_columns", "n_inputs", "navpolicy.metadata_version")
+
+
+def memory_columns(n_prev: int, layout: SensorLayout = PAPER_LAYOUT) -> list[str]:
     """The input column names of a model with n_prev previous actions (the ONNX `input_columns`)."""
-    return input_columns(n_prev)
+    return input_columns(n_prev, layout)
 
 
 class UnsupportedModelError(ValueError):
@@ -79,6 +86,8 @@ class FloatModel:
     opset: int
     producer: str
     n_prev: int = 0  # previous actions among the inputs (metadata n_prev; 0 = memoryless)
+    layout: SensorLayout | None = None  # metadata sensor_layout (None: not given)
+    nav_meta: bool = False  # the model carries navigation metadata (NAV_METADATA_KEYS)
 
     @property
     def n_in(self) -> int:
@@ -250,7 +259,7 @@ def load_model(path: str | Path, output: str | None = None) -> FloatModel:
         raise UnsupportedModelError(f"{path}: input {inp.name!r} has rank {len(shp)}; expected (batch, features)")
     if n_feat is None:
         raise UnsupportedModelError(f"{path}: input {inp.name!r} has no fixed feature dimension")
-    n_prev = _memory_metadata(path, m, inp.name, n_feat)
+    n_prev, layout, nav_meta = _nav_metadata(path, m, inp.name, n_feat)
 
     in_scale = np.ones(n_feat)
     in_offset = np.zeros(n_feat)
@@ -433,26 +442,40 @@ def load_model(path: str | Path, output: str | None = None) -> FloatModel:
             f"{path}: metadata n_prev={n_prev} (one-hot blocks of the {N_ACTIONS} actions) but the model has "
             f"{layers[-1].n_out} outputs: a memory model must output the {N_ACTIONS} actions it remembers")
     return FloatModel(in_scale, in_offset, layers, head, inp.name, output, logits_name, sha, opset,
-                      f"{m.producer_name} {m.producer_version}".strip(), n_prev)
+                      f"{m.producer_name} {m.producer_version}".strip(), n_prev, layout, nav_meta)
 
 
-def _memory_metadata(path: Path, m: onnx.ModelProto, input_name: str, n_feat: int) -> int:
-    """metadata_props n_prev (absent -> 0) checked against the input width and input_columns."""
+def _nav_metadata(path: Path, m: onnx.ModelProto, input_name: str,
+                  n_feat: int) -> tuple[int, SensorLayout | None, bool]:
+    """metadata_props sensor_layout / n_prev (absent -> the paper layout, 0) checked against the input
+    width and input_columns -> (n_prev, layout or None, whether any navigation metadata is present)."""
     meta = {p.key: p.value for p in m.metadata_props}
-    if "n_prev" not in meta:
-        return 0
-    raw = meta["n_prev"]
-    try:
-        k = int(raw.strip())
-    except ValueError:
-        raise UnsupportedModelError(f"{path}: metadata n_prev={raw!r} is not an integer (0..{MAX_PREV})") from None
-    if not 0 <= k <= MAX_PREV:
-        raise UnsupportedModelError(f"{path}: metadata n_prev={k}: supported 0..{MAX_PREV} previous actions")
-    want = N_SENSORS + N_ACTIONS * k
+    nav_meta = any(k in meta for k in NAV_METADATA_KEYS)
+    if not nav_meta:
+        return 0, None, False
+    layout = None
+    if "sensor_layout" in meta:
+        try:
+            layout = SensorLayout.from_json(meta["sensor_layout"], f"{path}: metadata sensor_layout")
+        except ContractError as e:
+            raise UnsupportedModelError(str(e)) from None
+    lay = layout or PAPER_LAYOUT
+    k = 0
+    if "n_prev" in meta:
+        raw = meta["n_prev"]
+        try:
+            k = int(raw.strip())
+        except ValueError:
+            raise UnsupportedModelError(f"{path}: metadata n_prev={raw!r} is not an integer (0..{MAX_PREV})") from None
+        if not 0 <= k <= MAX_PREV:
+            raise UnsupportedModelError(f"{path}: metadata n_prev={k}: supported 0..{MAX_PREV} previous actions")
+    ns = lay.n_sensors
+    want = ns + N_ACTIONS * k
     if n_feat != want:
         raise UnsupportedModelError(
-            f"{path}: metadata n_prev={k} means {want} inputs ({N_SENSORS} sensors + {N_ACTIONS} x {k} one-hot), "
-            f"but input {input_name!r} has {n_feat} features")
+            f"{path}: metadata {'sensor_layout' if layout else 'of the paper layout'} ({lay.n_beams} beams"
+            f"{', phi' if lay.phi else ''}{', goal_dist' if lay.goal_dist else ''}) and n_prev={k} mean {want} inputs "
+            f"({ns} sensors + {N_ACTIONS} x {k} one-hot), but input {input_name!r} has {n_feat} features")
     if "input_columns" in meta:
         import json
 
@@ -460,8 +483,9 @@ def _memory_metadata(path: Path, m: onnx.ModelProto, input_name: str, n_feat: in
             cols = json.loads(meta["input_columns"])
         except ValueError:
             cols = None
-        if cols != memory_columns(k):
+        if cols != memory_columns(k, lay):
             raise UnsupportedModelError(
                 f"{path}: metadata input_columns {meta['input_columns'][:120]!r} with n_prev={k}; expected "
-                f"{memory_columns(k)} (d1..d17, phi, then prev<j>_ahead/left/right for a_(t-1)..a_(t-{k}))")
-    return k
+                f"{memory_columns(k, lay)[:24]} (d1..d{lay.n_beams}, [phi], [goal_dist], then prev<j>_ahead/left/right "
+                f"for a_(t-1)..a_(t-{k}))")
+    return k, layout, True

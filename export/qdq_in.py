@@ -35,7 +35,7 @@ from onnx import numpy_helper
 
 from export.contract import N_ACTIONS, N_RANGES, N_SENSORS
 from export.emulator import INT32_MAX, PHI_RAW_MAX, quantize_multiplier, round_half_away
-from export.onnx_reader import UnsupportedModelError, _memory_metadata
+from export.onnx_reader import UnsupportedModelError, _nav_metadata
 from export.quantize import CONTRACT_VERSION, MULT_BITS, RAW_UNIT, QuantizationError, _check_mbqm, _softmax_params
 
 QDQ_OPS = ("QuantizeLinear", "DequantizeLinear")
@@ -131,7 +131,10 @@ def load_qdq(path: str | Path, output: str | None = None) -> dict:
     if not dims or not dims[-1].HasField("dim_value"):
         raise UnsupportedModelError(f"{path}: input {inp.name!r} has no fixed feature dimension")
     n_in = int(dims[-1].dim_value)
-    n_prev = _memory_metadata(path, m, inp.name, n_in)
+    n_prev, layout, _ = _nav_metadata(path, m, inp.name, n_in)
+    if layout is not None and not layout.is_paper:
+        raise UnsupportedModelError(f"{path}: a QDQ model with the sensor layout {layout.to_json()[:120]}: QDQ models "
+                                    "take the paper layout only (17 beams, phi); export the float model instead")
     outputs = [o.name for o in g.output]
     if output is None:
         pref = [o for o in outputs if o in ("probs", "probabilities", "logits", "output_probability")]

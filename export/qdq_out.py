@@ -26,6 +26,7 @@ import onnx
 from onnx import TensorProto, helper, numpy_helper
 
 from export.contract import input_columns
+from export.emulator import spec_of
 
 QDQ_FILE = "policy_qdq.onnx"
 QDQ_OPSET = 21  # int16 QuantizeLinear / DequantizeLinear
@@ -43,8 +44,9 @@ def qdq_model(qm: dict) -> onnx.ModelProto:
     n_in = int(qm["n_in"])
     inp = qm["input"]
     n_prev = int(qm.get("n_prev", 0))
-    to_raw = np.ones(n_in, np.float32)
-    to_raw[17] = 100.0  # phi degrees -> centidegrees; ranges px and one-hots as they are
+    # float-entry units -> raw units: phi degrees -> centidegrees, generic x -> x * 2^p; ranges px,
+    # goal_dist px and one-hots as they are (export.emulator.InputSpec.raw_unit)
+    to_raw = (1.0 / spec_of(qm).raw_unit(n_in)).astype(np.float32)
     ks = np.asarray(inp["e"], np.int64) - 1  # q = raw * 2^k (codegen.input_shifts checks the form)
     nodes, inits = [], []
     x = qm.get("onnx_input") or "x"
@@ -114,8 +116,12 @@ def qdq_model(qm: dict) -> onnx.ModelProto:
                           producer_version=str(qm["contract_version"]))
     m.ir_version = 10
     meta = {"source_onnx_sha256": qm["onnx_sha256"], "contract_version": str(qm["contract_version"]),
-            "rounding": qm["rounding"], "input_columns": json.dumps(input_columns(n_prev)),
-            "out_scale": repr(float(qm["out_scale"]))}
+            "rounding": qm["rounding"], "out_scale": repr(float(qm["out_scale"]))}
+    sp = spec_of(qm)
+    if sp.layout is not None:  # nav: its columns (and layout); a generic model's QDQ graph carries no nav metadata
+        meta["input_columns"] = json.dumps(input_columns(n_prev, sp.layout))
+        if not sp.layout.is_paper:
+            meta["sensor_layout"] = sp.layout.to_json()
     if n_prev:
         meta["n_prev"] = str(n_prev)
     for key, v in meta.items():

@@ -24,8 +24,9 @@ import warnings
 
 import numpy as np
 
-from export.contract import D_MAX_PX, N_ACTIONS, N_RANGES, N_SENSORS, PHI_UNIT
-from export.emulator import INT32_MAX, PHI_RAW_MAX, quantize_multiplier, raw_from_f32, round_half_away, sanitize_raw
+from export.contract import D_MAX_PX, GENERIC_RAW_BOUND, N_ACTIONS, N_RANGES, N_SENSORS, PHI_UNIT
+from export.emulator import (INT32_MAX, PHI_RAW_MAX, InputSpec, quantize_multiplier, raw_from_f32, round_half_away,
+                             sanitize_raw, spec_of)
 from export.onnx_reader import FloatModel
 
 CONTRACT_VERSION = 2  # 2: layer multipliers M = m16 * 2^16 (int16 m16 stored), input as shifts
@@ -88,9 +89,11 @@ def _check_mbqm(where: str, bound: int, m: int, e: int, rounding: str, z: int = 
 
 def quantize(fm: FloatModel, X_calib: np.ndarray, dtype: str = "int8", rounding: str = "double",
              calib: str = "auto", percentile: float | None = None, d_max: int = D_MAX_PX, weights: str = "gptq",
-             first_weights: str = "auto") -> dict:
-    """Build the quantized model dict for one dtype. X_calib: raw-unit float inputs (N, n_in), or
-    (N, 18) sensors only for a memory model (memory columns then from memory_calibration)."""
+             first_weights: str = "auto", spec: InputSpec | None = None) -> dict:
+    """Build the quantized model dict for one dtype. X_calib: float-entry inputs (N, n_in), or
+    (N, n_sensors) sensors only for a memory model (memory columns then from memory_calibration).
+    spec: the contract's input domain (export.emulator.InputSpec); None = nav with the model's
+    sensor layout (fm.layout; the paper's when it has none, with d_max as given)."""
     if dtype not in DTYPES:
         raise QuantizationError(f"dtype {dtype!r} is not one of {DTYPES}")
     if rounding not in ROUNDINGS:
@@ -109,41 +112,62 @@ def quantize(fm: FloatModel, X_calib: np.ndarray, dtype: str = "int8", rounding:
     if weights not in WEIGHT_METHODS:
         raise QuantizationError(f"weight rounding {weights!r} is not one of {WEIGHT_METHODS}")
     n_prev = int(getattr(fm, "n_prev", 0))
-    n_in = N_INPUTS + N_ACTIONS * n_prev
-    if fm.n_in != n_in:
-        if n_prev:
-            raise QuantizationError(f"the model has {fm.n_in} inputs; with n_prev={n_prev} the firmware contract "
-                                    f"is {n_in} ({N_INPUTS} sensors + {N_ACTIONS} x {n_prev} one-hot)")
-        raise QuantizationError(
-            f"the model has {fm.n_in} inputs; the firmware contract is {N_INPUTS} (d1..d17 in px, phi)"
-            + (" (a short-memory model declares n_prev in its ONNX metadata)" if fm.n_in > N_INPUTS else ""))
+    if spec is None:
+        layout = getattr(fm, "layout", None)
+        spec = spec_of(layout) if layout is not None else spec_of(int(d_max))
+    generic = spec.generic is not None
+    if generic:
+        n_prev = 0
+        n_sens = n_in = spec.generic.n_in
+        if fm.n_in != n_in:
+            raise QuantizationError(f"the model has {fm.n_in} inputs; its generic input domain has {n_in}")
+    else:
+        d_max = spec.d_max
+        n_sens = spec.n_sensors
+        n_in = n_sens + N_ACTIONS * n_prev
+        lay = spec.layout
+        what = ", ".join(lay.sensor_columns()[:3]) + (", ..." if n_sens > 3 else "")
+        if fm.n_in != n_in:
+            if n_prev:
+                raise QuantizationError(f"the model has {fm.n_in} inputs; with n_prev={n_prev} the firmware contract "
+                                        f"is {n_in} ({n_sens} sensors + {N_ACTIONS} x {n_prev} one-hot)")
+            raise QuantizationError(
+                f"the model has {fm.n_in} inputs; the nav contract of its sensor layout ({lay.n_beams} beams"
+                f"{', phi' if lay.phi else ''}{', goal_dist' if lay.goal_dist else ''}) is {n_sens} ({what})"
+                + (" (a short-memory model declares n_prev in its ONNX metadata)" if fm.n_in > n_sens else "")
+                + "; a model that is no navigation policy: export --contract generic")
     if fm.n_out < 1 or fm.n_out > 255:
         raise QuantizationError(f"the model has {fm.n_out} outputs; 1..255 supported (uint8 action)")
     X_calib = np.asarray(X_calib, dtype=np.float64)
     mem_calib = None
-    if n_prev and X_calib.ndim == 2 and X_calib.shape[1] == N_INPUTS and len(X_calib):
+    if n_prev and X_calib.ndim == 2 and X_calib.shape[1] == n_sens and len(X_calib):
         X_calib = np.concatenate([X_calib, memory_calibration(len(X_calib), n_prev)], axis=1)
         mem_calib = f"synthetic: per block uniform none/ahead/left/right, seed {MEMORY_CALIB_SEED}"
     elif n_prev:
         mem_calib = "from the calibration inputs"
     if X_calib.ndim != 2 or X_calib.shape[1] != n_in or len(X_calib) == 0:
         raise QuantizationError(f"calibration inputs have shape {X_calib.shape}, expected (N>0, {n_in})"
-                                + (f" or (N>0, {N_INPUTS}) (sensors only)" if n_prev else ""))
+                                + (f" or (N>0, {n_sens}) (sensors only)" if n_prev else ""))
     if dtype != "float32" and len(X_calib) < MIN_CALIB_ROWS:
         warnings.warn(f"calibration: {len(X_calib)} row(s); fewer than {MIN_CALIB_ROWS} set the activation ranges "
                       "poorly (a one-row calibration: int8 agreement 94.5 % instead of 99.2 %): pass the dataset",
                       CalibrationWarning, stacklevel=2)
-    raw_unit = np.concatenate([RAW_UNIT, np.ones(N_ACTIONS * n_prev)])
+    raw_unit = spec.raw_unit(n_in)
     base = {
         "contract_version": CONTRACT_VERSION, "dtype": dtype, "rounding": rounding if dtype != "float32" else "none",
-        "n_in": fm.n_in, "n_out": fm.n_out, "head": fm.head, "d_max_px": int(d_max),
+        "n_in": fm.n_in, "n_out": fm.n_out, "head": fm.head, "d_max_px": 0 if generic else int(d_max),
         "onnx_sha256": fm.sha256, "onnx_opset": fm.opset, "onnx_producer": fm.producer,
         "onnx_input": fm.input_name, "onnx_output": fm.output_name, "onnx_logits": fm.logits_name,
     }
+    if generic:  # keys only where they say something: a paper-layout nav model's json bytes stay as before
+        base["kind"] = "generic"
+        base["generic_inputs"] = spec.generic.as_dict()
+    elif not spec.layout.is_paper:
+        base["sensor_layout"] = spec.layout.as_dict()
     if n_prev:  # only memory models carry the key: memoryless json/header bytes stay as before
         base["n_prev"] = n_prev
     if dtype == "float32":
-        return _quantize_f32(fm, base)
+        return _quantize_f32(fm, base, spec)
 
     qmin, qmax = (-128, 127) if dtype == "int8" else (-32768, 32767)
     qabs = -qmin
@@ -157,8 +181,8 @@ def quantize(fm: FloatModel, X_calib: np.ndarray, dtype: str = "int8", rounding:
     # to int16 (q = raw * 2^k_i, z = 0, no rounding); the first layer has int16 inputs in every
     # integer build, so the only input error is the px / centidegree resolution itself.
     # memory one-hots: raw 0/1 (bound 1), the same exact power of two (2^14 with int8 weights)
-    lo_raw = np.array([0.0] * N_RANGES + [-PHI_RAW_MAX] + [0.0] * (N_ACTIONS * n_prev))
-    hi_raw = np.array([float(d_max)] * N_RANGES + [PHI_RAW_MAX] + [1.0] * (N_ACTIONS * n_prev))
+    lo_raw, hi_raw = (b.astype(np.float64) for b in spec.raw_bounds(n_in))
+    ref = GENERIC_RAW_BOUND if generic else d_max
     zin, min_, ein, s_in = [], [], [], []
     for i in range(n_in):
         bound = int(max(abs(lo_raw[i]), abs(hi_raw[i])))
@@ -166,7 +190,7 @@ def quantize(fm: FloatModel, X_calib: np.ndarray, dtype: str = "int8", rounding:
         # columns); int16 first-layer weights: up to the ranges' bound d_max only (keeps the int32
         # accumulator bound small): ranges and phi raw as is, memory one-hots x 2^8 (else their
         # columns, 500x the ranges' per unit, would set every row's weight scale)
-        k = max(0, int(math.floor(math.log2(d_max / bound)))) if w16 else int(math.floor(math.log2(32767 / bound)))
+        k = max(0, int(math.floor(math.log2(ref / bound)))) if w16 else int(math.floor(math.log2(32767 / bound)))
         m, e = 1 << 30, k + 1  # mbqm(x, 2^30, k + 1) == x * 2^k exactly, both roundings
         _check_mbqm(f"input {i}", bound, m, e, rounding)
         zin.append(0), min_.append(m), ein.append(e), s_in.append(2.0 ** -k)
@@ -177,8 +201,8 @@ def quantize(fm: FloatModel, X_calib: np.ndarray, dtype: str = "int8", rounding:
 
     outs = fm.layer_outputs(X_calib)
 
-    raw_c, _ = raw_from_f32(X_calib.astype(np.float32), d_max)
-    h_cal = sanitize_raw(raw_c, d_max)[0].astype(np.float64) / s_in  # layer 0 inputs in q units
+    raw_c, _ = raw_from_f32(X_calib.astype(np.float32), spec)
+    h_cal = sanitize_raw(raw_c, spec)[0].astype(np.float64) / s_in  # layer 0 inputs in q units
     layers = []
     s_x = 1.0  # layer 0: the per-feature scales are folded into W
     z_x = np.array(zin, dtype=np.int64)
@@ -305,22 +329,22 @@ def _softmax_params(out_scale: float, rounding: str) -> dict:
 FLT32_MAX = float(np.finfo(np.float32).max)
 
 
-def _f32_input_box(n_in: int, d_max: float) -> tuple[np.ndarray, np.ndarray]:
+def _f32_input_box(n_in: int, spec: InputSpec) -> tuple[np.ndarray, np.ndarray]:
     """The float entry's input domain after its sanitizing (firmware_c/policy_f32.c): ranges [0, d_max]
-    px, phi [-180, 180] deg, memory one-hots [0, 1]."""
-    lo = np.zeros(n_in)
-    hi = np.ones(n_in)
-    hi[:N_RANGES] = d_max
-    lo[N_RANGES], hi[N_RANGES] = -180.0, 180.0
-    return lo, hi
+    px, phi [-180, 180] deg, goal_dist [0, its max] px, memory one-hots [0, 1]; generic [lo, hi]."""
+    if spec.generic is not None:
+        return np.asarray(spec.generic.lo, dtype=np.float64), np.asarray(spec.generic.hi, dtype=np.float64)
+    lo, hi = (b.astype(np.float64) for b in spec.raw_bounds(n_in))
+    u = spec.raw_unit(n_in)
+    return lo * u, hi * u
 
 
-def _quantize_f32(fm: FloatModel, base: dict) -> dict:
+def _quantize_f32(fm: FloatModel, base: dict, spec: InputSpec) -> dict:
     """The float32 build, refused unless an interval bound proves every value the C computes finite:
     for each layer, every partial sum of W @ x + b over the input box stays below float32's max / 2
     (|W| @ max(|lo|, |hi|) + |b|), and the box is carried through the activation to the next layer."""
     layers = []
-    lo, hi = _f32_input_box(fm.n_in, float(base["d_max_px"]))
+    lo, hi = _f32_input_box(fm.n_in, spec)
     for k, L in enumerate(fm.layers):
         W, b = L.W.astype(np.float64), L.b.astype(np.float64)
         if k == 0:
@@ -337,7 +361,7 @@ def _quantize_f32(fm: FloatModel, base: dict) -> dict:
         if not np.all(mag < FLT32_MAX / 2):
             o = int(np.argmax(np.where(np.isfinite(mag), mag, np.inf)))
             raise QuantizationError(f"{where}: output {o} can reach {mag[o]:.3g} over the input domain (ranges 0..d_max "
-                                    f"px, phi -180..180 deg, one-hots 0/1; interval bound), beyond float32's "
+                                    f"px, phi -180..180 deg, one-hots 0/1, generic inputs [lo, hi]; interval bound), beyond float32's "
                                     f"{FLT32_MAX:.3g} / 2: the float32 build would compute inf/NaN; refused")
         c, r = (lo + hi) / 2, (hi - lo) / 2
         zc, zr = Wd @ c + bd, np.abs(Wd) @ r

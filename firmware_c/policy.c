@@ -12,7 +12,7 @@
 #define POLICY_WEIGHTS_DATA
 #include "policy_weights.h"
 
-/* (policy.h checks POLICY_N_INPUTS == 18 + 3 * POLICY_N_PREV) */
+/* (policy.h checks POLICY_N_INPUTS == POLICY_N_SENSORS + 3 * POLICY_N_PREV) */
 
 static const char *const policy_status_names[POLICY_STATUS_COUNT] = {
     [POLICY_OK] = "POLICY_OK",
@@ -51,8 +51,25 @@ static uint32_t policy_xorshift32(uint32_t *state)
     return x;
 }
 
+#if POLICY_KIND_GENERIC
+/* Generic contract: each raw input clamped to its calibrated raw domain [raw_lo, raw_hi]. */
+static const int16_t policy_in_raw_lo[POLICY_N_INPUTS] = POLICY_IN_RAW_LO_INIT;
+static const int16_t policy_in_raw_hi[POLICY_N_INPUTS] = POLICY_IN_RAW_HI_INIT;
+
+static int policy_sanitize_raw(const int16_t in[POLICY_N_INPUTS], int32_t out[POLICY_N_INPUTS])
+{
+    int changed = 0;
+    for (int i = 0; i < POLICY_N_INPUTS; i++) {
+        const int32_t v = in[i];
+        out[i] = policy_clamp_i32(v, policy_in_raw_lo[i], policy_in_raw_hi[i]);
+        changed |= out[i] != v;
+    }
+    return changed;
+}
+#else
 /* Integer entry sanitization: ranges clamped to [0, d_max] px, phi wrapped once into
- * (-18000, 18000] cdeg (one wrap covers all of int16), memory one-hots clamped to [0, 1].
+ * (-18000, 18000] cdeg (one wrap covers all of int16), the goal distance clamped to
+ * [0, POLICY_GOAL_DIST_MAX_PX] px, memory one-hots clamped to [0, 1].
  * Returns 1 if anything changed. */
 static int policy_sanitize_raw(const int16_t in[POLICY_N_INPUTS], int32_t out[POLICY_N_INPUTS])
 {
@@ -62,7 +79,8 @@ static int policy_sanitize_raw(const int16_t in[POLICY_N_INPUTS], int32_t out[PO
         out[i] = policy_clamp_i32(d, 0, POLICY_D_MAX_PX);
         changed |= out[i] != d;
     }
-    int32_t phi = in[POLICY_N_RANGES];
+#if POLICY_HAS_PHI
+    int32_t phi = in[POLICY_PHI_INDEX];
     if (phi > POLICY_PHI_RAW_MAX) {
         phi -= 2 * POLICY_PHI_RAW_MAX;
         changed = 1;
@@ -70,7 +88,15 @@ static int policy_sanitize_raw(const int16_t in[POLICY_N_INPUTS], int32_t out[PO
         phi += 2 * POLICY_PHI_RAW_MAX;
         changed = 1;
     }
-    out[POLICY_N_RANGES] = phi;
+    out[POLICY_PHI_INDEX] = phi;
+#endif
+#if POLICY_HAS_GOAL_DIST
+    {
+        const int32_t g = in[POLICY_GOAL_INDEX];
+        out[POLICY_GOAL_INDEX] = policy_clamp_i32(g, 0, POLICY_GOAL_DIST_MAX_PX);
+        changed |= out[POLICY_GOAL_INDEX] != g;
+    }
+#endif
     for (int i = POLICY_N_SENSORS; i < POLICY_N_INPUTS; i++) {
         const int32_t m = in[i];
         out[i] = policy_clamp_i32(m, 0, 1);
@@ -78,6 +104,7 @@ static int policy_sanitize_raw(const int16_t in[POLICY_N_INPUTS], int32_t out[PO
     }
     return changed;
 }
+#endif /* POLICY_KIND_GENERIC */
 
 /* ------------------------------------------------------------------------------------------ */
 #if defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32
@@ -101,18 +128,27 @@ void policy_net_f32_batch(const float *x, int32_t nr, float *out)
 }
 #endif
 
-/* raw (sanitized here) -> the float inputs (px, degrees, one-hots). Returns 1 if anything changed. */
+/* raw (sanitized here) -> the float inputs (px, degrees, px, one-hots; generic: raw / 2^p, exact).
+ * Returns 1 if anything changed. */
+#if POLICY_KIND_GENERIC
+static const float policy_in_scale[POLICY_N_INPUTS] = POLICY_IN_SCALE_INIT;
+#endif
 static int policy_float_from_raw(const int16_t obs[POLICY_N_INPUTS], float x[POLICY_N_INPUTS])
 {
     int32_t raw[POLICY_N_INPUTS];
     const int changed = policy_sanitize_raw(obs, raw);
-    for (int i = 0; i < POLICY_N_RANGES; i++) {
+#if POLICY_KIND_GENERIC
+    for (int i = 0; i < POLICY_N_INPUTS; i++) {
+        x[i] = (float)raw[i] / policy_in_scale[i];
+    }
+#else
+    for (int i = 0; i < POLICY_N_INPUTS; i++) {
         x[i] = (float)raw[i];
     }
-    x[POLICY_N_RANGES] = (float)raw[POLICY_N_RANGES] / (float)POLICY_PHI_RAW_PER_DEG;
-    for (int i = POLICY_N_SENSORS; i < POLICY_N_INPUTS; i++) {
-        x[i] = (float)raw[i];
-    }
+#if POLICY_HAS_PHI
+    x[POLICY_PHI_INDEX] = (float)raw[POLICY_PHI_INDEX] / (float)POLICY_PHI_RAW_PER_DEG;
+#endif
+#endif
     return changed;
 }
 
@@ -485,7 +521,8 @@ policy_status_t policy_sample_raw(const int16_t obs[POLICY_N_INPUTS], uint32_t *
     return changed ? POLICY_OK_SANITIZED : POLICY_OK;
 }
 
-/* --- step API ------------------------------------------------------------------------------ */
+/* --- step API (nav contract only) --------------------------------------------------------- */
+#if !POLICY_KIND_GENERIC
 
 void policy_memory_reset(policy_memory_t *mem)
 {
@@ -645,3 +682,4 @@ policy_status_t policy_step_sample_raw(policy_memory_t *mem, const policy_shield
     return st;
 }
 #endif
+#endif /* !POLICY_KIND_GENERIC */

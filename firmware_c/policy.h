@@ -39,7 +39,6 @@
 #include <stdint.h>
 
 #include "policy_weights.h" /* generated: shapes, dtype, rounding, contract version, weights */
-#include "policy_shield.h"  /* the ahead shield (header-only, integer) of policy_step_shielded_* / _sample_* */
 
 /* The arithmetic contract this API and its kernels implement. */
 #define POLICY_API_CONTRACT_VERSION 2
@@ -50,15 +49,36 @@
 #error "policy_weights.h was generated for another contract version than policy.h: run `make export`"
 #endif
 
-/* Input layout. Memoryless headers do not define these two: the defaults are the contract's. */
-#ifndef POLICY_N_SENSORS
-#define POLICY_N_SENSORS 18          /* d1..d17, phi */
+/* Contract and input layout: the generated header defines them (a header without one of them gets
+ * the paper default: a navigation policy, 17 beams, phi, no goal distance, memoryless). */
+#ifndef POLICY_KIND_GENERIC
+#define POLICY_KIND_GENERIC 0        /* 1: the generic contract (a plain input vector; README "Generic contract") */
 #endif
 #ifndef POLICY_N_PREV
 #define POLICY_N_PREV 0              /* previous actions among the inputs (0: memoryless model) */
 #endif
-#if POLICY_N_SENSORS != 18
-#error "the firmware contract has 18 sensor inputs (d1..d17, phi)"
+#if POLICY_KIND_GENERIC
+#if POLICY_N_PREV != 0 || POLICY_N_SENSORS != POLICY_N_INPUTS
+#error "a generic header has no memory inputs: POLICY_N_PREV 0 and POLICY_N_SENSORS == POLICY_N_INPUTS"
+#endif
+#else
+#ifndef POLICY_HAS_PHI
+#define POLICY_HAS_PHI 1             /* the goal bearing phi is an input (after the beams) */
+#endif
+#ifndef POLICY_HAS_GOAL_DIST
+#define POLICY_HAS_GOAL_DIST 0       /* the goal distance (px) is an input (after phi) */
+#endif
+#ifndef POLICY_GOAL_DIST_MAX_PX
+#define POLICY_GOAL_DIST_MAX_PX 2000 /* goal distance domain [0, POLICY_GOAL_DIST_MAX_PX] px */
+#endif
+#ifndef POLICY_N_SENSORS
+#define POLICY_N_SENSORS 18          /* d1..d17, phi */
+#endif
+#ifndef POLICY_N_BEAMS
+#define POLICY_N_BEAMS (POLICY_N_SENSORS - POLICY_HAS_PHI - POLICY_HAS_GOAL_DIST)
+#endif
+#if POLICY_N_BEAMS < 1 || POLICY_N_SENSORS != POLICY_N_BEAMS + POLICY_HAS_PHI + POLICY_HAS_GOAL_DIST
+#error "the sensor inputs are the beams, phi (POLICY_HAS_PHI) and the goal distance (POLICY_HAS_GOAL_DIST)"
 #endif
 #if POLICY_N_PREV < 0 || POLICY_N_PREV > 4
 #error "POLICY_N_PREV must be 0..4"
@@ -67,14 +87,20 @@
 #error "a short-memory model remembers its 3 actions: POLICY_N_OUTPUTS must be 3"
 #endif
 #if POLICY_N_INPUTS != POLICY_N_SENSORS + 3 * POLICY_N_PREV
-#error "the firmware contract has 18 inputs (d1..d17, phi) + 3 one-hot inputs per previous action"
+#error "the nav contract has POLICY_N_SENSORS sensor inputs + 3 one-hot inputs per previous action"
+#endif
+#define POLICY_N_RANGES POLICY_N_BEAMS                     /* obs[0 .. N_BEAMS-1]: the ranges */
+#define POLICY_PHI_INDEX POLICY_N_BEAMS                    /* obs index of phi (when POLICY_HAS_PHI) */
+#define POLICY_GOAL_INDEX (POLICY_N_BEAMS + POLICY_HAS_PHI) /* obs index of goal_dist (when POLICY_HAS_GOAL_DIST) */
 #endif
 
 /* Raw-unit constants. */
 #define POLICY_PHI_RAW_PER_DEG 100   /* phi raw unit: centidegrees */
 #define POLICY_PHI_RAW_MAX 18000     /* phi raw domain: (-18000, 18000] */
-#define POLICY_N_RANGES (POLICY_N_SENSORS - 1)  /* obs[0..16]; phi is obs[POLICY_N_RANGES] */
 #define POLICY_MEM_NONE 0xFF         /* policy_memory_t entry: no previous action */
+
+#if !POLICY_KIND_GENERIC
+#include "policy_shield.h"  /* the ahead shield (header-only, integer) of policy_step_shielded_* / _sample_* */
 
 /* Caller-held memory of the step API: prev[j] = a_{t-1-j} (0..2) or POLICY_MEM_NONE.
  * One per robot / episode; no global state (reentrant). Memoryless builds keep one byte (the
@@ -83,6 +109,7 @@
 typedef struct policy_memory {
     uint8_t prev[POLICY_N_PREV > 0 ? POLICY_N_PREV : 1];
 } policy_memory_t;
+#endif /* !POLICY_KIND_GENERIC */
 
 /* Status of every call. Negative-free; POLICY_OK is 0. */
 typedef enum policy_status {
@@ -134,7 +161,10 @@ policy_status_t policy_decide_raw_batch(const int16_t *obs, size_t n, uint8_t *a
 policy_status_t policy_sample_raw(const int16_t obs[POLICY_N_INPUTS], uint32_t *rng_state,
                                   uint8_t *action, uint32_t probs_q16[POLICY_N_OUTPUTS]);
 
-/* --- step entries: 18 sensors + caller-held memory (memory models and memoryless alike) --
+/* --- step entries: the sensors + caller-held memory (memory models and memoryless alike; nav
+ * contract only: a generic build (POLICY_KIND_GENERIC) has no memory, step, shield or scan API) -- */
+#if !POLICY_KIND_GENERIC
+/*
  * policy_step_*: builds obs = sensors (18) + the one-hot blocks of mem (POLICY_N_PREV x 3),
  * decides as policy_decide_* on it (argmax), then shifts the action into mem
  * (prev[j] <- prev[j-1], prev[0] <- action). Memoryless builds (POLICY_N_PREV 0): decides on the
@@ -172,6 +202,7 @@ policy_status_t policy_step_sample_raw(policy_memory_t *mem, const policy_shield
                                        const int16_t sensors[POLICY_N_SENSORS], uint32_t *rng_state,
                                        uint8_t *action, uint32_t probs_q16[POLICY_N_OUTPUTS]);
 #endif
+#endif /* !POLICY_KIND_GENERIC */
 
 /* --- float entries (policy_f32.c; px and degrees) ---------------------------------
  * Integer-only firmware may define POLICY_NO_FLOAT_API and leave policy_f32.c out: then no
@@ -190,6 +221,7 @@ policy_status_t policy_forward_f32_batch(const float *obs, size_t n, uint8_t *ac
 policy_status_t policy_decide_f32_batch(const float *obs, size_t n, uint8_t *actions);
 policy_status_t policy_sample_f32(const float obs[POLICY_N_INPUTS], uint32_t *rng_state,
                                   uint8_t *action, uint32_t probs_q16[POLICY_N_OUTPUTS]);
+#if !POLICY_KIND_GENERIC
 /* The step entries of the float units (as policy_step_raw; decides as policy_decide_f32). */
 policy_status_t policy_step_f32(policy_memory_t *mem, const float sensors[POLICY_N_SENSORS], uint8_t *action);
 policy_status_t policy_step_f32_batch(policy_memory_t *mem, const float *sensors, size_t n, uint8_t *actions);
@@ -213,6 +245,7 @@ policy_status_t policy_step_sample_f32_batch(policy_memory_t *mem, const policy_
                                              const float *sensors, size_t n, uint32_t *rng_states,
                                              uint8_t *actions, uint32_t *probs_q16);
 #endif
+#endif /* !POLICY_KIND_GENERIC */
 #endif /* POLICY_NO_FLOAT_API */
 
 #ifdef __cplusplus

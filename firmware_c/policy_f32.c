@@ -12,6 +12,55 @@
 
 #include "policy_kernels.h"
 
+#if POLICY_KIND_GENERIC
+/* Generic contract: NaN -> clamp(0, lo, hi), then clamp to [lo, hi] (so -inf -> lo, +inf -> hi);
+ * raw = round half away from zero of x * 2^p (exact product: a power of two). */
+static const float policy_in_lo[POLICY_N_INPUTS] = POLICY_IN_LO_INIT;
+static const float policy_in_hi[POLICY_N_INPUTS] = POLICY_IN_HI_INIT;
+static const float policy_in_scale[POLICY_N_INPUTS] = POLICY_IN_SCALE_INIT;
+
+static int policy_sanitize_f32(const float in[POLICY_N_INPUTS], float out[POLICY_N_INPUTS])
+{
+    int changed = 0;
+    for (int i = 0; i < POLICY_N_INPUTS; i++) {
+        float v = in[i];
+        if (v != v) { /* NaN */
+            v = 0.0f < policy_in_lo[i] ? policy_in_lo[i] : (0.0f > policy_in_hi[i] ? policy_in_hi[i] : 0.0f);
+            changed = 1;
+        } else if (v < policy_in_lo[i]) {
+            v = policy_in_lo[i];
+            changed = 1;
+        } else if (v > policy_in_hi[i]) {
+            v = policy_in_hi[i];
+            changed = 1;
+        }
+        out[i] = v;
+    }
+    return changed;
+}
+
+policy_status_t policy_raw_from_f32(const float obs[POLICY_N_INPUTS], int16_t raw[POLICY_N_INPUTS])
+{
+    float x[POLICY_N_INPUTS];
+    if (!obs || !raw) {
+        return POLICY_ERR_NULL;
+    }
+    const int changed = policy_sanitize_f32(obs, x);
+    for (int i = 0; i < POLICY_N_INPUTS; i++) {
+        const float c = x[i] * policy_in_scale[i]; /* |c| <= 1024 */
+        int32_t r;
+        if (c >= 0.0f) {
+            const float t = c + 0.5f;
+            r = (int32_t)t;
+        } else {
+            const float t = -c + 0.5f;
+            r = -(int32_t)t;
+        }
+        raw[i] = (int16_t)r;
+    }
+    return changed ? POLICY_OK_SANITIZED : POLICY_OK;
+}
+#else
 /* Sanitize one float observation in place (no rounding). Returns 1 if anything changed. */
 static int policy_sanitize_f32(const float in[POLICY_N_INPUTS], float out[POLICY_N_INPUTS])
 {
@@ -29,7 +78,8 @@ static int policy_sanitize_f32(const float in[POLICY_N_INPUTS], float out[POLICY
             out[i] = d;
         }
     }
-    float p = in[POLICY_N_RANGES];
+#if POLICY_HAS_PHI
+    float p = in[POLICY_PHI_INDEX];
     if (!(p - p == 0.0f)) { /* NaN or +-inf */
         p = 0.0f;
         changed = 1;
@@ -43,7 +93,23 @@ static int policy_sanitize_f32(const float in[POLICY_N_INPUTS], float out[POLICY
         }
         changed = 1;
     }
-    out[POLICY_N_RANGES] = p;
+    out[POLICY_PHI_INDEX] = p;
+#endif
+#if POLICY_HAS_GOAL_DIST
+    {
+        const float g = in[POLICY_GOAL_INDEX];
+        const float gmax = (float)POLICY_GOAL_DIST_MAX_PX;
+        if (!(g >= 0.0f)) { /* negative, -inf or NaN */
+            out[POLICY_GOAL_INDEX] = 0.0f;
+            changed = 1;
+        } else if (g > gmax) {
+            out[POLICY_GOAL_INDEX] = gmax;
+            changed = 1;
+        } else {
+            out[POLICY_GOAL_INDEX] = g;
+        }
+    }
+#endif
     for (int i = POLICY_N_SENSORS; i < POLICY_N_INPUTS; i++) { /* memory one-hots: a "range" of max 1 */
         const float m = in[i];
         if (!(m >= 0.0f)) {
@@ -70,7 +136,8 @@ policy_status_t policy_raw_from_f32(const float obs[POLICY_N_INPUTS], int16_t ra
         const float t = x[i] + 0.5f; /* in [0.5, d_max + 0.5]: truncation is round half up */
         raw[i] = (int16_t)t;
     }
-    const float c = x[POLICY_N_RANGES] * (float)POLICY_PHI_RAW_PER_DEG;
+#if POLICY_HAS_PHI
+    const float c = x[POLICY_PHI_INDEX] * (float)POLICY_PHI_RAW_PER_DEG;
     int32_t r;
     if (c >= 0.0f) {
         const float t = c + 0.5f;
@@ -82,13 +149,21 @@ policy_status_t policy_raw_from_f32(const float obs[POLICY_N_INPUTS], int16_t ra
     if (r <= -POLICY_PHI_RAW_MAX) {
         r += 2 * POLICY_PHI_RAW_MAX; /* -180.00 deg after rounding is +180.00 */
     }
-    raw[POLICY_N_RANGES] = (int16_t)r;
+    raw[POLICY_PHI_INDEX] = (int16_t)r;
+#endif
+#if POLICY_HAS_GOAL_DIST
+    {
+        const float t = x[POLICY_GOAL_INDEX] + 0.5f; /* in [0.5, max + 0.5]: truncation is round half up */
+        raw[POLICY_GOAL_INDEX] = (int16_t)t;
+    }
+#endif
     for (int i = POLICY_N_SENSORS; i < POLICY_N_INPUTS; i++) {
         const float t = x[i] + 0.5f; /* in [0.5, 1.5]: 0 or 1 */
         raw[i] = (int16_t)t;
     }
     return changed ? POLICY_OK_SANITIZED : POLICY_OK;
 }
+#endif /* POLICY_KIND_GENERIC */
 
 #if defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32
 policy_status_t policy_forward_f32(const float obs[POLICY_N_INPUTS], uint8_t *action,
@@ -205,7 +280,8 @@ policy_status_t policy_decide_f32_batch(const float *obs, size_t n, uint8_t *act
     return policy_forward_f32_batch(obs, n, actions, 0);
 }
 
-/* Step entries (policy.h): sensors (18 floats) + the one-hot blocks of mem -> policy_decide_f32. */
+/* Step entries (policy.h; nav contract only): the sensors (floats) + the one-hot blocks of mem -> policy_decide_f32. */
+#if !POLICY_KIND_GENERIC
 #if POLICY_N_PREV > 0
 int policy_memory_onehot(const policy_memory_t *mem, uint8_t onehot[3 * POLICY_N_PREV]);
 void policy_memory_push(policy_memory_t *mem, uint8_t action);
@@ -240,9 +316,9 @@ static uint8_t policy_step_f32_commit(policy_memory_t *mem, const policy_shield_
                                       const float sensors[POLICY_N_SENSORS], uint8_t a,
                                       const policy_out_t out[POLICY_N_OUTPUTS])
 {
-    int16_t ranges[POLICY_N_SENSORS - 1];
+    int16_t ranges[POLICY_N_RANGES];
     if (shield) {
-        for (int i = 0; i < POLICY_N_SENSORS - 1; i++) {
+        for (int i = 0; i < POLICY_N_RANGES; i++) {
             float x = sensors[i];
             if (!(x >= 0.0f)) { /* NaN or negative */
                 x = 0.0f;
@@ -371,3 +447,4 @@ policy_status_t policy_step_sample_f32_batch(policy_memory_t *mem, const policy_
     return st;
 }
 #endif
+#endif /* !POLICY_KIND_GENERIC */

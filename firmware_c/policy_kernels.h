@@ -196,8 +196,9 @@ uint8_t policy_argmax(const policy_out_t out[POLICY_N_OUTPUTS]);
  * be NULL. Shared by policy_sample_* and policy_step_sample_*. */
 uint8_t policy_sample_head(const policy_out_t out[POLICY_N_OUTPUTS], uint32_t *rng_state,
                            uint32_t probs_q16[POLICY_N_OUTPUTS]);
+#if !POLICY_KIND_GENERIC
 /* The second half of every step entry (policy.c): with a shield (3-output models) the ahead shield
- * on action a given ranges (17 px values) and the preference out[1] >= out[2], then the memory push;
+ * on action a given ranges (POLICY_N_BEAMS px values) and the preference out[1] >= out[2], then the memory push;
  * returns the executed action. Separate from the draw, so the argmax entries never reference
  * policy_sample_head and a step-only link leaves the sampling head and its tables out. */
 uint8_t policy_step_commit(policy_memory_t *mem, const policy_shield_t *shield, const int16_t *ranges, uint8_t a,
@@ -208,5 +209,6 @@ uint8_t policy_step_commit(policy_memory_t *mem, const policy_shield_t *shield, 
 policy_status_t policy_step_sample_args(const policy_memory_t *mem, const void *sensors, const uint32_t *rng_state,
                                         const uint8_t *action);
 #endif
+#endif /* !POLICY_KIND_GENERIC */
 
 #endif /* POLICY_KERNELS_H */

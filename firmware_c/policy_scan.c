@@ -10,6 +10,10 @@
 #define SCAN_HALF_SECTOR 0x04000000u /* 5.625 deg = 2^26 BAM */
 #define SCAN_SECTOR_SHIFT 27u        /* 11.25 deg = 2^27 BAM */
 
+#if !POLICY_SCAN_AVAILABLE
+/* Another sensor layout than the paper's, or a generic model: no scan adapter (policy_scan.h). */
+typedef int policy_scan_unavailable_t;
+#else
 #if POLICY_N_SENSORS != 18 || POLICY_D_MAX_PX > 6553
 #error "policy_scan.c expects 17 ranges + phi and d_max <= 6553 px"
 #endif
@@ -252,3 +256,4 @@ policy_status_t policy_scan_f32(const float *ranges_m, size_t n, float angle_min
 }
 
 #endif
+#endif /* POLICY_SCAN_AVAILABLE */

@@ -58,6 +58,19 @@
 
 #include "policy.h"
 
+/* The adapter maps a scan onto the paper layout's 17 sectors of 11.25 deg (+ phi). Another sensor
+ * layout (POLICY_LAYOUT_PAPER 0) or the generic contract has no scan adapter: this header then
+ * declares nothing and policy_scan.c compiles to nothing. */
+#ifndef POLICY_LAYOUT_PAPER
+#define POLICY_LAYOUT_PAPER 1 /* a header generated before sensor layouts */
+#endif
+#if POLICY_LAYOUT_PAPER && !POLICY_KIND_GENERIC
+#define POLICY_SCAN_AVAILABLE 1
+#else
+#define POLICY_SCAN_AVAILABLE 0
+#endif
+#if POLICY_SCAN_AVAILABLE
+
 #define POLICY_SCAN_NAN 0xFFFFu     /* invalid measurement (NaN): not used */
 #define POLICY_SCAN_POS_INF 0xFFFEu /* no return within range_max (+inf) */
 #define POLICY_SCAN_NEG_INF 0xFFFDu /* too close to measure (-inf) */
@@ -121,4 +134,5 @@ policy_status_t policy_scan_f32(const float *ranges_m, size_t n, float angle_min
 }
 #endif
 
+#endif /* POLICY_SCAN_AVAILABLE */
 #endif /* POLICY_SCAN_H */

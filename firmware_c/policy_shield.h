@@ -8,13 +8,24 @@
  * Points between beams are not seen: a lower collision rate, not a proof of safety.
  * Header-only (static inline: no extra source file to link), C99, no state, no floating point.
  * Assumes arithmetic right shifts (as the rest of firmware_c). policy.h includes it; the step
- * entries policy_step_shielded_* apply it between the network and the memory. */
+ * entries policy_step_shielded_* apply it between the network and the memory.
+ *
+ * Other sensor layouts: a header that defines POLICY_SHIELD_COS_Q14_INIT (make export writes it for
+ * every layout but the paper's) supplies the front beams instead: POLICY_SHIELD_N_BEAMS of them,
+ * the beams with |angle| <= 90 deg (POLICY_SHIELD_BEAM_IDX_INIT: their indices among the
+ * POLICY_SHIELD_N_RANGES ranges), with round(2^14 cos), round(2^14 sin) of their angles; the rule
+ * is the same on those beams. Without it: the paper's 17 beams below. */
 #ifndef POLICY_SHIELD_H
 #define POLICY_SHIELD_H
 
 #include <stdint.h>
 
+#ifdef POLICY_SHIELD_COS_Q14_INIT
+#define POLICY_SHIELD_N_RANGES POLICY_N_BEAMS
+#else
 #define POLICY_SHIELD_N_BEAMS 17
+#define POLICY_SHIELD_N_RANGES 17
+#endif
 
 typedef struct policy_shield {
     int16_t step_px;   /* F1's step v_m (10 px in the paper's robot) */
@@ -24,21 +35,29 @@ typedef struct policy_shield {
 
 /* 1 if one step ahead keeps every sensed hit point farther than radius + margin, else 0. */
 static inline int policy_shield_ahead_clear(const policy_shield_t *shield,
-                                            const int16_t ranges[POLICY_SHIELD_N_BEAMS])
+                                            const int16_t ranges[POLICY_SHIELD_N_RANGES])
 {
+#ifdef POLICY_SHIELD_COS_Q14_INIT
+    static const int16_t c_q14[POLICY_SHIELD_N_BEAMS] = POLICY_SHIELD_COS_Q14_INIT;
+    static const int16_t s_q14[POLICY_SHIELD_N_BEAMS] = POLICY_SHIELD_SIN_Q14_INIT;
+    static const int16_t beam[POLICY_SHIELD_N_BEAMS] = POLICY_SHIELD_BEAM_IDX_INIT;
+#define POLICY_SHIELD_RANGE(i) ranges[beam[i]]
+#else
     /* round(2^14 cos(-90 + 11.25 i deg)), round(2^14 sin(...)), i = 0..16 (world/shield.py) */
     static const int16_t c_q14[POLICY_SHIELD_N_BEAMS] = {
         0, 3196, 6270, 9102, 11585, 13623, 15137, 16069, 16384, 16069, 15137, 13623, 11585, 9102, 6270, 3196, 0};
     static const int16_t s_q14[POLICY_SHIELD_N_BEAMS] = {
         -16384, -16069, -15137, -13623, -11585, -9102, -6270, -3196, 0,
         3196, 6270, 9102, 11585, 13623, 15137, 16069, 16384};
+#define POLICY_SHIELD_RANGE(i) ranges[i]
+#endif
     /* (radius + margin)^2 in 64 bits: up to 65534^2 for int16 parameters. Each beam's dist2 fits
      * int32: |hx| <= 4096 + 32768, |hy| <= 4096, so hx^2 + hy^2 <= 1,375,731,712 < 2^31. */
     const int64_t r = (int64_t)shield->radius_px + shield->margin_px;
     const int64_t r2 = r * r;
     int i;
     for (i = 0; i < POLICY_SHIELD_N_BEAMS; ++i) {
-        int32_t d = ranges[i];
+        int32_t d = POLICY_SHIELD_RANGE(i);
         int32_t hx, hy;
         if (d < 0) {
             d = 0;
@@ -52,10 +71,11 @@ static inline int policy_shield_ahead_clear(const policy_shield_t *shield,
         }
     }
     return 1;
+#undef POLICY_SHIELD_RANGE
 }
 
 /* action, except an "ahead" (0) that is not clear: 1 (left) if prefer_left, else 2 (right). */
-static inline uint8_t policy_shield_apply(const policy_shield_t *shield, const int16_t ranges[POLICY_SHIELD_N_BEAMS],
+static inline uint8_t policy_shield_apply(const policy_shield_t *shield, const int16_t ranges[POLICY_SHIELD_N_RANGES],
                                           uint8_t action, int prefer_left)
 {
     if (action == 0u && !policy_shield_ahead_clear(shield, ranges)) {

@@ -230,7 +230,7 @@ class Policy:
     def _read_constants(self) -> None:
         h, q = self.header, self.qm
         need = ("POLICY_CONTRACT_VERSION", "POLICY_DTYPE_NAME", "POLICY_N_INPUTS", "POLICY_N_OUTPUTS",
-                "POLICY_MODEL_SHA256", "POLICY_ROUNDING_NAME", "POLICY_D_MAX_PX", "POLICY_N_LAYERS")
+                "POLICY_MODEL_SHA256", "POLICY_ROUNDING_NAME", "POLICY_N_LAYERS")
         miss = [k for k in need if k not in h]
         if miss:
             raise BindingError(f"{self.fw_dir}/policy_weights.h lacks {', '.join(miss)}: regenerate it with `make export`")
@@ -241,14 +241,24 @@ class Policy:
         self.n_layers = int(h["POLICY_N_LAYERS"])
         self.model_sha256 = str(h["POLICY_MODEL_SHA256"])
         self.rounding = str(h["POLICY_ROUNDING_NAME"])
-        self.d_max_px = int(h["POLICY_D_MAX_PX"])
+        self.kind = "generic" if int(h.get("POLICY_KIND_GENERIC", 0)) else "nav"
+        if self.kind == "nav" and "POLICY_D_MAX_PX" not in h:
+            raise BindingError(f"{self.fw_dir}/policy_weights.h lacks POLICY_D_MAX_PX: regenerate it with `make export`")
+        self.d_max_px = int(h.get("POLICY_D_MAX_PX", 0))
         self.out_scale = float(h.get("POLICY_OUT_SCALE", 1.0))
-        # memoryless headers do not define them (policy.h defaults 18 and 0)
+        # headers before sensor layouts leave them to policy.h's defaults (18, 0)
         self.n_sensors = int(h.get("POLICY_N_SENSORS", N_SENSORS))
         self.n_prev = int(h.get("POLICY_N_PREV", 0))
-        if self.n_sensors != N_SENSORS or self.n_inputs != self.n_sensors + N_ACTIONS * self.n_prev:
+        if (q.get("kind") == "generic") != (self.kind == "generic"):
+            raise BindingError(f"{self.fw_dir}: policy_weights.h (POLICY_KIND_GENERIC {int(self.kind == 'generic')}) and "
+                               f"policy_model.json (kind {q.get('kind', 'nav')!r}) disagree: rerun `make export`")
+        self.spec = emu.spec_of(q)  # the contract's input domain (export.emulator.InputSpec)
+        self.layout = self.spec.layout  # nav: the sensor layout; generic: None
+        want = self.n_inputs if self.kind == "generic" else self.spec.n_sensors
+        if self.n_sensors != want or self.n_inputs != self.n_sensors + N_ACTIONS * self.n_prev:
             raise BindingError(f"{self.fw_dir}/policy_weights.h: POLICY_N_INPUTS {self.n_inputs}, POLICY_N_SENSORS "
-                               f"{self.n_sensors}, POLICY_N_PREV {self.n_prev}: expected 18 + 3 x n_prev inputs")
+                               f"{self.n_sensors}, POLICY_N_PREV {self.n_prev}: expected {want} sensors + 3 x n_prev "
+                               f"inputs ({self.kind} contract of policy_model.json)")
         if self.contract_version != CONTRACT_VERSION:
             raise BindingError(f"{self.fw_dir}: contract version {self.contract_version}, this binding implements "
                                f"{CONTRACT_VERSION}: regenerate with `make export` or update host_sim/binding.py")
@@ -257,6 +267,8 @@ class Policy:
         pairs = {"contract_version": self.contract_version, "dtype": self.dtype, "n_in": self.n_inputs,
                  "n_out": self.n_outputs, "onnx_sha256": self.model_sha256, "rounding": self.rounding,
                  "d_max_px": self.d_max_px}
+        if self.kind == "nav" and "POLICY_N_BEAMS" in h and int(h["POLICY_N_BEAMS"]) != self.spec.nb:
+            pairs["n_beams"] = int(h["POLICY_N_BEAMS"])  # reported below: the json's layout has another count
         bad = [f"{k}: header {v!r} vs json {q.get(k)!r}" for k, v in pairs.items() if q.get(k) != v]
         if int(q.get("n_prev", 0)) != self.n_prev:
             bad.append(f"n_prev: header {self.n_prev} vs json {q.get('n_prev', 0)}")
@@ -283,7 +295,8 @@ class Policy:
         return {"fw_dir": str(self.fw_dir), "dtype": self.dtype, "rounding": self.rounding,
                 "contract_version": self.contract_version, "n_inputs": self.n_inputs, "n_outputs": self.n_outputs,
                 "n_layers": self.n_layers, "model_sha256": self.model_sha256, "d_max_px": self.d_max_px,
-                "n_sensors": self.n_sensors, "n_prev": self.n_prev,
+                "n_sensors": self.n_sensors, "n_prev": self.n_prev, "kind": self.kind,
+                "sensor_layout": self.layout.as_dict() if self.layout is not None else None,
                 "so_sha256": sha256_file(self.so_path)}
 
     # --- prototypes -----------------------------------------------------------------------
@@ -303,24 +316,29 @@ class Policy:
             "policy_forward_f32_batch": ([_F32P, sz, _U8P, outp], st),
             "policy_decide_f32_batch": ([_F32P, sz, _U8P], st),
             "policy_sample_f32": ([_F32P, _U32P, _U8P, _U32P], st),
-            "policy_memory_reset": ([_U8P], None),  # policy_memory_t *: uint8_t prev[max(n_prev, 1)]
-            "policy_step_raw": ([_U8P, _I16P, _U8P], st),
-            "policy_step_raw_batch": ([_U8P, _I16P, sz, _U8P], st),
-            "policy_step_f32": ([_U8P, _F32P, _U8P], st),
-            "policy_step_f32_batch": ([_U8P, _F32P, sz, _U8P], st),
         }
+        nav = self.kind == "nav"  # a generic build has no memory / step / shield API (firmware_c/policy.h)
+        if nav:
+            protos.update({
+                "policy_memory_reset": ([_U8P], None),  # policy_memory_t *: uint8_t prev[max(n_prev, 1)]
+                "policy_step_raw": ([_U8P, _I16P, _U8P], st),
+                "policy_step_raw_batch": ([_U8P, _I16P, sz, _U8P], st),
+                "policy_step_f32": ([_U8P, _F32P, _U8P], st),
+                "policy_step_f32_batch": ([_U8P, _F32P, sz, _U8P], st),
+            })
         three = {  # the shielded steps: only in builds of 3 outputs (ahead, left, right; firmware_c/policy.h)
             "policy_step_shielded_f32_batch": ([_U8P, C.POINTER(Shield), _F32P, sz, _U8P], st),
             "policy_step_shielded_raw": ([_U8P, C.POINTER(Shield), _I16P, _U8P], st),
         }
-        if self.n_outputs == 3:
+        if self.n_outputs == 3 and nav:
             protos.update(three)
         newer = {  # the stochastic step: libraries built before it still load; its methods then say to rebuild
             "policy_step_sample_raw": ([_U8P, C.POINTER(Shield), _I16P, _U32P, _U8P, _U32P], st),
             "policy_step_sample_f32": ([_U8P, C.POINTER(Shield), _F32P, _U32P, _U8P, _U32P], st),
             "policy_step_sample_f32_batch": ([_U8P, C.POINTER(Shield), _F32P, sz, _U32P, _U8P, _U32P], st),
         }
-        self._missing = [name for name in newer if not hasattr(L, name)] if self.n_outputs == 3 else list(newer)
+        self._missing = [name for name in newer if not hasattr(L, name)] if (self.n_outputs == 3 and nav) \
+            else list(newer)
         for name, (args, res) in {**protos, **{k: v for k, v in newer.items() if k not in self._missing}}.items():
             try:
                 fn = getattr(L, name)
@@ -339,11 +357,12 @@ class Policy:
         self._dec_raw_v = C.CFUNCTYPE(C.c_int, V, Z, V)(("policy_decide_raw_batch", L))
         self._fwd_f32_v = C.CFUNCTYPE(C.c_int, V, Z, V, V)(("policy_forward_f32_batch", L))
         self._dec_f32_v = C.CFUNCTYPE(C.c_int, V, Z, V)(("policy_decide_f32_batch", L))
-        self._step_raw_v = C.CFUNCTYPE(C.c_int, V, V, Z, V)(("policy_step_raw_batch", L))
-        self._step_f32_v = C.CFUNCTYPE(C.c_int, V, V, Z, V)(("policy_step_f32_batch", L))
         self._fwd_raw1_v = C.CFUNCTYPE(C.c_int, V, V, V)(("policy_forward_raw", L))
-        self._step_raw1_v = C.CFUNCTYPE(C.c_int, V, V, V)(("policy_step_raw", L))
-        if self.n_outputs == 3:
+        if nav:
+            self._step_raw_v = C.CFUNCTYPE(C.c_int, V, V, Z, V)(("policy_step_raw_batch", L))
+            self._step_f32_v = C.CFUNCTYPE(C.c_int, V, V, Z, V)(("policy_step_f32_batch", L))
+            self._step_raw1_v = C.CFUNCTYPE(C.c_int, V, V, V)(("policy_step_raw", L))
+        if self.n_outputs == 3 and nav:
             self._step_sh_f32_v = C.CFUNCTYPE(C.c_int, V, V, V, Z, V)(("policy_step_shielded_f32_batch", L))
             self._step_sh_raw1_v = C.CFUNCTYPE(C.c_int, V, V, V, V)(("policy_step_shielded_raw", L))
         if not self._missing:
@@ -475,8 +494,14 @@ class Policy:
         return raw, bad
 
     # --- step API (sensors + caller-held memory) -------------------------------------------
+    def _need_nav(self, what: str) -> None:
+        if self.kind != "nav":
+            raise BindingError(f"{self.fw_dir}: {what} is the nav contract's; this is a generic build "
+                               "(POLICY_KIND_GENERIC: no memory, step, shield or scan API)")
+
     def memory(self, n: int = 1) -> PolicyMemory:
         """n fresh memories (policy_memory_reset on each, so the C defines "none")."""
+        self._need_nav("the step API's memory")
         mem = PolicyMemory(n, self.n_prev)
         for i in range(len(mem)):
             self.lib.policy_memory_reset(mem.prev[i].ctypes.data_as(_U8P))
@@ -498,6 +523,7 @@ class Policy:
         return x
 
     def _mem_arg(self, mem: PolicyMemory, n: int) -> PolicyMemory:
+        self._need_nav("the step API")
         if not isinstance(mem, PolicyMemory):
             raise TypeError(f"mem must be a host_sim.binding.PolicyMemory (Policy.memory(n)), not {type(mem).__name__}")
         if mem.n_prev != self.n_prev or len(mem) != n or not mem.prev.flags.c_contiguous:
@@ -667,6 +693,7 @@ class Policy:
         """
         if entry not in ("f32", "raw"):
             raise ValueError(f"entry={entry!r}; use 'f32' or 'raw'")
+        self._need_nav("a simulator policy")
         if self.n_prev:
             return CMemoryPolicy(self, entry)
 
@@ -729,8 +756,13 @@ class Policy:
 
     def probe(self) -> None:
         """Validate once: fixed vectors through the C and the emulator of policy_model.json must agree."""
-        raw = np.array([[0] * 17 + [0], [self.d_max_px] * 17 + [18000], [250] * 17 + [-17999],
-                        list(range(0, 17 * 29, 29)) + [4500], [-5] * 17 + [32767]], dtype=np.int64)
+        if self.layout is not None and self.layout.is_paper:
+            raw = np.array([[0] * 17 + [0], [self.d_max_px] * 17 + [18000], [250] * 17 + [-17999],
+                            list(range(0, 17 * 29, 29)) + [4500], [-5] * 17 + [32767]], dtype=np.int64)
+        else:  # the domain's corners, its middle, a ramp and out-of-domain values
+            lo, hi = self.spec.raw_bounds(self.n_sensors)
+            ramp = lo + (hi - lo) * (np.arange(self.n_sensors) % 7) // 6
+            raw = np.stack([lo, hi, (lo + hi) // 2, ramp, np.where(np.arange(self.n_sensors) % 2, -32768, 32767)])
         if self.n_prev:  # memory one-hots: none, each action in turn, one out-of-domain entry
             m = np.zeros((len(raw), 3 * self.n_prev), np.int64)
             for i in range(1, 4):
@@ -742,12 +774,9 @@ class Policy:
             a_c, o_c = self.forward_raw(raw)
         finally:
             self.on_sanitized = mode
-        if self.is_float:
-            x = raw.astype(np.float32)
-            x[:, :17] = np.clip(x[:, :17], 0, self.d_max_px)
-            p = raw[:, 17]
-            x[:, 17] = np.where(p > 18000, p - 36000, p) / np.float32(100)
-            x[:, 18:] = np.clip(x[:, 18:], 0, 1)
+        if self.is_float:  # the C's float from raw: sanitized raw / (raw units per float unit), in float32
+            per = (1.0 / self.spec.raw_unit(self.n_inputs)).astype(np.float32)
+            x = (emu.sanitize_raw(raw, self.spec)[0].astype(np.float32) / per).astype(np.float32)
             _, o_e = emu.forward_f32(self.qm, x)
             ok = np.allclose(o_c, o_e, rtol=1e-4, atol=1e-4)
         else:

@@ -366,7 +366,7 @@ def tier1(pol: Policy, raw_sets: dict[str, np.ndarray], f32_sets: dict[str, np.n
         res["rows"].append(row)
     for name, X in f32_sets.items():
         r_c, s_c = pol.raw_from_f32(X)
-        r_e, s_e = emu.raw_from_f32(X, qm["d_max_px"])
+        r_e, s_e = emu.raw_from_f32(X, qm)
         bad = np.flatnonzero(np.any(r_c.astype(np.int64) != r_e, axis=1) | (s_c != s_e))
         row = {"check": f"float->raw conversion, {name}", "n": int(len(X)), "mismatches": int(len(bad)),
                "sanitized": int(s_c.sum())}
@@ -425,7 +425,7 @@ def step_rows(pol: Policy, raw_sensors: np.ndarray, f_sensors: np.ndarray, n_rob
             if entry == "policy_step_f32_batch":
                 a_c = pol.step_f32_batch(mem_c, x)
                 a_d = pol.decide_f32(full)
-                a_e = a_d if is_float else emu.forward(qm, emu.raw_from_f32(full, qm["d_max_px"])[0])[0]
+                a_e = a_d if is_float else emu.forward(qm, emu.raw_from_f32(full, qm)[0])[0]
             else:
                 a_c = pol.step_raw_batch(mem_c, x) if entry == "policy_step_raw_batch" else pol.step_raw(mem_c, x, c_shield)
                 a_d, o_d = pol.forward_raw(full)
@@ -474,7 +474,7 @@ def tier_stochastic(pol: Policy, raw: np.ndarray, seed: int, X_f32: np.ndarray |
     if X_f32 is not None and len(X_f32):
         rng2 = PRNGState(s0)
         a_cf, p_cf = pol.sample_f32(X_f32, rng2)
-        r_e, _ = emu.raw_from_f32(X_f32, pol.qm["d_max_px"])
+        r_e, _ = emu.raw_from_f32(X_f32, pol.qm)
         st2, fin2 = xorshift_states(s0, len(X_f32))
         _, acc2 = emu.forward(pol.qm, r_e)
         a_ef, p_ef, _ = emu.sample_from_weights(emu.softmax_q16(pol.qm, acc2), st2)
@@ -932,6 +932,154 @@ def tier4(pol32: Policy, ort: OrtModel, X: np.ndarray) -> dict:
     return res
 
 
+# --- vectors from a contract's input domain (generic models, other sensor layouts) ---------
+def domain_raw_sets(pol: Policy, data_raw: np.ndarray | None, n: int, rng: np.random.Generator) -> dict:
+    """Tier 1 raw-entry vectors over the build's raw domain (export.emulator.InputSpec.raw_bounds):
+    edge cases (every input at lo, hi, lo - 1, hi + 1 and the int16 extremes, one at a time and all
+    together), the calibration / dataset rows as the float entry rounds them, uniform in the domain,
+    full int16."""
+    m = pol.n_inputs
+    lo, hi = pol.spec.raw_bounds(m)
+    mid = (lo + hi) // 2
+    rows = [lo, hi, mid]
+    for v in (lo - 1, hi + 1, np.full(m, -32768), np.full(m, 32767)):
+        rows.append(np.clip(v, -32768, 32767))
+        for i in range(m):
+            r = mid.copy()
+            r[i] = np.clip(v[i], -32768, 32767)
+            rows.append(r)
+    sets = {"edge cases": np.array(rows, dtype=np.int64)}
+    if data_raw is not None and len(data_raw):
+        sets["dataset / calibration"] = data_raw[: max(1, n // 3)].astype(np.int64)
+    rest = max(n - sum(len(v) for v in sets.values()), 0)
+    n_full = rest // 20
+    sets["uniform"] = rng.integers(lo, hi + 1, size=(rest - n_full, m))
+    sets["full int16"] = rng.integers(-32768, 32768, size=(n_full, m))
+    return sets
+
+
+def domain_f32_edges(pol: Policy) -> np.ndarray:
+    """Float-entry edge vectors: per input NaN, +-inf, lo, hi, just outside, -0.0, rounding ties
+    ((k + 0.5) raw units), huge values; one input at a time on the domain's middle, and all at once."""
+    m = pol.n_inputs
+    unit = pol.spec.raw_unit(m).astype(np.float32)
+    lo, hi = (b.astype(np.float32) * unit for b in pol.spec.raw_bounds(m))
+    if pol.spec.generic is not None:
+        lo, hi = np.asarray(pol.spec.generic.lo, np.float32), np.asarray(pol.spec.generic.hi, np.float32)
+    mid = ((lo + hi) / 2).astype(np.float32)
+    specials = [np.nan, np.inf, -np.inf, -0.0, 1e30, -1e30]
+    cols = [lo, hi, lo - np.abs(lo) * 1e-3 - unit, hi + np.abs(hi) * 1e-3 + unit, mid + 0.5 * unit, mid - 0.5 * unit,
+            mid + 0.49999997 * unit]
+    rows = [c.astype(np.float32) for c in cols] + [np.full(m, v, np.float32) for v in specials]
+    for v in specials:
+        for i in range(m):
+            r = mid.copy()
+            r[i] = v
+            rows.append(r)
+    for c in cols:
+        for i in range(m):
+            r = mid.copy()
+            r[i] = c[i]
+            rows.append(r)
+    return np.array(rows, dtype=np.float32)
+
+
+def domain_random_f32(pol: Policy, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Uniform in-domain float inputs (the decision tiers' random set): generic: per input uniform in
+    [lo, hi]; nav layouts: ranges uniform in [0, d_max] (30 % at d_max), phi in (-180, 180], goal_dist
+    in [0, max], and valid one-hot memory blocks (none / ahead / left / right)."""
+    sp, m = pol.spec, pol.n_inputs
+    if sp.generic is not None:
+        lo, hi = np.asarray(sp.generic.lo, np.float64), np.asarray(sp.generic.hi, np.float64)
+        return rng.uniform(lo, hi, size=(n, m)).astype(np.float32)
+    d = rng.uniform(0, sp.d_max, size=(n, sp.nb))
+    d[rng.random(d.shape) < 0.3] = sp.d_max
+    cols = [d]
+    if sp.phi is not None:
+        cols.append((180.0 - rng.uniform(0, 360, size=n))[:, None])
+    if sp.goal is not None:
+        cols.append(rng.uniform(0, sp.goal_max, size=(n, 1)))
+    X = np.concatenate(cols, axis=1)
+    if pol.n_prev:
+        X = add_memory(X, pol.n_prev, rng, f32=True)
+    return X.astype(np.float32)
+
+
+def domain_tier_sets(pol: Policy, data_X: np.ndarray | None, n: int, rng: np.random.Generator):
+    """(raw_sets, f32_sets, decision sets) of tiers 1 and 2 for a build of any contract."""
+    if data_X is not None and pol.n_prev and data_X.shape[1] == pol.n_sensors:
+        data_X = add_memory(data_X, pol.n_prev, rng, f32=True)
+    data_X = None if data_X is None else data_X[rng.permutation(len(data_X))[: max(1, n // 4)]].astype(np.float32)
+    data_raw = None if data_X is None else emu.raw_from_f32(data_X, pol.qm)[0]
+    raw_sets = domain_raw_sets(pol, data_raw, n, rng)
+    f32_sets = {"edge cases (NaN/inf/out of range)": domain_f32_edges(pol)}
+    if data_X is not None:
+        f32_sets["dataset / calibration"] = data_X
+    rnd = domain_random_f32(pol, max(n - sum(len(v) for v in f32_sets.values()), 1), rng)
+    f32_sets["random"] = rnd
+    sets2 = {}
+    if data_X is not None:
+        sets2["dataset / calibration"] = data_X
+    sets2["random"] = rnd
+    return raw_sets, f32_sets, sets2
+
+
+def generic_data(pol: Policy, data: Path | None, calib) -> np.ndarray | None:
+    """A generic build's calibration rows (export.build.read_generic_calib), for the dataset vectors."""
+    from export.build import read_generic_calib
+
+    src = calib or data
+    if src is None or not all(Path(c.strip()).is_file() for c in str(src).split(",") if c.strip()):
+        return None
+    return read_generic_calib(src, pol.n_inputs).astype(np.float32)
+
+
+def run_domain_dtype(dtype: str, model: Path, build: Path, n: int, seed: int, data: Path | None, calib,
+                     fw: Path, pol: Policy, log=print) -> dict:
+    """Tiers 1, S, 2 and 4 of a build of the generic contract (or any contract: the vectors come from its
+    input domain), against onnxruntime on the ONNX as the float model. No step API, no closed loop."""
+    t0 = time.time()
+    fm = FloatModel(model, pol.qm, prefer_torch=False)
+    out: dict = {"dtype": dtype, "fw_dir": str(fw), "rounding": pol.rounding, "model": str(model),
+                 "model_sha256": pol.model_sha256, "float_model": fm.desc, "n_prev": pol.n_prev,
+                 "contract": pol.kind, "tiers": {}}
+    rng = np.random.default_rng([seed, 1])
+    data_X = generic_data(pol, data, calib) if pol.kind == "generic" else read_csv_X(data, pol.n_prev)
+    raw_sets, f32_sets, sets2 = domain_tier_sets(pol, data_X, n, rng)
+    T = out["tiers"]
+    if dtype != "float32":
+        t = time.time()
+        T["1"] = tier1(pol, raw_sets, f32_sets, None)
+        T["1"]["seconds"] = round(time.time() - t, 2)
+        t = time.time()
+        all_raw = np.concatenate(list(raw_sets.values()))
+        T["S"] = tier_stochastic(pol, all_raw[:n], seed, np.concatenate(list(f32_sets.values()))[: max(1, n // 10)])
+        T["S"]["seconds"] = round(time.time() - t, 2)
+    else:
+        T["1"] = {"skipped": "float32 build: no integer contract (tier 4)", "ok": True}
+        T["S"] = {"skipped": "float32 build: float softmax (expf) has no bit-exact specification", "ok": True}
+    t = time.time()
+    T["2"] = {"sets": {name: decision_figures(pol, fm, v) for name, v in sets2.items()}}
+    first = next(iter(T["2"]["sets"]))
+    T["2"]["threshold_test"] = AGREE_TEST[dtype]
+    T["2"]["threshold_random"] = AGREE_RANDOM[dtype]
+    T["2"]["target_met"] = bool(T["2"]["sets"][first]["agreement"] >= AGREE_TEST[dtype]
+                                and T["2"]["sets"]["random"]["agreement"] >= AGREE_RANDOM[dtype])
+    T["2"]["ok"] = True
+    T["2"]["seconds"] = round(time.time() - t, 2)
+    T["3"] = {"skipped": f"{pol.kind} contract: no closed loop" if pol.kind == "generic" else "EPISODES=0", "ok": True}
+    t = time.time()
+    fw32 = fw if dtype == "float32" else ensure_build(model, "float32", build, calib, log)
+    pol32 = Policy(fw32)
+    pol32.check_model(model)
+    T["4"] = tier4(pol32, OrtModel(model, pol32.qm), np.concatenate(list(sets2.values())))
+    T["4"]["fw_dir"] = str(fw32)
+    T["4"]["seconds"] = round(time.time() - t, 2)
+    out["ok"] = bool(all(v.get("ok", True) for v in T.values()))
+    out["seconds"] = round(time.time() - t0, 2)
+    return out
+
+
 # --- driver --------------------------------------------------------------------------------
 def run_dtype(dtype: str, model: Path, build: Path, n: int, episodes: int, seed: int, data: Path | None,
               calib: Path | None, test_csv: Path | None, visited_out: Path | None, fw_dir: Path | None,
@@ -940,6 +1088,8 @@ def run_dtype(dtype: str, model: Path, build: Path, n: int, episodes: int, seed:
     fw = fw_dir or ensure_build(model, dtype, build, calib, log)
     pol = Policy(fw)
     pol.check_model(model)
+    if pol.kind == "generic":  # tiers 1, S, 2, 4 on the generic contract's input domain
+        return run_domain_dtype(dtype, model, build, n, seed, data, calib, fw, pol, log)
     fm = FloatModel(model, pol.qm)
     k = pol.n_prev
     out: dict = {"dtype": dtype, "fw_dir": str(fw), "rounding": pol.rounding, "model": str(model),

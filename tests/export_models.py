@@ -207,3 +207,125 @@ def torch_trained_mlp(path, seed: int = 0, n: int = 12000, epochs: int = 60) -> 
     torch.onnx.export(net, (torch.zeros(1, 18),), str(path), input_names=["obs"], output_names=["probs", "logits"],
                       dynamic_axes={"obs": {0: "batch"}}, opset_version=17, dynamo=False)
     return str(path)
+
+
+# --- other sensor layouts and generic MLPs (issue 20) -------------------------------------------
+
+def layout_inputs(layout, n: int, seed: int = 0, n_prev: int = 0) -> np.ndarray:
+    """Float-entry inputs over a sensor layout's domain: ranges [0, d_max] (30 % at d_max), phi (-180, 180],
+    goal_dist [0, max], then n_prev one-hot blocks (each none/ahead/left/right at random)."""
+    rng = np.random.default_rng(seed)
+    d = rng.uniform(0, layout.d_max_px, size=(n, layout.n_beams))
+    d[rng.random(d.shape) < 0.3] = layout.d_max_px
+    cols = [d]
+    if layout.phi:
+        cols.append((180.0 - rng.uniform(0, 360, size=n))[:, None])
+    if layout.goal_dist:
+        cols.append(rng.uniform(0, layout.goal_dist_max_px, size=(n, 1)))
+    for _ in range(n_prev):
+        oh = np.zeros((n, 3))
+        a = rng.integers(-1, 3, size=n)
+        oh[a >= 0, a[a >= 0]] = 1.0
+        cols.append(oh)
+    return np.concatenate(cols, axis=1).astype(np.float32)
+
+
+def layout_csv(path, layout, n: int = 1500, seed: int = 1) -> str:
+    """A calibration CSV with the layout's sensor columns and a label column."""
+    X = layout_inputs(layout, n, seed)
+    hdr = ",".join(layout.sensor_columns() + ["label"])
+    with open(path, "w") as f:
+        f.write(hdr + "\n" + "\n".join(",".join(f"{v:.3f}" for v in x) + ",0" for x in X) + "\n")
+    return str(path)
+
+
+def layout_mlp(path, layout, n_prev: int = 0, hidden=(24, 16), seed: int = 0, metadata: bool = True) -> str:
+    """A random-weight nav MLP for a sensor layout (onnx.helper): the input rescale d / d_max, phi / 360,
+    goal_dist / max as a Mul, Gemm+Relu layers, a Softmax head; metadata sensor_layout / n_prev /
+    input_columns as training.onnx_export writes them (export/contract.py)."""
+    import json
+
+    from export.contract import input_columns
+
+    n_in = layout.n_sensors + 3 * n_prev
+    scale = [1.0 / layout.d_max_px] * layout.n_beams + ([1 / 360.0] if layout.phi else []) + \
+        ([1.0 / layout.goal_dist_max_px] if layout.goal_dist else []) + [1.0] * (3 * n_prev)
+    rng = np.random.default_rng(seed)
+    sizes = (n_in, *hidden, 3)
+    inits = [numpy_helper.from_array(np.array(scale, np.float32), "inscale")]
+    nodes = [helper.make_node("Mul", ["obs", "inscale"], ["xs"], name="rescale")]
+    cur = "xs"
+    for k, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        W = (rng.standard_normal((b, a)) * np.sqrt(2.0 / a)).astype(np.float32)
+        inits += [numpy_helper.from_array(W, f"W{k}"),
+                  numpy_helper.from_array((rng.standard_normal(b) * 0.1).astype(np.float32), f"b{k}")]
+        nodes.append(helper.make_node("Gemm", [cur, f"W{k}", f"b{k}"], [f"z{k}"], name=f"gemm{k}", transB=1))
+        cur = f"z{k}"
+        if k < len(sizes) - 2:
+            nodes.append(helper.make_node("Relu", [cur], [f"h{k}"], name=f"relu{k}"))
+            cur = f"h{k}"
+    nodes.append(helper.make_node("Softmax", [cur], ["probs"], name="head", axis=1))
+    g = helper.make_graph(nodes, "nav", [helper.make_tensor_value_info("obs", TensorProto.FLOAT, [None, n_in])],
+                          [helper.make_tensor_value_info("probs", TensorProto.FLOAT, [None, 3])], inits)
+    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 13)], producer_name="onnx.helper")
+    m.ir_version = 7
+    if metadata:
+        helper.set_model_props(m, {"sensor_layout": layout.to_json(), "n_prev": str(n_prev),
+                                   "input_columns": json.dumps(input_columns(n_prev, layout)), "n_inputs": str(n_in)})
+    onnx.checker.check_model(m)
+    onnx.save(m, str(path))
+    return str(path)
+
+
+def generic_data(n_in: int, n: int, seed: int = 0) -> np.ndarray:
+    """Inputs of a generic model: features on different scales and offsets (the per-input domain matters)."""
+    rng = np.random.default_rng(seed)
+    scale = 10.0 ** rng.uniform(-2, 2, n_in)
+    off = rng.uniform(-3, 3, n_in) * scale
+    return (rng.standard_normal((n, n_in)) * scale + off).astype(np.float32)
+
+
+def generic_mlp(path, sizes=(6, 16, 2), seed: int = 0, head: str | None = "Softmax",
+                X: np.ndarray | None = None) -> str:
+    """A small generic MLP (no navigation metadata) with onnx.helper: per-input standardization
+    (Sub, Div by the data's mean / std), Gemm + Relu hidden layers, [Softmax]; random weights."""
+    rng = np.random.default_rng(seed)
+    X = generic_data(sizes[0], 2000, seed + 1) if X is None else X
+    mu, sd = X.mean(axis=0).astype(np.float32), X.std(axis=0).astype(np.float32)
+    inits = [numpy_helper.from_array(mu, "mu"), numpy_helper.from_array(sd, "sd")]
+    nodes = [helper.make_node("Sub", ["x", "mu"], ["xc"], name="center"),
+             helper.make_node("Div", ["xc", "sd"], ["xs"], name="scale")]
+    cur = "xs"
+    for k, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        W = (rng.standard_normal((b, a)) * np.sqrt(2.0 / a)).astype(np.float32)
+        inits += [numpy_helper.from_array(W, f"W{k}"),
+                  numpy_helper.from_array((rng.standard_normal(b) * 0.1).astype(np.float32), f"b{k}")]
+        nodes.append(helper.make_node("Gemm", [cur, f"W{k}", f"b{k}"], [f"z{k}"], name=f"gemm{k}", transB=1))
+        cur = f"z{k}"
+        if k < len(sizes) - 2:
+            nodes.append(helper.make_node("Relu", [cur], [f"h{k}"], name=f"relu{k}"))
+            cur = f"h{k}"
+    out = "logits"
+    if head:
+        nodes.append(helper.make_node(head, [cur], ["probs"], name="head", axis=1))
+        out = "probs"
+    else:
+        nodes.append(helper.make_node("Identity", [cur], ["logits"], name="out"))
+    g = helper.make_graph(nodes, "generic", [helper.make_tensor_value_info("x", TensorProto.FLOAT, [None, sizes[0]])],
+                          [helper.make_tensor_value_info(out, TensorProto.FLOAT, [None, sizes[-1]])], inits)
+    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 13)], producer_name="onnx.helper")
+    m.ir_version = 7
+    onnx.checker.check_model(m)
+    onnx.save(m, str(path))
+    return str(path)
+
+
+def write_generic_csv(path, X: np.ndarray, header: bool = True, label: np.ndarray | None = None) -> str:
+    """Calibration CSV of a generic model: numeric columns x0..x{n-1}, [header], [trailing label]."""
+    n = X.shape[1]
+    lines = [",".join([f"x{i}" for i in range(n)] + (["label"] if label is not None else []))] if header else []
+    for r, x in enumerate(X):
+        lines.append(",".join(repr(float(v)) for v in x) + (f",{int(label[r])}" if label is not None else ""))
+    with open(path, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    return str(path)
