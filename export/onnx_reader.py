@@ -473,9 +473,10 @@ def _nav_metadata(path: Path, m: onnx.ModelProto, input_name: str,
     want = ns + N_ACTIONS * k
     if n_feat != want:
         raise UnsupportedModelError(
-            f"{path}: metadata {'sensor_layout' if layout else 'of the paper layout'} ({lay.n_beams} beams"
-            f"{', phi' if lay.phi else ''}{', goal_dist' if lay.goal_dist else ''}) and n_prev={k} mean {want} inputs "
-            f"({ns} sensors + {N_ACTIONS} x {k} one-hot), but input {input_name!r} has {n_feat} features")
+            f"{path}: metadata n_prev={k} means {want} inputs ({ns} sensors of the "
+            f"{'sensor_layout' if layout else 'paper layout'}: {lay.n_beams} beams{', phi' if lay.phi else ''}"
+            f"{', goal_dist' if lay.goal_dist else ''}; + {N_ACTIONS} x {k} one-hot), but input {input_name!r} "
+            f"has {n_feat} features")
     if "input_columns" in meta:
         import json
 

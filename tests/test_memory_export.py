@@ -19,7 +19,7 @@ import export_models as em  # noqa: E402
 from export import emulator as emu  # noqa: E402
 from export.build import export  # noqa: E402
 from export.csources import CFLAGS, FIRMWARE_C, policy_sources  # noqa: E402
-from export.onnx_reader import UnsupportedModelError, load_model  # noqa: E402
+from export.onnx_reader import NAV_METADATA_KEYS, UnsupportedModelError, load_model  # noqa: E402
 from export.quantize import QuantizationError  # noqa: E402
 from host_sim import parity  # noqa: E402
 from host_sim.binding import MEM_NONE, BindingError, CMemoryPolicy, Policy  # noqa: E402
@@ -77,10 +77,14 @@ def test_mismatched_n_prev_rejected(mw, tmp_path):
         load_model(_with_meta(mw["k1"], tmp_path / "bad2.onnx", n_prev="x"))
     with pytest.raises(UnsupportedModelError, match=r"input_columns"):
         load_model(_with_meta(mw["k1"], tmp_path / "bad3.onnx", input_columns=json.dumps(["a"] * 21)))
-    # no metadata: a 21-input model is outside the memoryless contract, as before
+    # navigation metadata without n_prev: the paper layout's 18 inputs, which a 21-input model is not
     plain = _with_meta(mw["k1"], tmp_path / "plain.onnx", n_prev=None)
-    with pytest.raises(QuantizationError, match="the firmware contract is 18"):
-        export(plain, "int8", "double", mw["calib"], tmp_path / "fw_plain", compile_c_too=False)
+    with pytest.raises(UnsupportedModelError, match=r"n_prev=0 means 18 inputs.*has 21 features"):
+        load_model(plain)
+    # no navigation metadata at all: --contract nav refuses the width (naming both numbers) and writes nothing
+    bare = _with_meta(mw["k1"], tmp_path / "bare.onnx", **{k: None for k in NAV_METADATA_KEYS})
+    with pytest.raises(QuantizationError, match="the model has 21 inputs; the nav contract .* is 18"):
+        export(bare, "int8", "double", mw["calib"], tmp_path / "fw_plain", compile_c_too=False, contract="nav")
     assert not (tmp_path / "fw_plain").exists()
 
 
@@ -184,13 +188,15 @@ def test_memoryless_build_step_just_decides(mw, tmp_path):
 # em.helper_mlp(opset=13, "gemm", (18, 32, 16, 3)) + em.write_calib_csv(n=500): memoryless models
 # must keep these exact bytes (header and json).
 GOLDEN_MODEL = "36b3f79e55dc67ec34eacd9887e149409cea7d77647cb698a15149bb2e35e764"
-# the header / json of the contract; they last changed when the scan adapter added POLICY_SCAN_SECTOR
-# and "scan_sector" (nothing else differs from the previous values)
-GOLDEN = {("int8", "double"): ("100d27b7f696c8792f9a5a5c0d390f9cf6d9ac5cf3babb6b0e00996dfb83c60f",
+# the header / json of the contract; the header last changed when sensor layouts added POLICY_KIND_GENERIC,
+# POLICY_N_SENSORS, POLICY_LAYOUT_PAPER, POLICY_N_BEAMS, POLICY_FOV_CDEG, POLICY_BEAM_ANGLES_CDEG_INIT,
+# POLICY_HAS_PHI, POLICY_HAS_GOAL_DIST, POLICY_GOAL_DIST_MAX_PX (lines added, nothing else differs); the json
+# last changed with the scan adapter's "scan_sector"
+GOLDEN = {("int8", "double"): ("e19eb41c3937f656d2c008c3a07235fcfec9a06d220cea6e34cc79475527ec7b",
                                "f241982b9c017fc30a5198b94b834a90591a6ddf79367141808cfd6161cdd05e"),
-          ("int16", "single"): ("a812657d8be24ec4680766dca5245a5aa8dcec95d124f1cbf5dce48cb1cf8124",
+          ("int16", "single"): ("7349d3b4f439344b2d6d63815710ccdc7c241756da176a888b69c5fcfd80a22c",
                                 "87ce9f68a59c6082c090d8641bce79df43f268c4ee40141661c46d4807b88e44"),
-          ("float32", "double"): ("857a487e554dac43f41414405eb2526a30e3c339ca8eb12b271555606ecbe02d",
+          ("float32", "double"): ("d73312698fe8b6a898ae6d0cd75985f45d2eea6272a9e6048016a3e92286c990",
                                   "99956952a7a25afccc56bda57617d1672df6d23c7fdac472c87ed041c124c89b")}
 
 
