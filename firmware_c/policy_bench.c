@@ -299,13 +299,28 @@ int main(int argc, char **argv)
             return 2;
         }
         uint32_t s = (uint32_t)seed;
+#if POLICY_KIND_GENERIC
+        static const int16_t lo[POLICY_N_INPUTS] = POLICY_IN_RAW_LO_INIT, hi[POLICY_N_INPUTS] = POLICY_IN_RAW_HI_INIT;
+        for (long r = 0; r < n; r++) { /* generic: uniform over each input's raw domain */
+            int16_t *o = obs_raw + r * POLICY_N_INPUTS;
+            for (int i = 0; i < POLICY_N_INPUTS; i++) {
+                const uint32_t span = (uint32_t)((int32_t)hi[i] - (int32_t)lo[i]) + 1u;
+                o[i] = (int16_t)((int32_t)lo[i] + (int32_t)((bench_next(&s) >> 8) % span));
+            }
+        }
+#else
         for (long r = 0; r < n; r++) {
             int16_t *o = obs_raw + r * POLICY_N_INPUTS;
             for (int i = 0; i < POLICY_N_RANGES; i++) {
                 const uint32_t u = bench_next(&s);
                 o[i] = (int16_t)(u % 10u < 3u ? POLICY_D_MAX_PX : (int32_t)(u >> 8) % (POLICY_D_MAX_PX + 1));
             }
-            o[POLICY_N_RANGES] = (int16_t)(17999 - (int32_t)(bench_next(&s) % 35999u)); /* (-18000, 18000] */
+#if POLICY_HAS_PHI
+            o[POLICY_PHI_INDEX] = (int16_t)(17999 - (int32_t)(bench_next(&s) % 35999u)); /* (-18000, 18000] */
+#endif
+#if POLICY_HAS_GOAL_DIST
+            o[POLICY_GOAL_INDEX] = (int16_t)(bench_next(&s) % (POLICY_GOAL_DIST_MAX_PX + 1u));
+#endif
             for (int j = 0; j < POLICY_N_PREV; j++) { /* a_{t-1-j}: 0..2, or 3 = none (block stays 0) */
                 const uint32_t a = bench_next(&s) % 4u;
                 if (a < 3u) {
@@ -313,6 +328,7 @@ int main(int argc, char **argv)
                 }
             }
         }
+#endif
     }
     float *obs_f32 = malloc((size_t)n * POLICY_N_INPUTS * sizeof(float));
     uint8_t *ref = malloc((size_t)n), *act = malloc((size_t)n);
@@ -323,10 +339,17 @@ int main(int argc, char **argv)
         fprintf(stderr, "policy_bench: out of memory for n=%ld passes=%ld\n", n, passes);
         return 2;
     }
+#if POLICY_KIND_GENERIC
+    static const float in_scale[POLICY_N_INPUTS] = POLICY_IN_SCALE_INIT; /* raw -> x: raw / 2^p (exact) */
     for (long i = 0; i < n * POLICY_N_INPUTS; i++) {
-        obs_f32[i] = (i % POLICY_N_INPUTS == POLICY_N_RANGES) ? (float)obs_raw[i] / (float)POLICY_PHI_RAW_PER_DEG
-                                                              : (float)obs_raw[i];
+        obs_f32[i] = (float)obs_raw[i] / in_scale[i % POLICY_N_INPUTS];
     }
+#else
+    for (long i = 0; i < n * POLICY_N_INPUTS; i++) {
+        obs_f32[i] = (POLICY_HAS_PHI && i % POLICY_N_INPUTS == POLICY_PHI_INDEX)
+                         ? (float)obs_raw[i] / (float)POLICY_PHI_RAW_PER_DEG : (float)obs_raw[i];
+    }
+#endif
 
     /* Reference path: policy_forward_* row by row. */
     unsigned long sanitized = 0;

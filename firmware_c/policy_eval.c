@@ -6,8 +6,8 @@
  * returned POLICY_OK_SANITIZED: an input was outside the domain (NaN, Inf, range < 0 or > d_max,
  * a memory entry not 0/1) and was mapped as firmware_c/README.md documents).
  *
- * Input rows: exactly POLICY_N_INPUTS numbers d1..d17,phi (+ for a short-memory build the
- * 3 x POLICY_N_PREV one-hots 0/1 of the previous actions), or one more column, the dataset label,
+ * Input rows: exactly POLICY_N_INPUTS numbers: d1..dN[,phi][,goal_dist] of the sensor layout (+ for a short-memory build the
+ * 3 x POLICY_N_PREV one-hots 0/1 of the previous actions; a generic build: its x_0..x_{n-1}), or one more column, the dataset label,
  * which must be a number and is ignored. Every cell is one number and nothing else (spaces and tabs
  * around it allowed); nan, inf, infinity (any case, signed) are numbers. Lines end in LF, CRLF or
  * CR and may be of any length; blank lines are skipped; a NUL byte is refused. The first non-blank
@@ -189,16 +189,37 @@ static long read_line(FILE *f, char **buf, size_t *cap)
 }
 
 #ifndef POLICY_EVAL_NO_MAIN
+#if !POLICY_KIND_GENERIC && POLICY_HAS_PHI
+#define POLICY_EVAL_PHI ",phi"
+#else
+#define POLICY_EVAL_PHI ""
+#endif
+#if !POLICY_KIND_GENERIC && POLICY_HAS_GOAL_DIST
+#define POLICY_EVAL_GOAL ",goal_dist"
+#else
+#define POLICY_EVAL_GOAL ""
+#endif
 static void usage(FILE *f)
 {
     fprintf(f, "usage: policy_eval [--raw] < rows.csv\n"
-               "  reads rows d1..d17,phi%s[,label] (px, degrees; --raw: px, centidegrees as integers):\n"
+#if POLICY_KIND_GENERIC
+               "  reads rows x_0..x_%d%s[,label] (the generic contract's inputs; --raw: raw units x * 2^p as\n"
+               "  integers, POLICY_IN_SCALE_INIT):\n"
+#else
+               "  reads rows d1..d%d" POLICY_EVAL_PHI POLICY_EVAL_GOAL "%s[,label] (px, degrees; --raw: px, centidegrees as\n"
+               "  integers):\n"
+#endif
                "  exactly %d or %d columns, one number each (nan/inf allowed: sanitized); LF, CRLF or CR\n"
                "  line ends; a first line with no number in it is a header\n"
                "  writes per row: action,out_0,...,out_%d,status (the last layer's raw outputs; status ok\n"
                "  or sanitized)\n"
                "  checks its export's policy_manifest.sha256 first (exit 3 if the set does not check)\n"
                "  build: dtype %s, rounding %s, %d inputs (%d previous actions), model sha256 %s\n",
+#if POLICY_KIND_GENERIC
+            POLICY_N_INPUTS - 1,
+#else
+            POLICY_N_RANGES,
+#endif
             POLICY_N_PREV > 0 ? ",<3 x n_prev one-hots 0/1>" : "", POLICY_N_INPUTS, POLICY_N_INPUTS + 1,
             POLICY_N_OUTPUTS - 1, POLICY_DTYPE_NAME, POLICY_ROUNDING_NAME, POLICY_N_INPUTS, POLICY_N_PREV,
             POLICY_MODEL_SHA256);
