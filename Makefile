@@ -119,6 +119,10 @@ qdq-check: setup $(call esc,$(MODEL)) $(call fw_lib,int8) ## C vs onnxruntime, P
 	$(PY) -m host_sim.qdq_check --fw-dir $(QDQ_DIR)/int8 --model $(QDQ_DIR)/policy_q.onnx --n $(or $(PARITY_N),100000) \
 	  --data '$(DATA)' --json $(QDQ_DIR)/in.json
 
+.PHONY: generic-check
+generic-check: setup ## three generic MLPs (6->2 numpy-trained, scikit-learn 40->5, the ONNX test data's Gemm 10->8) -> build/generic/: int8/int16/float32 sets, C vs emulator, C vs onnxruntime, footprint (PARITY_N= vectors, 20000)
+	$(PY) -m host_sim.generic_check --out $(BUILD)/generic --n $(or $(PARITY_N),20000)
+
 # parity (host_sim/parity.py): the host simulator proves the C decides what torch decides
 test-parity: setup $(call esc,$(MODEL)) $(foreach d,$(EXPORT_DTYPES),$(call fw_lib,$(d))) ## parity tiers C vs emulator/torch/onnxruntime + closed loop through the firmware's step entry -> build/parity.json; MODEL= DTYPE= PARITY_N= (vectors, 100000) EPISODES= SEED= SUCCESS_GATE=fail|report
 	$(PY) -m host_sim.parity --model '$(MODEL)' --dtype $(DTYPE) --build '$(BUILD)' --seed $(SEED) --data '$(DATA)' --calib '$(CALIB)' \

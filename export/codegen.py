@@ -78,8 +78,8 @@ def _init(vals, fmt=str) -> str:
 
 def weight_bytes(qm: dict) -> int:
     n = 0
-    if qm.get("kind") == "generic":  # input domain: int16 raw lo/hi, float lo/hi/scale per input
-        n += 16 * qm["n_in"]
+    if qm.get("kind") == "generic":  # input domain: int16 raw lo/hi, float lo/hi/scale/centre per input
+        n += 20 * qm["n_in"]
     for L in qm["layers"]:
         if qm["dtype"] == "float32":
             n += 4 * (L["n_in"] * L["n_out"] + 2 * L["n_out"])
@@ -150,11 +150,12 @@ def header_text(qm: dict) -> str:
     o.append(f"#define POLICY_N_LAYERS {len(lay_k)}\n#define POLICY_MAX_WIDTH {qm['max_width']}\n")
     if gen is not None:
         o.append("/* generic input domain per input (export/README.md, \"Generic contract\"): float entry clamps x to\n"
-                 " * [lo, hi] (NaN -> clamp(0, lo, hi)), raw = round_half_away(x * scale), scale = 2^p; the raw entry\n"
-                 " * clamps raw to [raw_lo, raw_hi] */\n")
+                 " * [lo, hi] (NaN -> clamp(0, lo, hi)), raw = round_half_away((x - center) * scale), scale = 2^p;\n"
+                 " * the raw entry clamps raw to [raw_lo, raw_hi]; the real value of raw is center + raw / scale */\n")
         o.append(f"#define POLICY_IN_LO_INIT {_init(gen.lo, _f32)}\n")
         o.append(f"#define POLICY_IN_HI_INIT {_init(gen.hi, _f32)}\n")
         o.append(f"#define POLICY_IN_SCALE_INIT {_init([2.0 ** p for p in gen.p], _f32)}\n")
+        o.append(f"#define POLICY_IN_CENTER_INIT {_init(gen.center, _f32)}\n")
         o.append(f"#define POLICY_IN_RAW_LO_INIT {_init(gen.raw_lo())}\n")
         o.append(f"#define POLICY_IN_RAW_HI_INIT {_init(gen.raw_hi())}\n")
     else:

@@ -191,30 +191,32 @@ GENERIC_P_RANGE = (-100, 100)  # raw unit exponents (2^p must be a normal float3
 
 @dataclass(frozen=True)
 class GenericInputs:
-    """The input domain of a generic model: per input i, [lo_i, hi_i] (float32 values) and the raw
-    unit 2^-p_i of the integer entry (raw_i = round_half_away(x_i * 2^p_i), |raw_i| <= 1024)."""
+    """The input domain of a generic model: per input i, [lo_i, hi_i] and the centre c_i (float32
+    values), and the raw unit 2^-p_i of the integer entry: raw_i = round_half_away((x_i - c_i) * 2^p_i)
+    in float32, |raw_i| <= 1024; the real value of raw_i is c_i + raw_i * 2^-p_i."""
     lo: tuple
     hi: tuple
     p: tuple
+    center: tuple
 
     @property
     def n_in(self) -> int:
         return len(self.lo)
 
     def raw_lo(self) -> list[int]:
-        return [_round_f32_scaled(lo, p) for lo, p in zip(self.lo, self.p)]
+        return [_round_f32_scaled(_f32(lo - c), p) for lo, c, p in zip(self.lo, self.center, self.p)]
 
     def raw_hi(self) -> list[int]:
-        return [_round_f32_scaled(hi, p) for hi, p in zip(self.hi, self.p)]
+        return [_round_f32_scaled(_f32(hi - c), p) for hi, c, p in zip(self.hi, self.center, self.p)]
 
     def as_dict(self) -> dict:
         return {"kind": "generic", "in_lo": list(self.lo), "in_hi": list(self.hi), "in_p": list(self.p),
-                "raw_lo": self.raw_lo(), "raw_hi": self.raw_hi()}
+                "in_center": list(self.center), "raw_lo": self.raw_lo(), "raw_hi": self.raw_hi()}
 
     @classmethod
     def from_dict(cls, d: dict) -> "GenericInputs":
         return cls(tuple(float(v) for v in d["in_lo"]), tuple(float(v) for v in d["in_hi"]),
-                   tuple(int(v) for v in d["in_p"]))
+                   tuple(int(v) for v in d["in_p"]), tuple(float(v) for v in d["in_center"]))
 
 
 def _f32(v: float) -> float:
@@ -231,8 +233,9 @@ def _round_f32_scaled(x: float, p: int) -> int:
 def generic_inputs(lo, hi) -> GenericInputs:
     """The generic domain from per-input calibration minima / maxima (export/README.md, "Generic
     contract"): [lo_i, hi_i] rounded outward to float32; a constant column c gets [c - 1, c + 1];
-    p_i is the largest exponent with max(|lo_i|, |hi_i|) * 2^p_i <= GENERIC_RAW_BOUND."""
-    los, his, ps = [], [], []
+    the centre c_i = float32((lo_i + hi_i) / 2); p_i the largest exponent with
+    max(|lo_i - c_i|, |hi_i - c_i|) * 2^p_i <= GENERIC_RAW_BOUND (differences in float32)."""
+    los, his, ps, cs = [], [], [], []
     for i, (a, b) in enumerate(zip(lo, hi)):
         a, b = float(a), float(b)
         if not (math.isfinite(a) and math.isfinite(b)) or a > b:
@@ -246,14 +249,15 @@ def generic_inputs(lo, hi) -> GenericInputs:
             b32 = _f32(b32 + abs(b32) * 2.0 ** -23 + 1e-45)
         if not (math.isfinite(a32) and math.isfinite(b32)):
             raise ContractError(f"input {i}: calibration range [{a!r}, {b!r}] is beyond float32")
-        m = max(abs(a32), abs(b32))
+        c = _f32((a32 + b32) / 2.0)
+        m = max(abs(_f32(a32 - c)), abs(_f32(b32 - c)))
         p = GENERIC_P_RANGE[1] if m == 0 else int(math.floor(math.log2(GENERIC_RAW_BOUND / m)))
         while m * 2.0 ** p > GENERIC_RAW_BOUND:
             p -= 1
-        while m * 2.0 ** (p + 1) <= GENERIC_RAW_BOUND and p < GENERIC_P_RANGE[1]:
+        while m > 0 and m * 2.0 ** (p + 1) <= GENERIC_RAW_BOUND and p < GENERIC_P_RANGE[1]:
             p += 1
         if not GENERIC_P_RANGE[0] <= p <= GENERIC_P_RANGE[1]:
             raise ContractError(f"input {i}: calibration range [{a!r}, {b!r}] needs a raw unit 2^{-p}, outside "
                                 f"2^{-GENERIC_P_RANGE[1]}..2^{-GENERIC_P_RANGE[0]}")
-        los.append(a32), his.append(b32), ps.append(p)
-    return GenericInputs(tuple(los), tuple(his), tuple(ps))
+        los.append(a32), his.append(b32), ps.append(p), cs.append(c)
+    return GenericInputs(tuple(los), tuple(his), tuple(ps), tuple(cs))

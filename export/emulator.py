@@ -124,6 +124,7 @@ class InputSpec:
             self.lo32 = np.asarray(generic.lo, dtype=np.float32)
             self.hi32 = np.asarray(generic.hi, dtype=np.float32)
             self.scale32 = np.asarray([2.0 ** p for p in generic.p], dtype=np.float32)
+            self.center32 = np.asarray(generic.center, dtype=np.float32)
             self.nan32 = np.clip(np.float32(0), self.lo32, self.hi32).astype(np.float32)
 
     def raw_bounds(self, n_in: int) -> tuple[np.ndarray, np.ndarray]:
@@ -137,6 +138,12 @@ class InputSpec:
         if self.goal is not None:
             hi[self.goal] = self.goal_max
         return lo, hi
+
+    def raw_offset(self, n_in: int) -> np.ndarray:
+        """The float-entry value of raw 0: generic c_i (the centre), nav 0."""
+        if self.generic is not None:
+            return np.asarray(self.generic.center, dtype=np.float64)
+        return np.zeros(n_in)
 
     def raw_unit(self, n_in: int) -> np.ndarray:
         """Real (float-entry) units per raw unit: px 1, phi 1/100 deg, one-hots 1; generic 2^-p."""
@@ -237,12 +244,13 @@ def sanitize_f32(X, d_max=D_MAX_PX) -> tuple[np.ndarray, np.ndarray]:
 def raw_from_f32(X, d_max=D_MAX_PX) -> tuple[np.ndarray, np.ndarray]:
     """Float entry (px, degrees[, px][, one-hots]) -> raw int (px, centidegrees[, px][, 0/1]), float32
     arithmetic exactly as the C. Memory entries: NaN / < 0 -> 0, > 1 -> 1, then rounded half up to 0 / 1.
-    goal_dist: as a range with its own max. Generic: sanitize_f32, then round_half_away(x * 2^p) in float32."""
+    goal_dist: as a range with its own max. Generic: sanitize_f32, then round_half_away((x - c) * 2^p)
+    in float32."""
     sp = spec_of(d_max)
     X = np.asarray(X, dtype=np.float32)
     if sp.generic is not None:
         xc, bad = sanitize_f32(X, sp)
-        return _round_half_away_f32((xc * sp.scale32).astype(np.float32)), bad
+        return _round_half_away_f32(((xc - sp.center32).astype(np.float32) * sp.scale32).astype(np.float32)), bad
     nb, ns = sp.nb, sp.n_sensors
     rd, bad = _round_clamped_f32(X[:, :nb], sp.d_max)
     cols = [rd]
@@ -373,8 +381,11 @@ def forward(qm: dict, raw, dump: bool = False, sanitize: bool = True):
 
 
 def forward_f32(qm: dict, X) -> tuple[np.ndarray, np.ndarray]:
-    """float32 build reference (float32 numpy; the C matches within 1e-5, not bit for bit)."""
+    """float32 build reference (float32 numpy; the C matches within 1e-5, not bit for bit) on sanitized
+    float inputs; a generic model's first layer sees X - in_center (policy_f32.c policy_center_f32)."""
     h = np.asarray(X, dtype=np.float32)
+    if qm.get("kind") == "generic":
+        h = (h - np.asarray(qm["generic_inputs"]["in_center"], dtype=np.float32)).astype(np.float32)
     for L in qm["layers"]:
         z = h @ np.asarray(L["w"], dtype=np.float32).T + np.asarray(L["bias"], dtype=np.float32)
         h = np.where(z >= 0, z, np.asarray(L["alpha"], dtype=np.float32) * z).astype(np.float32)

@@ -50,8 +50,12 @@ def qdq_model(qm: dict) -> onnx.ModelProto:
     ks = np.asarray(inp["e"], np.int64) - 1  # q = raw * 2^k (codegen.input_shifts checks the form)
     nodes, inits = [], []
     x = qm.get("onnx_input") or "x"
+    off = spec_of(qm).raw_offset(n_in).astype(np.float32)
+    if np.any(off != 0):  # generic: raw units are relative to the centre c: (x - c) * 2^p
+        nodes.append(helper.make_node("Sub", [x, _init(inits, "in_center", off)], ["x_c"], name="center"))
     nodes += [
-        helper.make_node("Mul", [x, _init(inits, "to_raw", to_raw)], ["raw_f"], name="to_raw_units"),
+        helper.make_node("Mul", ["x_c" if np.any(off != 0) else x, _init(inits, "to_raw", to_raw)], ["raw_f"],
+                         name="to_raw_units"),
         helper.make_node("Max", ["raw_f", _init(inits, "raw_lo", np.asarray(inp["raw_lo"], np.float32))], ["raw_lo_c"],
                          name="clamp_lo"),
         helper.make_node("Min", ["raw_lo_c", _init(inits, "raw_hi", np.asarray(inp["raw_hi"], np.float32))],

@@ -210,8 +210,8 @@ def quantize(fm: FloatModel, X_calib: np.ndarray, dtype: str = "int8", rounding:
     for k, L in enumerate(fm.layers):
         W = L.W.astype(np.float64)
         b = L.b.astype(np.float64)
-        if k == 0:
-            b = b + W @ fm.in_offset
+        if k == 0:  # the real input of raw r is offset + r * unit (generic: the centre; nav: 0)
+            b = b + W @ (fm.in_offset + fm.in_scale * spec.raw_offset(n_in))
             W = W * (fm.in_scale * raw_unit * s_in)[None, :]
         last = k == n - 1
         if last:
@@ -345,10 +345,15 @@ def _quantize_f32(fm: FloatModel, base: dict, spec: InputSpec) -> dict:
     (|W| @ max(|lo|, |hi|) + |b|), and the box is carried through the activation to the next layer."""
     layers = []
     lo, hi = _f32_input_box(fm.n_in, spec)
+    center = np.zeros(fm.n_in)
+    if spec.generic is not None:  # the first layer sees x - center (float32 of the domain's middle): no
+        # cancellation of W * in_scale * x against a large input offset in float32
+        center = np.asarray(spec.generic.center, dtype=np.float64)
+        lo, hi = lo - center, hi - center
     for k, L in enumerate(fm.layers):
         W, b = L.W.astype(np.float64), L.b.astype(np.float64)
         if k == 0:
-            b = b + W @ fm.in_offset
+            b = b + W @ (fm.in_offset + fm.in_scale * center)
             W = W * fm.in_scale[None, :]
         where = f"layer {k} ({'/'.join(L.source)})"
         with np.errstate(over="ignore"):

@@ -139,7 +139,7 @@ static int policy_float_from_raw(const int16_t obs[POLICY_N_INPUTS], float x[POL
     const int changed = policy_sanitize_raw(obs, raw);
 #if POLICY_KIND_GENERIC
     for (int i = 0; i < POLICY_N_INPUTS; i++) {
-        x[i] = (float)raw[i] / policy_in_scale[i];
+        x[i] = (float)raw[i] / policy_in_scale[i]; /* = x - center: what the first layer takes */
     }
 #else
     for (int i = 0; i < POLICY_N_INPUTS; i++) {

@@ -340,9 +340,10 @@ int main(int argc, char **argv)
         return 2;
     }
 #if POLICY_KIND_GENERIC
-    static const float in_scale[POLICY_N_INPUTS] = POLICY_IN_SCALE_INIT; /* raw -> x: raw / 2^p (exact) */
+    static const float in_scale[POLICY_N_INPUTS] = POLICY_IN_SCALE_INIT; /* raw -> x: center + raw / 2^p */
+    static const float in_center[POLICY_N_INPUTS] = POLICY_IN_CENTER_INIT;
     for (long i = 0; i < n * POLICY_N_INPUTS; i++) {
-        obs_f32[i] = (float)obs_raw[i] / in_scale[i % POLICY_N_INPUTS];
+        obs_f32[i] = in_center[i % POLICY_N_INPUTS] + (float)obs_raw[i] / in_scale[i % POLICY_N_INPUTS];
     }
 #else
     for (long i = 0; i < n * POLICY_N_INPUTS; i++) {

@@ -12,9 +12,26 @@
 
 #include "policy_kernels.h"
 
+/* A generic model's inputs are taken relative to their centre: raw = (x - center) * 2^p, and the
+ * float32 build feeds x - center to its first layer (the centre folded into the bias: no cancellation
+ * against a large input offset; export/README.md "Generic contract"). */
+#if POLICY_KIND_GENERIC
+static const float policy_in_center[POLICY_N_INPUTS] = POLICY_IN_CENTER_INIT;
+#endif
+#if POLICY_KIND_GENERIC && defined(POLICY_DTYPE_FLOAT32) && POLICY_DTYPE_FLOAT32
+static void policy_center_f32(float x[POLICY_N_INPUTS])
+{
+    for (int i = 0; i < POLICY_N_INPUTS; i++) {
+        x[i] -= policy_in_center[i];
+    }
+}
+#else
+#define policy_center_f32(x) ((void)0)
+#endif
+
 #if POLICY_KIND_GENERIC
 /* Generic contract: NaN -> clamp(0, lo, hi), then clamp to [lo, hi] (so -inf -> lo, +inf -> hi);
- * raw = round half away from zero of x * 2^p (exact product: a power of two). */
+ * raw = round half away from zero of (x - center) * 2^p (float32; the product by a power of two is exact). */
 static const float policy_in_lo[POLICY_N_INPUTS] = POLICY_IN_LO_INIT;
 static const float policy_in_hi[POLICY_N_INPUTS] = POLICY_IN_HI_INIT;
 static const float policy_in_scale[POLICY_N_INPUTS] = POLICY_IN_SCALE_INIT;
@@ -47,7 +64,8 @@ policy_status_t policy_raw_from_f32(const float obs[POLICY_N_INPUTS], int16_t ra
     }
     const int changed = policy_sanitize_f32(obs, x);
     for (int i = 0; i < POLICY_N_INPUTS; i++) {
-        const float c = x[i] * policy_in_scale[i]; /* |c| <= 1024 */
+        const float d = x[i] - policy_in_center[i];
+        const float c = d * policy_in_scale[i]; /* |c| <= 1024 */
         int32_t r;
         if (c >= 0.0f) {
             const float t = c + 0.5f;
@@ -176,6 +194,7 @@ policy_status_t policy_forward_f32(const float obs[POLICY_N_INPUTS], uint8_t *ac
     }
     float *dst = out ? out : tmp;
     const int changed = policy_sanitize_f32(obs, x);
+    policy_center_f32(x);
     policy_net_f32(x, dst);
     if (action) {
         *action = policy_argmax(dst);
@@ -252,6 +271,7 @@ policy_status_t policy_forward_f32_batch(const float *obs, size_t n, uint8_t *ac
             if (policy_sanitize_f32(obs + (r0 + (size_t)r) * POLICY_N_INPUTS, x + r * POLICY_N_INPUTS)) {
                 st = POLICY_OK_SANITIZED;
             }
+            policy_center_f32(x + r * POLICY_N_INPUTS);
         }
         policy_net_f32_batch(x, nr, dst);
         if (actions) {

@@ -777,6 +777,7 @@ class Policy:
         if self.is_float:  # the C's float from raw: sanitized raw / (raw units per float unit), in float32
             per = (1.0 / self.spec.raw_unit(self.n_inputs)).astype(np.float32)
             x = (emu.sanitize_raw(raw, self.spec)[0].astype(np.float32) / per).astype(np.float32)
+            x = (x + self.spec.raw_offset(self.n_inputs).astype(np.float32)).astype(np.float32)  # generic: + centre
             _, o_e = emu.forward_f32(self.qm, x)
             ok = np.allclose(o_c, o_e, rtol=1e-4, atol=1e-4)
         else:
