@@ -304,10 +304,13 @@ def add_memory(X: np.ndarray, n_prev: int, rng: np.random.Generator, n_edge: int
     return np.concatenate([edge.astype(dt), np.concatenate([rest.astype(dt), mr], axis=1)]).astype(dt)
 
 
-def read_csv_X(path: Path | None, n_prev: int = 0) -> np.ndarray | None:
-    """Dataset rows (N, 18) float32, or (N, 18 + 3k) when the CSV carries the model's memory columns."""
+def read_csv_X(path: Path | None, n_prev: int = 0, layout=None) -> np.ndarray | None:
+    """Dataset rows (N, n_sensors) float32, or (N, n_sensors + 3k) when the CSV carries the model's memory
+    columns; layout: the model's sensor layout (None: the paper's)."""
     if path is None or not Path(path).is_file():
         return None
+    if layout is not None:
+        return read_inputs_csv(path, n_prev, layout).astype(np.float32)
     return read_inputs_csv(path, n_prev).astype(np.float32)
 
 
@@ -1044,7 +1047,7 @@ def run_domain_dtype(dtype: str, model: Path, build: Path, n: int, seed: int, da
                  "model_sha256": pol.model_sha256, "float_model": fm.desc, "n_prev": pol.n_prev,
                  "contract": pol.kind, "tiers": {}}
     rng = np.random.default_rng([seed, 1])
-    data_X = generic_data(pol, data, calib) if pol.kind == "generic" else read_csv_X(data, pol.n_prev)
+    data_X = generic_data(pol, data, calib) if pol.kind == "generic" else read_csv_X(data, pol.n_prev, pol.layout)
     raw_sets, f32_sets, sets2 = domain_tier_sets(pol, data_X, n, rng)
     T = out["tiers"]
     if dtype != "float32":
@@ -1089,6 +1092,8 @@ def run_dtype(dtype: str, model: Path, build: Path, n: int, episodes: int, seed:
     pol = Policy(fw)
     pol.check_model(model)
     if pol.kind == "generic":  # tiers 1, S, 2, 4 on the generic contract's input domain
+        return run_domain_dtype(dtype, model, build, n, seed, data, calib, fw, pol, log)
+    if not pol.layout.is_paper and episodes <= 0:  # another sensor layout: tiers 1, S, 2, 4 on its domain
         return run_domain_dtype(dtype, model, build, n, seed, data, calib, fw, pol, log)
     fm = FloatModel(model, pol.qm)
     k = pol.n_prev
