@@ -95,7 +95,9 @@ def library_json_text(qm: dict) -> str:
         "name": LIB_NAME,
         "version": _version(qm),
         "description": (f"Navigation policy firmware ({qm['dtype']}, model sha256 {qm['onnx_sha256'][:16]}...): "
-                        "17 laser ranges + goal bearing -> ahead / left / right; laser scan adapter. " + GENERATED),
+                        "17 laser ranges + goal bearing -> ahead / left / right; laser scan adapter. " + GENERATED)
+        if _scan_example(qm) else (f"Fixed-point MLP firmware ({qm['dtype']}, model sha256 {qm['onnx_sha256'][:16]}"
+                                   f"...): {qm['n_in']} inputs -> {qm['n_out']} outputs. " + GENERATED),
         "keywords": ["navigation", "neural network", "laser scan", "fixed point"],
         "license": "see the navpolicy repository",
         "frameworks": "*",
@@ -121,7 +123,40 @@ def library_properties_text(qm: dict) -> str:
             "includes=policy.h,policy_scan.h\n")
 
 
+def _scan_example(qm: dict) -> bool:
+    """The scan -> step example needs the scan adapter: the paper layout of the nav contract."""
+    return qm.get("kind") != "generic" and "sensor_layout" not in qm
+
+
 def example_text(qm: dict) -> str:
+    if not _scan_example(qm):
+        what = "generic model" if qm.get("kind") == "generic" else "nav model of its own sensor layout"
+        return f"""/* {EXAMPLE} - {GENERATED}
+ * model sha256 {qm['onnx_sha256']}, dtype {qm['dtype']}
+ *
+ * A {what}: no scan adapter (it maps scans onto the paper layout only). The example decides on one
+ * input vector in raw units (all zeros: for a generic model the centre of every input's domain) and
+ * prints the action and the raw outputs.
+ */
+#include <stdint.h>
+#include <stdio.h>
+
+#include "policy.h"
+
+int main(void)
+{{
+    static const int16_t obs[POLICY_N_INPUTS] = {{0}};
+    policy_out_t out[POLICY_N_OUTPUTS];
+    uint8_t action = 0;
+    const policy_status_t s = policy_forward_raw(obs, &action, out);
+    if (s > POLICY_OK_SANITIZED) {{
+        printf("error: %s\\n", policy_status_str(s));
+        return 1;
+    }}
+    printf("action %u (%s)\\n", (unsigned)action, policy_status_str(s));
+    return 0;
+}}
+"""
     return f"""/* {EXAMPLE} - {GENERATED}
  * model sha256 {qm['onnx_sha256']}, dtype {qm['dtype']}
  *

@@ -15,9 +15,13 @@ activations). Right shifts are arithmetic (numpy `>>` on signed ints), never `//
     step_sample(qm, mem, sensors, state (N,), shield=None)  # shield: a callable, e.g. world.shield.Shield
                                               -> executed actions, probs_q16, new mem, new state
 
-n_in = 18 + 3 n_prev: columns 0..16 ranges (px), 17 phi (centidegrees / degrees), then n_prev
-one-hot blocks (ahead, left, right) of the previous actions a_{t-1}..a_{t-k} (0/1; an all-zero
-block = no previous action). The memory columns are sanitized like a range with d_max = 1.
+Nav contract, the paper layout: n_in = 18 + 3 n_prev: columns 0..16 ranges (px), 17 phi
+(centidegrees / degrees), then n_prev one-hot blocks (ahead, left, right) of the previous actions
+a_{t-1}..a_{t-k} (0/1; an all-zero block = no previous action). The memory columns are sanitized like
+a range with d_max = 1. Another sensor layout: its beams, [phi], [goal_dist (px)], then the blocks.
+Generic contract: a plain vector, each input clamped to its domain (InputSpec, export/README.md).
+The sanitizers take the input domain as an int d_max (the paper layout), a SensorLayout, an
+InputSpec or the quantized model dict (spec_of).
 """
 from __future__ import annotations
 

@@ -1,17 +1,21 @@
 /*
  * policy.h - public C API of the navpolicy firmware (hand-written; stable).
  *
- * One decision: POLICY_N_INPUTS observations in (the 18 sensors d1..d17 ranges
- * and phi the goal bearing, then for a short-memory model POLICY_N_PREV one-hot
- * blocks of the previous actions), one action out (0 ahead, 1 left, 2 right;
- * argmax of the model's outputs, ties -> lowest index). The network itself
+ * One decision: POLICY_N_INPUTS observations in (nav contract: the POLICY_N_SENSORS
+ * sensors of the header's layout, POLICY_N_BEAMS ranges d1..dN, then phi the goal
+ * bearing (POLICY_HAS_PHI) and the goal distance (POLICY_HAS_GOAL_DIST), then for a
+ * short-memory model POLICY_N_PREV one-hot blocks of the previous actions; generic
+ * contract, POLICY_KIND_GENERIC: a plain input vector, README "Generic contract"),
+ * one action out (nav: 0 ahead, 1 left, 2 right; argmax of the model's outputs,
+ * ties -> lowest index). The network itself
  * lives in the generated header policy_weights.h (make export), which this
  * header includes for the shape, dtype and contract-version constants.
  *
  * Raw (integer) units, used by the *_raw entries:
- *   obs[0..16]  ranges d1..d17 in px (1 px = 1 cm), valid [0, POLICY_D_MAX_PX]
- *   obs[17]     phi in centidegrees (1/100 deg), valid (-18000, 18000]
- *   obs[18 + 3j + a]  (memory models, j < POLICY_N_PREV) 1 if a_{t-1-j} == a, else 0;
+ *   obs[0..N_BEAMS-1]  ranges in px (1 px = 1 cm), valid [0, POLICY_D_MAX_PX] (paper: obs[0..16])
+ *   obs[POLICY_PHI_INDEX]   phi in centidegrees (1/100 deg), valid (-18000, 18000] (paper: obs[17])
+ *   obs[POLICY_GOAL_INDEX]  goal distance in px, valid [0, POLICY_GOAL_DIST_MAX_PX] (if the layout has it)
+ *   obs[N_SENSORS + 3j + a]  (memory models, j < POLICY_N_PREV) 1 if a_{t-1-j} == a, else 0;
  *               an all-zero block = no previous action (the first decisions of an episode)
  * Float units, used by the *_f32 entries: ranges in px, phi in degrees, one-hots 0/1.
  * The step entries (policy_step_*) take the 18 sensors only and build the one-hot

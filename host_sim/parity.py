@@ -53,6 +53,12 @@ of tiers 2 and 3 are quantization-quality targets: printed BELOW TARGET when mis
 The float model is torch (policy.pt next to the ONNX, when its weights hash equals the ONNX
 metadata's) or else onnxruntime on the ONNX (models from other producers; tier 3 then applies
 world.shield.Shield to its logits' preferred turn itself).
+
+Generic mode: a build of the generic contract (export --contract generic; any MLP, a plain input
+vector), and a nav build of another sensor layout with --episodes 0, get tiers 1, S, 2 and 4 on
+vectors of the build's own input domain (edge cases per input, the calibration rows of --calib, else
+--data, uniform in the domain, full int16; NaN / inf / out-of-range floats) against onnxruntime; no
+step API rows and no tier 3.
 """
 from __future__ import annotations
 
