@@ -55,10 +55,10 @@ metadata's) or else onnxruntime on the ONNX (models from other producers; tier 3
 world.shield.Shield to its logits' preferred turn itself).
 
 Generic mode: a build of the generic contract (export --contract generic; any MLP, a plain input
-vector), and a nav build of another sensor layout with --episodes 0, get tiers 1, S, 2 and 4 on
-vectors of the build's own input domain (edge cases per input, the calibration rows of --calib, else
---data, uniform in the domain, full int16; NaN / inf / out-of-range floats) against onnxruntime; no
-step API rows and no tier 3.
+vector), and a nav build of another sensor layout, get tiers 1, S, 2 and 4 on vectors of the build's
+own input domain (edge cases per input, the calibration rows of --calib, else --data, uniform in the
+domain, full int16; NaN / inf / out-of-range floats) against onnxruntime; no step API rows; tier 3
+only for the nav build (as above).
 """
 from __future__ import annotations
 
@@ -1044,9 +1044,11 @@ def generic_data(pol: Policy, data: Path | None, calib) -> np.ndarray | None:
 
 
 def run_domain_dtype(dtype: str, model: Path, build: Path, n: int, seed: int, data: Path | None, calib,
-                     fw: Path, pol: Policy, log=print) -> dict:
+                     fw: Path, pol: Policy, log=print, episodes: int = 0, visited_out: Path | None = None,
+                     success_gate: str = "fail", backend: Backend = Backend()) -> dict:
     """Tiers 1, S, 2 and 4 of a build of the generic contract (or any contract: the vectors come from its
-    input domain), against onnxruntime on the ONNX as the float model. No step API, no closed loop."""
+    input domain), against onnxruntime on the ONNX as the float model. No step API rows. Tier 3 only for a
+    nav build with episodes > 0 (tier3(), as run_dtype calls it)."""
     t0 = time.time()
     fm = FloatModel(model, pol.qm, prefer_torch=False)
     out: dict = {"dtype": dtype, "fw_dir": str(fw), "rounding": pol.rounding, "model": str(model),
@@ -1076,7 +1078,17 @@ def run_domain_dtype(dtype: str, model: Path, build: Path, n: int, seed: int, da
                                 and T["2"]["sets"]["random"]["agreement"] >= AGREE_RANDOM[dtype])
     T["2"]["ok"] = True
     T["2"]["seconds"] = round(time.time() - t, 2)
-    T["3"] = {"skipped": f"{pol.kind} contract: no closed loop" if pol.kind == "generic" else "EPISODES=0", "ok": True}
+    if pol.kind == "nav" and episodes > 0:
+        t = time.time()
+        T["3"] = tier3(pol, FloatModel(model, pol.qm), episodes, seed, visited_out, log, backend=backend)
+        T["3"]["threshold_identical"] = IDENTICAL[dtype]
+        T["3"]["target_met"] = bool(T["3"]["identical_share"] >= IDENTICAL[dtype])
+        set_success_gate(T["3"]["mcnemar"], success_gate)
+        T["3"]["ok"] = bool(T["3"]["mcnemar"]["ok"] and T["3"].get("lockstep", {}).get("mismatches", 0) == 0)
+        T["3"]["seconds"] = round(time.time() - t, 2)
+    else:
+        T["3"] = {"skipped": f"{pol.kind} contract: no closed loop" if pol.kind == "generic" else "EPISODES=0",
+                  "ok": True}
     t = time.time()
     fw32 = fw if dtype == "float32" else ensure_build(model, "float32", build, calib, log)
     pol32 = Policy(fw32)
@@ -1099,8 +1111,9 @@ def run_dtype(dtype: str, model: Path, build: Path, n: int, episodes: int, seed:
     pol.check_model(model)
     if pol.kind == "generic":  # tiers 1, S, 2, 4 on the generic contract's input domain
         return run_domain_dtype(dtype, model, build, n, seed, data, calib, fw, pol, log)
-    if not pol.layout.is_paper and episodes <= 0:  # another sensor layout: tiers 1, S, 2, 4 on its domain
-        return run_domain_dtype(dtype, model, build, n, seed, data, calib, fw, pol, log)
+    if not pol.layout.is_paper:  # another sensor layout: tiers 1, S, 2, 4 on its domain (+ tier 3)
+        return run_domain_dtype(dtype, model, build, n, seed, data, calib, fw, pol, log, episodes, visited_out,
+                                success_gate, backend)
     fm = FloatModel(model, pol.qm)
     k = pol.n_prev
     out: dict = {"dtype": dtype, "fw_dir": str(fw), "rounding": pol.rounding, "model": str(model),
