@@ -31,6 +31,10 @@ ACCEPTED = {
     (None, "toomanyconfigs", None):
         "information only: with --max-configs=1 (the default) cppcheck checks the configuration the "
         "generated header selects and says so once per file",
+    ("policy_shield.h", "ConfigurationNotChecked", None):
+        "information only: POLICY_SHIELD_COS_Q14_INIT is defined by the headers of sensor layouts other than "
+        "the paper's; the checked (paper) header uses the built-in 17-beam tables; tests/test_generic.py checks "
+        "the layout configuration against its numpy rule",
     ("policy_manifest.h", "ConfigurationNotChecked", None):
         "information only: POLICY_HEADER_SHA256 and POLICY_SET_DIR are defined by the build of the host "
         "tools (policy_eval, policy_bench) from the export set; cppcheck checks the configuration without them",
