@@ -702,7 +702,7 @@ class Policy:
                 raise ValueError("the C policy needs observations: run the simulator with sense=True")
             if entry == "f32":
                 return self.decide_f32(obs)
-            return self.decide_raw(raw_from_sim_obs(obs))
+            return self.decide_raw(raw_from_sim_obs(obs, self.layout))
 
         act.__name__ = f"c_{self.dtype}_{entry}"
         return act
@@ -856,14 +856,18 @@ class Policy:
         return stages
 
 
-def raw_from_sim_obs(obs) -> np.ndarray:
-    """Simulator obs (B, 18 [+ one-hots]) float -> raw int16: px, centidegrees (float64 round half away)."""
+def raw_from_sim_obs(obs, layout=None) -> np.ndarray:
+    """Simulator obs (B, n_sensors [+ one-hots]) float -> raw int16: px, centidegrees (float64 round half
+    away). layout: the build's sensor layout (Policy.layout: phi at its phi_index, none without phi);
+    None: the paper's (phi at column 17)."""
     o = np.asarray(obs, dtype=np.float64)
+    p = N_RANGES if layout is None else layout.phi_index
     unit = np.ones(o.shape[1])
-    unit[N_RANGES] = PHI_UNIT
+    if p is not None:
+        unit[p] = PHI_UNIT
     r = np.sign(o) * np.floor(np.abs(o) * unit + 0.5)
-    r[:, N_RANGES] = np.where(r[:, N_RANGES] <= -emu.PHI_RAW_MAX, r[:, N_RANGES] + 2 * emu.PHI_RAW_MAX,
-                              r[:, N_RANGES])
+    if p is not None:
+        r[:, p] = np.where(r[:, p] <= -emu.PHI_RAW_MAX, r[:, p] + 2 * emu.PHI_RAW_MAX, r[:, p])
     return np.clip(r, -32768, 32767).astype(np.int16)
 
 
@@ -931,9 +935,10 @@ class CMemoryPolicy:
     def _step(self, mem: PolicyMemory, obs: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
         if self.entry == "f32":
             return self.policy.step_f32_batch(mem, obs, self.shield)
+        raw = raw_from_sim_obs(obs, self.policy.layout)
         if self.shield is not None:
-            return self.policy.step_raw(mem, raw_from_sim_obs(obs), self.shield)
-        return self.policy.step_raw_batch(mem, raw_from_sim_obs(obs))
+            return self.policy.step_raw(mem, raw, self.shield)
+        return self.policy.step_raw_batch(mem, raw)
 
 
 class CSampledPolicy(CMemoryPolicy):

@@ -77,7 +77,7 @@ from export import emulator as emu
 from export.build import export as export_build, read_inputs_csv
 from export.contract import D_MAX_PX, MEM_NONE, N_ACTIONS, N_RANGES, N_SENSORS, PHI_RAW_MAX, input_columns
 from export.quantize import CONTRACT_VERSION
-from host_sim.binding import BindingError, CMemoryPolicy, Policy, PRNGState, Shield as CShield, raw_from_sim_obs
+from host_sim.binding import BindingError, CMemoryPolicy, Policy, PRNGState, Shield as CShield
 from world.backend import Backend, add_backend_args, backend_from_args, run_shards
 from world.config import D_MAX, PAPER_LAYOUT, SensorLayout, layout_from_metadata
 from world.sensors import observe

@@ -276,6 +276,24 @@ def test_layout_header_macros(lay):
     assert "#define POLICY_BEAM_ANGLES_CDEG_INIT { " + ", ".join(str(a) for a in L.angles_cdeg()) + " }" in text
 
 
+def test_layout_simulator_adapters_round_with_the_layout(lay):
+    """The simulator-side raw entry (Policy.sim_policy("raw"), CMemoryPolicy "raw": what parity tier 3's
+    lockstep and host_sim.evaluate drive) rounds phi at the layout's phi column, not at the paper's 17:
+    its decisions equal the raw entry on emulator-rounded inputs (export.emulator.raw_from_f32)."""
+    pol = Policy(lay["fw"]["int8"])
+    L, k = lay["layout"], lay["n_prev"]
+    obs = parity.domain_random_f32(pol, 500, np.random.default_rng(9))[:, :L.n_sensors].astype(np.float64)
+    raw = emu.raw_from_f32(obs.astype(np.float32), pol.qm)[0]
+    poses = np.zeros((len(obs), 3))
+    sim = pol.sim_policy("raw")
+    if k:
+        sim.reset(len(obs))
+        want = pol.step_raw_batch(pol.memory(len(obs)), raw)
+    else:
+        want = pol.decide_raw(raw)
+    assert np.array_equal(sim(poses, obs), want)
+
+
 def test_layout_shield_uses_the_front_beams(lay):
     """policy_step_shielded_raw of another layout vetoes "ahead" exactly by the rule on the beams with
     |angle| <= 90 deg (round(2^14 cos / sin) of their angles), computed here in numpy."""
