@@ -15,7 +15,7 @@
 
 void policy_fc_s16(const policy_fc_q_params_t *p, const int16_t *x, int16_t *y)
 {
-    policy_fc_q_rows_s16(p, x, y, 1);
+    policy_fc_q_rows_s16(p, x, y);
 }
 
 void policy_fc_acc_s16(const policy_fc_q_params_t *p, const int16_t *x, int32_t *acc)

@@ -145,31 +145,38 @@ static inline void policy_dot2(const int8_t *w, const void *x, int32_t x16, int3
       [w2] "+r"(w2), [q] "+r"(q), [xa] "=&r"(xa), [xb] "=&r"(xb), [t] "=&r"(t), [u] "=&r"(u)         \
     : [s] "r"(s)                                                                                     \
     : "cc", "memory"
-static inline __attribute__((always_inline)) void policy_dot4(const int8_t *w, const void *x, int32_t x16, int32_t n, int32_t r, int32_t *r0,
-                               int32_t *r1, int32_t *r2, int32_t *r3)
+/* The int8 loop is entered Duff-style: with q = n >> 2 quads, (q + 3) >> 2 iterations of 4 quads,
+ * the first one entered at quad 4 - (q & 3) when q is not a multiple of 4 (one copy of the body for
+ * every n). The int16 loop (the first layer only) runs one quad per iteration: 2 more instructions
+ * per quad, a quarter of the code. */
+#define POLICY_DUFF2_ENTRY_DSP                 \
+    "ands %[t], %[q], #1\n\t"                  \
+    "add %[q], %[q], #1\n\t"                   \
+    "lsr %[q], %[q], #1\n\t"                   \
+    "bne 11f\n\t"
+#define POLICY_DUFF_ENTRY_DSP                  \
+    "ands %[t], %[q], #3\n\t"                  \
+    "add %[q], %[q], #3\n\t"                   \
+    "lsr %[q], %[q], #2\n\t"                   \
+    "beq 1f\n\t"                               \
+    "cmp %[t], #2\n\t"                         \
+    "beq 12f\n\t"                              \
+    "bhi 13f\n\t"                              \
+    "b 11f\n\t"
+static inline __attribute__((always_inline)) void policy_dot4(const int8_t *w, const void *x, int32_t x16, int32_t n,
+                                                              int32_t r, int32_t acc[4])
 {
     int32_t a0 = 0, a1 = 0, a2 = 0, a3 = 0, xa, xb, t, u;
     const char *xp = (const char *)x;
     const int8_t *w0 = w, *w2 = w + (r == 4 ? 2 * n : r == 3 ? n : 0);
     const int32_t s = r > 1 ? n : 0;
-    int32_t q = n >> 4; /* 16 inputs per iteration, then the quads left one per iteration */
-    if (x16) {
-        if (q > 0) {
-            __asm__("1:\n\t" POLICY_X16_DSP POLICY_ROWS4_DSP POLICY_X16_DSP POLICY_ROWS4_DSP POLICY_X16_DSP
-                    POLICY_ROWS4_DSP POLICY_X16_DSP POLICY_ROWS4_DSP POLICY_LOOP_END POLICY_DOT4_OPERANDS);
-        }
-        q = (n >> 2) & 3;
-        if (q > 0) {
+    int32_t q = n >> 2; /* quads */
+    if (q > 0) {
+        if (x16) {
             __asm__("1:\n\t" POLICY_X16_DSP POLICY_ROWS4_DSP POLICY_LOOP_END POLICY_DOT4_OPERANDS);
-        }
-    } else {
-        if (q > 0) {
-            __asm__("1:\n\t" POLICY_X8_DSP POLICY_ROWS4_DSP POLICY_X8_DSP POLICY_ROWS4_DSP POLICY_X8_DSP
-                    POLICY_ROWS4_DSP POLICY_X8_DSP POLICY_ROWS4_DSP POLICY_LOOP_END POLICY_DOT4_OPERANDS);
-        }
-        q = (n >> 2) & 3;
-        if (q > 0) {
-            __asm__("1:\n\t" POLICY_X8_DSP POLICY_ROWS4_DSP POLICY_LOOP_END POLICY_DOT4_OPERANDS);
+        } else {
+            __asm__(POLICY_DUFF2_ENTRY_DSP "1:\n\t" POLICY_X8_DSP POLICY_ROWS4_DSP "11:\n\t" POLICY_X8_DSP POLICY_ROWS4_DSP
+                        POLICY_LOOP_END POLICY_DOT4_OPERANDS);
         }
     }
     for (int32_t i = 0; i < (n & 3); i++) { /* the inputs past the last multiple of 4 */
@@ -179,10 +186,10 @@ static inline __attribute__((always_inline)) void policy_dot4(const int8_t *w, c
         a2 += w2[i] * xi;
         a3 += w2[s + i] * xi;
     }
-    *r0 = a0;
-    *r1 = a1;
-    *r2 = r == 3 ? a3 : a2;
-    *r3 = a3;
+    acc[0] = a0;
+    acc[1] = a1;
+    acc[2] = r == 3 ? a3 : a2;
+    acc[3] = a3;
 }
 #endif
 #elif POLICY_FC_T1
@@ -325,6 +332,35 @@ static int32_t policy_dot_s16(const int8_t *w, const int16_t *x, int32_t n, int3
 #define POLICY_FC_LOOP_ATTR
 #endif
 
+/* v (requantized, the zero point added) clamped to int8 / int16 into out[o]. */
+static inline __attribute__((always_inline)) void policy_fc_store(void *out, int32_t kind, int32_t o, int32_t v)
+{
+#if defined(__ARM_FEATURE_SAT) && __ARM_FEATURE_SAT /* Cortex-M3 and up: the clamp is one SSAT */
+    if (kind == POLICY_FC_OUT_S8) {
+        ((int8_t *)out)[o] = (int8_t)__builtin_arm_ssat(v, 8);
+    } else {
+        ((int16_t *)out)[o] = (int16_t)__builtin_arm_ssat(v, 16);
+    }
+#else
+    if (kind == POLICY_FC_OUT_S8) {
+        ((int8_t *)out)[o] = (int8_t)policy_clamp_i32(v, -128, 127);
+    } else {
+        ((int16_t *)out)[o] = (int16_t)policy_clamp_i32(v, -32768, 32767);
+    }
+#endif
+}
+
+/* Row k of a block: a (bias included) requantized with the row's multiplier of a's sign, z added,
+ * clamped into y[k] (y, mpos, ... at the block's first row). */
+static inline __attribute__((always_inline)) void policy_fc_put2(int32_t kind, void *y, int32_t k, int32_t a,
+                                                                 const int16_t *mpos, const int8_t *epos,
+                                                                 const policy_fc_q_params_t *p, int32_t o, int32_t z)
+{
+    const int neg = a < 0;
+    policy_fc_store(y, kind, k,
+                    z + policy_mbqm16(a, neg ? p->m_neg[o + k] : mpos[k], neg ? p->e_neg[o + k] : epos[k]));
+}
+
 /* Row o: its accumulator a (bias included) into out: int32 (POLICY_FC_OUT_ACC), or requantized (the
  * fused activation picks the multiplier by the sign) and clamped to int8 / int16. */
 static inline __attribute__((always_inline)) void policy_fc_put(const policy_fc_q_params_t *p, void *out,
@@ -362,17 +398,33 @@ static inline __attribute__((always_inline)) void policy_fc_rows(const policy_fc
         const int8_t *w = p->w + o * n;
 #if POLICY_FC_ROWS == 4
         const int32_t r = p->n_out - o < 4 ? p->n_out - o : 4; /* rows in this block */
-        int32_t a0, a1, a2, a3;
-        policy_dot4(w, x, x16, n, r, &a0, &a1, &a2, &a3);
-        policy_fc_put(p, out, kind, o, a0 + p->bias[o]);
-        if (r > 1) {
-            policy_fc_put(p, out, kind, o + 1, a1 + p->bias[o + 1]);
+        int32_t acc[4];
+        policy_dot4(w, x, x16, n, r, acc);
+        int32_t a0 = acc[0], a1 = acc[1];
+        const int32_t *bias = p->bias + o;
+        const int16_t *mpos = p->m_pos + o;
+        const int8_t *epos = p->e_pos + o;
+        const int32_t z = p->z_out;
+        void *const y = kind == POLICY_FC_OUT_S8 ? (void *)((int8_t *)out + o) : (void *)((int16_t *)out + o);
+        if (kind == POLICY_FC_OUT_S16) { /* the int16 build (no instruction target): one copy, a loop */
+            int32_t b0 = acc[0], b1 = acc[1], b2 = acc[2], b3 = acc[3];
+            for (int32_t k = 0; k < r; k++) {
+                policy_fc_put2(kind, y, k, b0 + bias[k], mpos, epos, p, o, z);
+                b0 = b1;
+                b1 = b2;
+                b2 = b3;
+                __asm__("" : "+r"(k)); /* opaque: the loop stays a loop */
+            }
+            continue;
         }
-        if (r > 2) {
-            policy_fc_put(p, out, kind, o + 2, a2 + p->bias[o + 2]);
-        }
-        if (r > 3) {
-            policy_fc_put(p, out, kind, o + 3, a3 + p->bias[o + 3]);
+#pragma GCC unroll 1
+        for (int32_t k = 0; k < r; k += 2) { /* int8 outputs: rows k, k + 1 (gcc makes four copies) */
+            policy_fc_put2(kind, y, k, a0 + bias[k], mpos, epos, p, o, z);
+            if (k + 1 < r) {
+                policy_fc_put2(kind, y, k + 1, a1 + bias[k + 1], mpos, epos, p, o, z);
+            }
+            a0 = acc[2];
+            a1 = acc[3];
         }
 #elif POLICY_FC_ROWS == 2
         const int32_t r = p->n_out - o < 2 ? 1 : 2; /* rows in this block */
@@ -412,28 +464,29 @@ POLICY_FC_LOOP_ATTR void policy_fc_q_rows_s8(const policy_fc_q_params_t *p, cons
     policy_fc_rows(p, x, out, x16 ? POLICY_FC_IN_S16 | POLICY_FC_OUT_S8 : POLICY_FC_OUT_S8);
 }
 
-POLICY_FC_LOOP_ATTR void policy_fc_q_rows_s16(const policy_fc_q_params_t *p, const void *x, void *out, int32_t x16)
+POLICY_FC_LOOP_ATTR void policy_fc_q_rows_s16(const policy_fc_q_params_t *p, const int16_t *x, int16_t *out)
 {
-    policy_fc_rows(p, x, out, x16 ? POLICY_FC_IN_S16 | POLICY_FC_OUT_S16 : POLICY_FC_OUT_S16);
+    policy_fc_rows(p, x, out, POLICY_FC_IN_S16 | POLICY_FC_OUT_S16);
 }
 
-void policy_fc_q_rows_acc(const policy_fc_q_params_t *p, const void *x, void *out, int32_t x16)
+/* The accumulators of the last layer (small): the portable one-row loop. */
+static inline __attribute__((always_inline)) void policy_fc_acc_rows(const policy_fc_q_params_t *p, const void *x,
+                                                                     int32_t *out, int32_t x16)
 {
     const int32_t n = p->n_in;
     const int8_t *w = p->w;
     for (int32_t o = 0; o < p->n_out; o++, w += n) {
         int32_t a = p->bias[o];
-        if (x16) {
-            for (int32_t i = 0; i < n; i++) {
-                a += w[i] * ((const int16_t *)x)[i];
-            }
-        } else {
-            for (int32_t i = 0; i < n; i++) {
-                a += w[i] * ((const int8_t *)x)[i];
-            }
+        for (int32_t i = 0; i < n; i++) {
+            a += w[i] * (x16 ? ((const int16_t *)x)[i] : ((const int8_t *)x)[i]);
         }
-        ((int32_t *)out)[o] = a;
+        out[o] = a;
     }
+}
+
+void policy_fc_q_rows_acc(const policy_fc_q_params_t *p, const void *x, void *out, int32_t x16)
+{
+    policy_fc_acc_rows(p, x, (int32_t *)out, x16); /* (policy_fc_acc_s8 has its own copy, x16 = 0) */
 }
 #else
 /* One copy of the loop for every kernel (flash): the output kind is tested per row. */
@@ -448,9 +501,9 @@ void policy_fc_q_rows_s8(const policy_fc_q_params_t *p, const void *x, void *out
     policy_fc_rows_any(p, x, out, x16 ? POLICY_FC_IN_S16 : POLICY_FC_OUT_S8); /* int8 out: POLICY_FC_OUT_S8 = 0 */
 }
 
-void policy_fc_q_rows_s16(const policy_fc_q_params_t *p, const void *x, void *out, int32_t x16)
+void policy_fc_q_rows_s16(const policy_fc_q_params_t *p, const int16_t *x, int16_t *out)
 {
-    policy_fc_rows_any(p, x, out, x16 ? POLICY_FC_IN_S16 | POLICY_FC_OUT_S16 : POLICY_FC_OUT_S16);
+    policy_fc_rows_any(p, x, out, POLICY_FC_IN_S16 | POLICY_FC_OUT_S16);
 }
 
 void policy_fc_q_rows_acc(const policy_fc_q_params_t *p, const void *x, void *out, int32_t x16)
@@ -466,5 +519,9 @@ void policy_fc_s8(const policy_fc_q_params_t *p, const int8_t *x, int8_t *y)
 
 void policy_fc_acc_s8(const policy_fc_q_params_t *p, const int8_t *x, int32_t *acc)
 {
+#if POLICY_FC_ROWS == 4
+    policy_fc_acc_rows(p, x, acc, 0);
+#else
     policy_fc_q_rows_acc(p, x, acc, 0);
+#endif
 }

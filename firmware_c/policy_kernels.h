@@ -58,11 +58,11 @@ void policy_fc_w16_s16(const policy_fc_q_params_t *p, const int16_t *x, int16_t 
 void policy_fc_acc_w16(const policy_fc_q_params_t *p, const int16_t *x, int32_t *acc);
 
 /* The layer loop behind the five kernels above with int8 weights (policy_fc_s8.c): x int8 (x16 0)
- * or int16 (x16 1) -> out: the requantized outputs as int8 (_s8) or int16 (_s16), or the int32
- * accumulators (_acc). */
+ * or int16 (x16 1) -> out: the requantized outputs as int8 (_s8), or the int32 accumulators (_acc);
+ * _s16: int16 inputs -> int16 outputs (the int16 build's layers). */
 enum { POLICY_FC_OUT_S8 = 0, POLICY_FC_OUT_S16 = 1, POLICY_FC_OUT_ACC = 2, POLICY_FC_IN_S16 = 4 };
 void policy_fc_q_rows_s8(const policy_fc_q_params_t *p, const void *x, void *out, int32_t x16);
-void policy_fc_q_rows_s16(const policy_fc_q_params_t *p, const void *x, void *out, int32_t x16);
+void policy_fc_q_rows_s16(const policy_fc_q_params_t *p, const int16_t *x, int16_t *out);
 void policy_fc_q_rows_acc(const policy_fc_q_params_t *p, const void *x, void *out, int32_t x16);
 
 /* Rows per tile of the host batch path (policy_fc_tile.c): 1 on Cortex-M, where every entry runs
