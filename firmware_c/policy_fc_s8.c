@@ -94,13 +94,14 @@
 #if defined(__OPTIMIZE_SIZE__)
 /* -Os: rows w and w + n (r = 2) or w alone (r = 1, in both) -> *r0, *r1 = sum_i w[k n + i] x[i] over
  * the inputs up to the last multiple of 4 (the layer loop adds the rest); x int8 or (x16) int16. */
-static inline void policy_dot2(const int8_t *w, const void *x, int32_t x16, int32_t n, int32_t r, int32_t *r0,
-                               int32_t *r1)
+static inline __attribute__((always_inline)) void policy_dot2(const policy_fc_q_params_t *p, int32_t o,
+                                                              const void *x, int32_t x16, int32_t *r0, int32_t *r1)
 {
+    const int32_t n = p->n_in;
     int32_t a0 = 0, a1 = 0, xa, xb, t, u;
     const char *xp = (const char *)x;
-    const int8_t *w0 = w;
-    const int32_t s = r > 1 ? n : 0;
+    const int8_t *w0 = p->w + o * n;
+    const int32_t s = p->n_out - o > 1 ? n : 0;
     int32_t q = n >> 2;
     if (q > 0) {
         if (x16) {
@@ -110,6 +111,13 @@ static inline void policy_dot2(const int8_t *w, const void *x, int32_t x16, int3
             __asm__("1:\n\t" POLICY_S8_QUAD_DSP "subs %[q], %[q], #1\n\t"
                     "bne 1b" POLICY_S8_DSP_OPERANDS);
         }
+    }
+    /* the inputs past the last multiple of 4 (n read again: fewer values live across the loop, a
+     * smaller frame), one loop for both types */
+    for (int32_t i = 0; i < (p->n_in & 3); i++) {
+        const int32_t xi = x16 ? ((const int16_t *)(const void *)xp)[i] : ((const int8_t *)xp)[i];
+        a0 += w0[i] * xi;
+        a1 += w0[s + i] * xi;
     }
     *r0 = a0;
     *r1 = a1;
@@ -389,10 +397,19 @@ static inline __attribute__((always_inline)) void policy_fc_put(const policy_fc_
 
 /* The layer loop: mode = POLICY_FC_OUT_* | POLICY_FC_IN_S16 (int16 inputs). Inlined with a constant
  * mode where the build specializes (Cortex-M4 at -O2), else one copy for every kernel. */
+/* int16 builds: every layer has int16 inputs, so the layer loop is built for int16 inputs only (no
+ * int8-input code in their images); their int8-input entries policy_fc_s8 / policy_fc_acc_s8, which
+ * such a build does not call, take the plain loop policy_fc_rows_x8 below. */
+#if defined(POLICY_DTYPE_INT16) && POLICY_DTYPE_INT16
+#define POLICY_FC_X8_IN 0
+#else
+#define POLICY_FC_X8_IN 1
+#endif
+
 static inline __attribute__((always_inline)) void policy_fc_rows(const policy_fc_q_params_t *p, const void *x,
                                                                  void *out, int32_t mode)
 {
-    const int32_t x16 = mode & POLICY_FC_IN_S16, kind = mode & 3;
+    const int32_t x16 = POLICY_FC_X8_IN ? mode & POLICY_FC_IN_S16 : POLICY_FC_IN_S16, kind = mode & 3;
     for (int32_t o = 0; o < p->n_out; o += POLICY_FC_ROWS) {
         const int32_t n = p->n_in;
         const int8_t *w = p->w + o * n;
@@ -427,16 +444,12 @@ static inline __attribute__((always_inline)) void policy_fc_rows(const policy_fc
             a1 = acc[3];
         }
 #elif POLICY_FC_ROWS == 2
-        const int32_t r = p->n_out - o < 2 ? 1 : 2; /* rows in this block */
         int32_t a0, a1;
 #if POLICY_FC_DSP
-        policy_dot2(w, x, x16, n, r, &a0, &a1);
-        for (int32_t i = n & ~3; i < n; i++) { /* the inputs past the last multiple of 4, one loop for both types */
-            const int32_t xi = x16 ? ((const int16_t *)x)[i] : ((const int8_t *)x)[i];
-            a0 += w[i] * xi;
-            a1 += w[(r > 1 ? n : 0) + i] * xi;
-        }
+        policy_dot2(p, o, x, x16, &a0, &a1);
+        const int32_t r = p->n_out - o < 2 ? 1 : 2; /* rows in this block */
 #else
+        const int32_t r = p->n_out - o < 2 ? 1 : 2; /* rows in this block */
         if (x16) {
             policy_dot2_s16(w, (const int16_t *)x, n, r, &a0, &a1);
         } else {
@@ -486,7 +499,7 @@ static inline __attribute__((always_inline)) void policy_fc_acc_rows(const polic
 
 void policy_fc_q_rows_acc(const policy_fc_q_params_t *p, const void *x, void *out, int32_t x16)
 {
-    policy_fc_acc_rows(p, x, (int32_t *)out, x16); /* (policy_fc_acc_s8 has its own copy, x16 = 0) */
+    policy_fc_acc_rows(p, x, (int32_t *)out, POLICY_FC_X8_IN ? x16 : 1); /* (policy_fc_acc_s8: its own copy) */
 }
 #else
 /* One copy of the loop for every kernel (flash): the output kind is tested per row. */
@@ -512,14 +525,35 @@ void policy_fc_q_rows_acc(const policy_fc_q_params_t *p, const void *x, void *ou
 }
 #endif
 
+#if !POLICY_FC_X8_IN
+/* int16 builds: int8 inputs, one row at a time (linked only if policy_fc_s8 / policy_fc_acc_s8 are). */
+static void policy_fc_rows_x8(const policy_fc_q_params_t *p, const int8_t *x, void *out, int32_t kind)
+{
+    const int32_t n = p->n_in;
+    for (int32_t o = 0; o < p->n_out; o++) {
+        int32_t a = p->bias[o];
+        for (int32_t i = 0; i < n; i++) {
+            a += p->w[o * n + i] * x[i];
+        }
+        policy_fc_put(p, out, kind, o, a);
+    }
+}
+#endif
+
 void policy_fc_s8(const policy_fc_q_params_t *p, const int8_t *x, int8_t *y)
 {
+#if POLICY_FC_X8_IN
     policy_fc_q_rows_s8(p, x, y, 0);
+#else
+    policy_fc_rows_x8(p, x, y, POLICY_FC_OUT_S8);
+#endif
 }
 
 void policy_fc_acc_s8(const policy_fc_q_params_t *p, const int8_t *x, int32_t *acc)
 {
-#if POLICY_FC_ROWS == 4
+#if !POLICY_FC_X8_IN
+    policy_fc_rows_x8(p, x, acc, POLICY_FC_OUT_ACC);
+#elif POLICY_FC_ROWS == 4
     policy_fc_acc_rows(p, x, acc, 0);
 #else
     policy_fc_q_rows_acc(p, x, acc, 0);

@@ -59,7 +59,9 @@ void policy_fc_acc_w16(const policy_fc_q_params_t *p, const int16_t *x, int32_t 
 
 /* The layer loop behind the five kernels above with int8 weights (policy_fc_s8.c): x int8 (x16 0)
  * or int16 (x16 1) -> out: the requantized outputs as int8 (_s8), or the int32 accumulators (_acc);
- * _s16: int16 inputs -> int16 outputs (the int16 build's layers). */
+ * _s16: int16 inputs -> int16 outputs (the int16 build's layers). In an int16 build (POLICY_DTYPE_INT16)
+ * every layer has int16 inputs and the loop is built for them alone: x16 must be 1 there (the int8-input
+ * entries policy_fc_s8 / policy_fc_acc_s8 of such a build take a plain loop of their own). */
 enum { POLICY_FC_OUT_S8 = 0, POLICY_FC_OUT_S16 = 1, POLICY_FC_OUT_ACC = 2, POLICY_FC_IN_S16 = 4 };
 void policy_fc_q_rows_s8(const policy_fc_q_params_t *p, const void *x, void *out, int32_t x16);
 void policy_fc_q_rows_s16(const policy_fc_q_params_t *p, const int16_t *x, int16_t *out);
