@@ -239,3 +239,36 @@ def test_memory_model_auto_takes_the_shipped_memory_model_else_the_stand_in(tmp_
     export_seeded(shipped, n_prev=1, seed=2, hidden=(24, 16))
     assert run_target.resolve_memory_model("auto") == str(shipped)
     assert run_target.resolve_memory_model("seeded") == "seeded"
+
+
+def test_kernel_block_edges_are_bit_exact(tmp_path):
+    """The Cortex-M layer loops on shapes the shipped model lacks, each layer of a seeded model with hidden
+    20, 13, 7, 6: inputs 21 (int16: 5 quads + 1), 20 (5 quads: an odd count, the -O2 int8 loop entered in
+    the middle of its two-quad body), 13 (3 quads + 1), 7 (1 quad + 3), 6 (accumulators); last row blocks of
+    1 (13 outputs), 3 (7) and 2 (6) rows. int8 and int16 on the M4F (DSP loops: 4-row -O2, 2-row -Os) and
+    the M0 (Thumb-1), -Os and -O2: every output equal to the host C, per-layer chain included."""
+    from export.build import export
+    from training.onnx_export import export_seeded
+
+    sys.path.insert(0, str(ROOT / "tests"))
+    import export_models as em
+
+    calib = em.write_calib_csv(tmp_path / "calib.csv", n=600)
+    export_seeded(tmp_path / "edges.onnx", n_prev=1, seed=3, hidden=(20, 13, 7, 6))
+    fw = tmp_path / "firmware"
+    for dtype in ("int8", "int16"):
+        export(tmp_path / "edges.onnx", dtype, calib=calib, out_dir=fw / dtype, eval_tool=False)
+    out = tmp_path / "target"
+    r = subprocess.run([*RUN, "--n", "150", "--dtypes", "int8,int16", "--cores", "m4f,m0", "--opts", "Os,O2",
+                        "--firmware", str(fw), "--out", str(out), "--memory-model", "none"],
+                       capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert r.returncode == 0, r.stdout + r.stderr
+    summary = json.loads((out / "target.json").read_text())
+    assert summary["ok"] is True
+    assert {v["variant"] for v in summary["variants"]} == {
+        f"{d}-{c}-{o}" for d in ("int8", "int16") for c in ("m4f", "m0") for o in ("Os", "O2")}
+    for v in summary["variants"]:
+        assert v["exit_status"] == 0 and v["checksum_ok"], v
+        assert v["compare"]["mismatches"] == 0 and v["compare"]["n"] == 150, v["compare"]
+        shapes = [(x["n_in"], x["n_out"]) for x in v["instructions"]["per_layer"]["layers"]]
+        assert shapes == [(21, 20), (20, 13), (13, 7), (7, 6), (6, 3)], shapes
