@@ -19,8 +19,11 @@
  *     with the instruction's ROR #8 bytes 1, 3, as int16 pairs), or two LDR and PKHBT/PKHTB (int16:
  *     (x0, x1), (x2, x3) -> (x0, x2), (x1, x3)); per row one LDR, SXTB16, SXTB16 ROR #8 and two
  *     SMLAD. 4 rows per block at -O2 (13 registers; 23 / 24 instructions per 16 multiply-
- *     accumulates, 16 inputs per loop iteration; one copy of the loop per output type), 2 at -Os
- *     (10 registers, a smaller frame and less code; one copy for every kernel).
+ *     accumulates; int8 inputs 8 per loop iteration, the loop entered in its middle for an odd count
+ *     of quads, int16 inputs (a first layer) 4; one copy of the loop per output type, the block's
+ *     four requantizations inline for int8 outputs, in a loop for int16 outputs), 2 at -Os (10
+ *     registers, a smaller frame and less code; one copy for every kernel). int16 builds build the
+ *     loop for int16 inputs only.
  *   Cortex-M0/M0+/M23 (Thumb-1): 2 rows per block. LDRSB / LDRSH take only a register offset, so one
  *     negative index, counted up to zero by the ADDS that ends the iteration, addresses the input
  *     and both rows from their end pointers: 9 instructions per 2 multiply-accumulates (int8; at -O2
@@ -124,9 +127,9 @@ static inline __attribute__((always_inline)) void policy_dot2(const policy_fc_q_
 }
 #else
 /* -O2: rows w, w + n, w + 2n, w + 3n (r = 1..4; with fewer the loop repeats rows instead of reading
- * past the weights) -> *r0..*r3 = sum_i w[k n + i] x[i], x int8 or (x16) int16. Rows 1 and 3 at rows 0
- * and 2 + s; 13 registers; 23 (int8) or 24 (int16) instructions per 16 multiply-accumulates, 16 inputs
- * per iteration (2 more per iteration for the loop), then the quads left one per iteration. */
+ * past the weights) -> acc[0..3] = sum_i w[k n + i] x[i], x int8 or (x16) int16. Rows 1 and 3 at rows 0
+ * and 2 + s; 13 registers; 23 (int8) or 24 (int16) instructions per 16 multiply-accumulates, plus 2
+ * per iteration for the loop: int8 8 inputs per iteration, int16 4. */
 #define POLICY_ROW_DSP(a, w, off, pinc)            \
     "ldr %[u], [%[" w "]" off "]" pinc "\n\t"      \
     "sxtb16 %[t], %[u]\n\t"                        \
@@ -153,24 +156,15 @@ static inline __attribute__((always_inline)) void policy_dot2(const policy_fc_q_
       [w2] "+r"(w2), [q] "+r"(q), [xa] "=&r"(xa), [xb] "=&r"(xb), [t] "=&r"(t), [u] "=&r"(u)         \
     : [s] "r"(s)                                                                                     \
     : "cc", "memory"
-/* The int8 loop is entered Duff-style: with q = n >> 2 quads, (q + 3) >> 2 iterations of 4 quads,
- * the first one entered at quad 4 - (q & 3) when q is not a multiple of 4 (one copy of the body for
- * every n). The int16 loop (the first layer only) runs one quad per iteration: 2 more instructions
- * per quad, a quarter of the code. */
-#define POLICY_DUFF2_ENTRY_DSP                 \
+/* The int8 loop is entered Duff-style: with q = n >> 2 quads, (q + 1) >> 1 iterations of 2 quads,
+ * the first one entered at its second quad when q is odd (one copy of the body for every n; 4 quads
+ * per iteration would save 2 instructions per 4 quads, about 580 per decision of the shipped shape,
+ * for 184 B more code). The int16 loop (the first layer only) runs one quad per iteration. */
+#define POLICY_DUFF_ENTRY_DSP                 \
     "ands %[t], %[q], #1\n\t"                  \
     "add %[q], %[q], #1\n\t"                   \
     "lsr %[q], %[q], #1\n\t"                   \
     "bne 11f\n\t"
-#define POLICY_DUFF_ENTRY_DSP                  \
-    "ands %[t], %[q], #3\n\t"                  \
-    "add %[q], %[q], #3\n\t"                   \
-    "lsr %[q], %[q], #2\n\t"                   \
-    "beq 1f\n\t"                               \
-    "cmp %[t], #2\n\t"                         \
-    "beq 12f\n\t"                              \
-    "bhi 13f\n\t"                              \
-    "b 11f\n\t"
 static inline __attribute__((always_inline)) void policy_dot4(const int8_t *w, const void *x, int32_t x16, int32_t n,
                                                               int32_t r, int32_t acc[4])
 {
@@ -183,7 +177,7 @@ static inline __attribute__((always_inline)) void policy_dot4(const int8_t *w, c
         if (x16) {
             __asm__("1:\n\t" POLICY_X16_DSP POLICY_ROWS4_DSP POLICY_LOOP_END POLICY_DOT4_OPERANDS);
         } else {
-            __asm__(POLICY_DUFF2_ENTRY_DSP "1:\n\t" POLICY_X8_DSP POLICY_ROWS4_DSP "11:\n\t" POLICY_X8_DSP POLICY_ROWS4_DSP
+            __asm__(POLICY_DUFF_ENTRY_DSP "1:\n\t" POLICY_X8_DSP POLICY_ROWS4_DSP "11:\n\t" POLICY_X8_DSP POLICY_ROWS4_DSP
                         POLICY_LOOP_END POLICY_DOT4_OPERANDS);
         }
     }
@@ -358,6 +352,7 @@ static inline __attribute__((always_inline)) void policy_fc_store(void *out, int
 #endif
 }
 
+#if POLICY_FC_ROWS == 4
 /* Row k of a block: a (bias included) requantized with the row's multiplier of a's sign, z added,
  * clamped into y[k] (y, mpos, ... at the block's first row). */
 static inline __attribute__((always_inline)) void policy_fc_put2(int32_t kind, void *y, int32_t k, int32_t a,
@@ -368,6 +363,7 @@ static inline __attribute__((always_inline)) void policy_fc_put2(int32_t kind, v
     policy_fc_store(y, kind, k,
                     z + policy_mbqm16(a, neg ? p->m_neg[o + k] : mpos[k], neg ? p->e_neg[o + k] : epos[k]));
 }
+#endif
 
 /* Row o: its accumulator a (bias included) into out: int32 (POLICY_FC_OUT_ACC), or requantized (the
  * fused activation picks the multiplier by the sign) and clamped to int8 / int16. */
@@ -379,20 +375,8 @@ static inline __attribute__((always_inline)) void policy_fc_put(const policy_fc_
         return;
     }
     const int neg = a < 0;
-    const int32_t v = p->z_out + policy_mbqm16(a, neg ? p->m_neg[o] : p->m_pos[o], neg ? p->e_neg[o] : p->e_pos[o]);
-#if defined(__ARM_FEATURE_SAT) && __ARM_FEATURE_SAT /* Cortex-M3 and up: the clamp is one SSAT */
-    if (kind == POLICY_FC_OUT_S8) {
-        ((int8_t *)out)[o] = (int8_t)__builtin_arm_ssat(v, 8);
-    } else {
-        ((int16_t *)out)[o] = (int16_t)__builtin_arm_ssat(v, 16);
-    }
-#else
-    if (kind == POLICY_FC_OUT_S8) {
-        ((int8_t *)out)[o] = (int8_t)policy_clamp_i32(v, -128, 127);
-    } else {
-        ((int16_t *)out)[o] = (int16_t)policy_clamp_i32(v, -32768, 32767);
-    }
-#endif
+    policy_fc_store(out, kind, o,
+                    p->z_out + policy_mbqm16(a, neg ? p->m_neg[o] : p->m_pos[o], neg ? p->e_neg[o] : p->e_pos[o]));
 }
 
 /* The layer loop: mode = POLICY_FC_OUT_* | POLICY_FC_IN_S16 (int16 inputs). Inlined with a constant
@@ -411,8 +395,10 @@ static inline __attribute__((always_inline)) void policy_fc_rows(const policy_fc
 {
     const int32_t x16 = POLICY_FC_X8_IN ? mode & POLICY_FC_IN_S16 : POLICY_FC_IN_S16, kind = mode & 3;
     for (int32_t o = 0; o < p->n_out; o += POLICY_FC_ROWS) {
+#if !(POLICY_FC_ROWS == 2 && POLICY_FC_DSP) /* (the 2-row DSP loop reads them itself) */
         const int32_t n = p->n_in;
         const int8_t *w = p->w + o * n;
+#endif
 #if POLICY_FC_ROWS == 4
         const int32_t r = p->n_out - o < 4 ? p->n_out - o : 4; /* rows in this block */
         int32_t acc[4];
