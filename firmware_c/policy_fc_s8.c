@@ -489,8 +489,10 @@ void policy_fc_q_rows_acc(const policy_fc_q_params_t *p, const void *x, void *ou
 }
 #else
 /* One copy of the loop for every kernel (flash): the output kind is tested per row. */
-POLICY_FC_LOOP_ATTR static void policy_fc_rows_any(const policy_fc_q_params_t *p, const void *x, void *out,
-                                                   int32_t mode)
+/* flatten: the requantization inline here even where the int8-input fallback of an int16 build is a
+ * second caller (gcc would call it out of line from both; the fallback is linked only if used) */
+POLICY_FC_LOOP_ATTR __attribute__((flatten)) static void policy_fc_rows_any(const policy_fc_q_params_t *p,
+                                                                            const void *x, void *out, int32_t mode)
 {
     policy_fc_rows(p, x, out, mode);
 }
