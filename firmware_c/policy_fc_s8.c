@@ -19,8 +19,11 @@
  *     with the instruction's ROR #8 bytes 1, 3, as int16 pairs), or two LDR and PKHBT/PKHTB (int16:
  *     (x0, x1), (x2, x3) -> (x0, x2), (x1, x3)); per row one LDR, SXTB16, SXTB16 ROR #8 and two
  *     SMLAD. 4 rows per block at -O2 (13 registers; 23 / 24 instructions per 16 multiply-
- *     accumulates, 16 inputs per loop iteration; one copy of the loop per output type), 2 at -Os
- *     (10 registers, a smaller frame and less code; one copy for every kernel).
+ *     accumulates; int8 inputs 8 per loop iteration, the loop entered in its middle for an odd count
+ *     of quads, int16 inputs (a first layer) 4; one copy of the loop per output type, the block's
+ *     four requantizations inline for int8 outputs, in a loop for int16 outputs), 2 at -Os (10
+ *     registers, a smaller frame and less code; one copy for every kernel). int16 builds build the
+ *     loop for int16 inputs only.
  *   Cortex-M0/M0+/M23 (Thumb-1): 2 rows per block. LDRSB / LDRSH take only a register offset, so one
  *     negative index, counted up to zero by the ADDS that ends the iteration, addresses the input
  *     and both rows from their end pointers: 9 instructions per 2 multiply-accumulates (int8; at -O2
@@ -94,13 +97,14 @@
 #if defined(__OPTIMIZE_SIZE__)
 /* -Os: rows w and w + n (r = 2) or w alone (r = 1, in both) -> *r0, *r1 = sum_i w[k n + i] x[i] over
  * the inputs up to the last multiple of 4 (the layer loop adds the rest); x int8 or (x16) int16. */
-static inline void policy_dot2(const int8_t *w, const void *x, int32_t x16, int32_t n, int32_t r, int32_t *r0,
-                               int32_t *r1)
+static inline __attribute__((always_inline)) void policy_dot2(const policy_fc_q_params_t *p, int32_t o,
+                                                              const void *x, int32_t x16, int32_t *r0, int32_t *r1)
 {
+    const int32_t n = p->n_in;
     int32_t a0 = 0, a1 = 0, xa, xb, t, u;
     const char *xp = (const char *)x;
-    const int8_t *w0 = w;
-    const int32_t s = r > 1 ? n : 0;
+    const int8_t *w0 = p->w + o * n;
+    const int32_t s = p->n_out - o > 1 ? n : 0;
     int32_t q = n >> 2;
     if (q > 0) {
         if (x16) {
@@ -111,14 +115,21 @@ static inline void policy_dot2(const int8_t *w, const void *x, int32_t x16, int3
                     "bne 1b" POLICY_S8_DSP_OPERANDS);
         }
     }
+    /* the inputs past the last multiple of 4 (n read again: fewer values live across the loop, a
+     * smaller frame), one loop for both types */
+    for (int32_t i = 0; i < (p->n_in & 3); i++) {
+        const int32_t xi = x16 ? ((const int16_t *)(const void *)xp)[i] : ((const int8_t *)xp)[i];
+        a0 += w0[i] * xi;
+        a1 += w0[s + i] * xi;
+    }
     *r0 = a0;
     *r1 = a1;
 }
 #else
 /* -O2: rows w, w + n, w + 2n, w + 3n (r = 1..4; with fewer the loop repeats rows instead of reading
- * past the weights) -> *r0..*r3 = sum_i w[k n + i] x[i], x int8 or (x16) int16. Rows 1 and 3 at rows 0
- * and 2 + s; 13 registers; 23 (int8) or 24 (int16) instructions per 16 multiply-accumulates, 16 inputs
- * per iteration (2 more per iteration for the loop), then the quads left one per iteration. */
+ * past the weights) -> acc[0..3] = sum_i w[k n + i] x[i], x int8 or (x16) int16. Rows 1 and 3 at rows 0
+ * and 2 + s; 13 registers; 23 (int8) or 24 (int16) instructions per 16 multiply-accumulates, plus 2
+ * per iteration for the loop: int8 8 inputs per iteration, int16 4. */
 #define POLICY_ROW_DSP(a, w, off, pinc)            \
     "ldr %[u], [%[" w "]" off "]" pinc "\n\t"      \
     "sxtb16 %[t], %[u]\n\t"                        \
@@ -145,31 +156,29 @@ static inline void policy_dot2(const int8_t *w, const void *x, int32_t x16, int3
       [w2] "+r"(w2), [q] "+r"(q), [xa] "=&r"(xa), [xb] "=&r"(xb), [t] "=&r"(t), [u] "=&r"(u)         \
     : [s] "r"(s)                                                                                     \
     : "cc", "memory"
-static inline __attribute__((always_inline)) void policy_dot4(const int8_t *w, const void *x, int32_t x16, int32_t n, int32_t r, int32_t *r0,
-                               int32_t *r1, int32_t *r2, int32_t *r3)
+/* The int8 loop is entered Duff-style: with q = n >> 2 quads, (q + 1) >> 1 iterations of 2 quads,
+ * the first one entered at its second quad when q is odd (one copy of the body for every n; 4 quads
+ * per iteration would save 2 instructions per 4 quads, about 580 per decision of the shipped shape,
+ * for 184 B more code). The int16 loop (the first layer only) runs one quad per iteration. */
+#define POLICY_DUFF_ENTRY_DSP                 \
+    "ands %[t], %[q], #1\n\t"                  \
+    "add %[q], %[q], #1\n\t"                   \
+    "lsr %[q], %[q], #1\n\t"                   \
+    "bne 11f\n\t"
+static inline __attribute__((always_inline)) void policy_dot4(const int8_t *w, const void *x, int32_t x16, int32_t n,
+                                                              int32_t r, int32_t acc[4])
 {
     int32_t a0 = 0, a1 = 0, a2 = 0, a3 = 0, xa, xb, t, u;
     const char *xp = (const char *)x;
     const int8_t *w0 = w, *w2 = w + (r == 4 ? 2 * n : r == 3 ? n : 0);
     const int32_t s = r > 1 ? n : 0;
-    int32_t q = n >> 4; /* 16 inputs per iteration, then the quads left one per iteration */
-    if (x16) {
-        if (q > 0) {
-            __asm__("1:\n\t" POLICY_X16_DSP POLICY_ROWS4_DSP POLICY_X16_DSP POLICY_ROWS4_DSP POLICY_X16_DSP
-                    POLICY_ROWS4_DSP POLICY_X16_DSP POLICY_ROWS4_DSP POLICY_LOOP_END POLICY_DOT4_OPERANDS);
-        }
-        q = (n >> 2) & 3;
-        if (q > 0) {
+    int32_t q = n >> 2; /* quads */
+    if (q > 0) {
+        if (x16) {
             __asm__("1:\n\t" POLICY_X16_DSP POLICY_ROWS4_DSP POLICY_LOOP_END POLICY_DOT4_OPERANDS);
-        }
-    } else {
-        if (q > 0) {
-            __asm__("1:\n\t" POLICY_X8_DSP POLICY_ROWS4_DSP POLICY_X8_DSP POLICY_ROWS4_DSP POLICY_X8_DSP
-                    POLICY_ROWS4_DSP POLICY_X8_DSP POLICY_ROWS4_DSP POLICY_LOOP_END POLICY_DOT4_OPERANDS);
-        }
-        q = (n >> 2) & 3;
-        if (q > 0) {
-            __asm__("1:\n\t" POLICY_X8_DSP POLICY_ROWS4_DSP POLICY_LOOP_END POLICY_DOT4_OPERANDS);
+        } else {
+            __asm__(POLICY_DUFF_ENTRY_DSP "1:\n\t" POLICY_X8_DSP POLICY_ROWS4_DSP "11:\n\t" POLICY_X8_DSP POLICY_ROWS4_DSP
+                        POLICY_LOOP_END POLICY_DOT4_OPERANDS);
         }
     }
     for (int32_t i = 0; i < (n & 3); i++) { /* the inputs past the last multiple of 4 */
@@ -179,10 +188,10 @@ static inline __attribute__((always_inline)) void policy_dot4(const int8_t *w, c
         a2 += w2[i] * xi;
         a3 += w2[s + i] * xi;
     }
-    *r0 = a0;
-    *r1 = a1;
-    *r2 = r == 3 ? a3 : a2;
-    *r3 = a3;
+    acc[0] = a0;
+    acc[1] = a1;
+    acc[2] = r == 3 ? a3 : a2;
+    acc[3] = a3;
 }
 #endif
 #elif POLICY_FC_T1
@@ -325,17 +334,9 @@ static int32_t policy_dot_s16(const int8_t *w, const int16_t *x, int32_t n, int3
 #define POLICY_FC_LOOP_ATTR
 #endif
 
-/* Row o: its accumulator a (bias included) into out: int32 (POLICY_FC_OUT_ACC), or requantized (the
- * fused activation picks the multiplier by the sign) and clamped to int8 / int16. */
-static inline __attribute__((always_inline)) void policy_fc_put(const policy_fc_q_params_t *p, void *out,
-                                                                int32_t kind, int32_t o, int32_t a)
+/* v (requantized, the zero point added) clamped to int8 / int16 into out[o]. */
+static inline __attribute__((always_inline)) void policy_fc_store(void *out, int32_t kind, int32_t o, int32_t v)
 {
-    if (kind == POLICY_FC_OUT_ACC) {
-        ((int32_t *)out)[o] = a;
-        return;
-    }
-    const int neg = a < 0;
-    const int32_t v = p->z_out + policy_mbqm16(a, neg ? p->m_neg[o] : p->m_pos[o], neg ? p->e_neg[o] : p->e_pos[o]);
 #if defined(__ARM_FEATURE_SAT) && __ARM_FEATURE_SAT /* Cortex-M3 and up: the clamp is one SSAT */
     if (kind == POLICY_FC_OUT_S8) {
         ((int8_t *)out)[o] = (int8_t)__builtin_arm_ssat(v, 8);
@@ -351,40 +352,90 @@ static inline __attribute__((always_inline)) void policy_fc_put(const policy_fc_
 #endif
 }
 
+#if POLICY_FC_ROWS == 4
+/* Row k of a block: a (bias included) requantized with the row's multiplier of a's sign, z added,
+ * clamped into y[k] (y, mpos, ... at the block's first row). */
+static inline __attribute__((always_inline)) void policy_fc_put2(int32_t kind, void *y, int32_t k, int32_t a,
+                                                                 const int16_t *mpos, const int8_t *epos,
+                                                                 const policy_fc_q_params_t *p, int32_t o, int32_t z)
+{
+    const int neg = a < 0;
+    policy_fc_store(y, kind, k,
+                    z + policy_mbqm16(a, neg ? p->m_neg[o + k] : mpos[k], neg ? p->e_neg[o + k] : epos[k]));
+}
+#endif
+
+/* Row o: its accumulator a (bias included) into out: int32 (POLICY_FC_OUT_ACC), or requantized (the
+ * fused activation picks the multiplier by the sign) and clamped to int8 / int16. */
+static inline __attribute__((always_inline)) void policy_fc_put(const policy_fc_q_params_t *p, void *out,
+                                                                int32_t kind, int32_t o, int32_t a)
+{
+    if (kind == POLICY_FC_OUT_ACC) {
+        ((int32_t *)out)[o] = a;
+        return;
+    }
+    const int neg = a < 0;
+    policy_fc_store(out, kind, o,
+                    p->z_out + policy_mbqm16(a, neg ? p->m_neg[o] : p->m_pos[o], neg ? p->e_neg[o] : p->e_pos[o]));
+}
+
 /* The layer loop: mode = POLICY_FC_OUT_* | POLICY_FC_IN_S16 (int16 inputs). Inlined with a constant
  * mode where the build specializes (Cortex-M4 at -O2), else one copy for every kernel. */
+/* int16 builds: every layer has int16 inputs, so the layer loop is built for int16 inputs only (no
+ * int8-input code in their images); their int8-input entries policy_fc_s8 / policy_fc_acc_s8, which
+ * such a build does not call, take the plain loop policy_fc_rows_x8 below. */
+#if defined(POLICY_DTYPE_INT16) && POLICY_DTYPE_INT16
+#define POLICY_FC_X8_IN 0
+#else
+#define POLICY_FC_X8_IN 1
+#endif
+
 static inline __attribute__((always_inline)) void policy_fc_rows(const policy_fc_q_params_t *p, const void *x,
                                                                  void *out, int32_t mode)
 {
-    const int32_t x16 = mode & POLICY_FC_IN_S16, kind = mode & 3;
+    const int32_t x16 = POLICY_FC_X8_IN ? mode & POLICY_FC_IN_S16 : POLICY_FC_IN_S16, kind = mode & 3;
     for (int32_t o = 0; o < p->n_out; o += POLICY_FC_ROWS) {
+#if !(POLICY_FC_ROWS == 2 && POLICY_FC_DSP) /* (the 2-row DSP loop reads them itself) */
         const int32_t n = p->n_in;
         const int8_t *w = p->w + o * n;
+#endif
 #if POLICY_FC_ROWS == 4
         const int32_t r = p->n_out - o < 4 ? p->n_out - o : 4; /* rows in this block */
-        int32_t a0, a1, a2, a3;
-        policy_dot4(w, x, x16, n, r, &a0, &a1, &a2, &a3);
-        policy_fc_put(p, out, kind, o, a0 + p->bias[o]);
-        if (r > 1) {
-            policy_fc_put(p, out, kind, o + 1, a1 + p->bias[o + 1]);
+        int32_t acc[4];
+        policy_dot4(w, x, x16, n, r, acc);
+        int32_t a0 = acc[0], a1 = acc[1];
+        const int32_t *bias = p->bias + o;
+        const int16_t *mpos = p->m_pos + o;
+        const int8_t *epos = p->e_pos + o;
+        const int32_t z = p->z_out;
+        void *const y = kind == POLICY_FC_OUT_S8 ? (void *)((int8_t *)out + o) : (void *)((int16_t *)out + o);
+        if (kind == POLICY_FC_OUT_S16) { /* the int16 build (no instruction target): one copy, a loop */
+            int32_t b0 = acc[0], b1 = acc[1], b2 = acc[2], b3 = acc[3];
+            for (int32_t k = 0; k < r; k++) {
+                policy_fc_put2(kind, y, k, b0 + bias[k], mpos, epos, p, o, z);
+                b0 = b1;
+                b1 = b2;
+                b2 = b3;
+                __asm__("" : "+r"(k)); /* opaque: the loop stays a loop */
+            }
+            continue;
         }
-        if (r > 2) {
-            policy_fc_put(p, out, kind, o + 2, a2 + p->bias[o + 2]);
-        }
-        if (r > 3) {
-            policy_fc_put(p, out, kind, o + 3, a3 + p->bias[o + 3]);
+#pragma GCC unroll 1
+        for (int32_t k = 0; k < r; k += 2) { /* int8 outputs: rows k, k + 1 (gcc makes four copies) */
+            policy_fc_put2(kind, y, k, a0 + bias[k], mpos, epos, p, o, z);
+            if (k + 1 < r) {
+                policy_fc_put2(kind, y, k + 1, a1 + bias[k + 1], mpos, epos, p, o, z);
+            }
+            a0 = acc[2];
+            a1 = acc[3];
         }
 #elif POLICY_FC_ROWS == 2
-        const int32_t r = p->n_out - o < 2 ? 1 : 2; /* rows in this block */
         int32_t a0, a1;
 #if POLICY_FC_DSP
-        policy_dot2(w, x, x16, n, r, &a0, &a1);
-        for (int32_t i = n & ~3; i < n; i++) { /* the inputs past the last multiple of 4, one loop for both types */
-            const int32_t xi = x16 ? ((const int16_t *)x)[i] : ((const int8_t *)x)[i];
-            a0 += w[i] * xi;
-            a1 += w[(r > 1 ? n : 0) + i] * xi;
-        }
+        policy_dot2(p, o, x, x16, &a0, &a1);
+        const int32_t r = p->n_out - o < 2 ? 1 : 2; /* rows in this block */
 #else
+        const int32_t r = p->n_out - o < 2 ? 1 : 2; /* rows in this block */
         if (x16) {
             policy_dot2_s16(w, (const int16_t *)x, n, r, &a0, &a1);
         } else {
@@ -412,33 +463,36 @@ POLICY_FC_LOOP_ATTR void policy_fc_q_rows_s8(const policy_fc_q_params_t *p, cons
     policy_fc_rows(p, x, out, x16 ? POLICY_FC_IN_S16 | POLICY_FC_OUT_S8 : POLICY_FC_OUT_S8);
 }
 
-POLICY_FC_LOOP_ATTR void policy_fc_q_rows_s16(const policy_fc_q_params_t *p, const void *x, void *out, int32_t x16)
+POLICY_FC_LOOP_ATTR void policy_fc_q_rows_s16(const policy_fc_q_params_t *p, const int16_t *x, int16_t *out)
 {
-    policy_fc_rows(p, x, out, x16 ? POLICY_FC_IN_S16 | POLICY_FC_OUT_S16 : POLICY_FC_OUT_S16);
+    policy_fc_rows(p, x, out, POLICY_FC_IN_S16 | POLICY_FC_OUT_S16);
 }
 
-void policy_fc_q_rows_acc(const policy_fc_q_params_t *p, const void *x, void *out, int32_t x16)
+/* The accumulators of the last layer (small): the portable one-row loop. */
+static inline __attribute__((always_inline)) void policy_fc_acc_rows(const policy_fc_q_params_t *p, const void *x,
+                                                                     int32_t *out, int32_t x16)
 {
     const int32_t n = p->n_in;
     const int8_t *w = p->w;
     for (int32_t o = 0; o < p->n_out; o++, w += n) {
         int32_t a = p->bias[o];
-        if (x16) {
-            for (int32_t i = 0; i < n; i++) {
-                a += w[i] * ((const int16_t *)x)[i];
-            }
-        } else {
-            for (int32_t i = 0; i < n; i++) {
-                a += w[i] * ((const int8_t *)x)[i];
-            }
+        for (int32_t i = 0; i < n; i++) {
+            a += w[i] * (x16 ? ((const int16_t *)x)[i] : ((const int8_t *)x)[i]);
         }
-        ((int32_t *)out)[o] = a;
+        out[o] = a;
     }
+}
+
+void policy_fc_q_rows_acc(const policy_fc_q_params_t *p, const void *x, void *out, int32_t x16)
+{
+    policy_fc_acc_rows(p, x, (int32_t *)out, POLICY_FC_X8_IN ? x16 : 1); /* (policy_fc_acc_s8: its own copy) */
 }
 #else
 /* One copy of the loop for every kernel (flash): the output kind is tested per row. */
-POLICY_FC_LOOP_ATTR static void policy_fc_rows_any(const policy_fc_q_params_t *p, const void *x, void *out,
-                                                   int32_t mode)
+/* flatten: the requantization inline here even where the int8-input fallback of an int16 build is a
+ * second caller (gcc would call it out of line from both; the fallback is linked only if used) */
+POLICY_FC_LOOP_ATTR __attribute__((flatten)) static void policy_fc_rows_any(const policy_fc_q_params_t *p,
+                                                                            const void *x, void *out, int32_t mode)
 {
     policy_fc_rows(p, x, out, mode);
 }
@@ -448,9 +502,9 @@ void policy_fc_q_rows_s8(const policy_fc_q_params_t *p, const void *x, void *out
     policy_fc_rows_any(p, x, out, x16 ? POLICY_FC_IN_S16 : POLICY_FC_OUT_S8); /* int8 out: POLICY_FC_OUT_S8 = 0 */
 }
 
-void policy_fc_q_rows_s16(const policy_fc_q_params_t *p, const void *x, void *out, int32_t x16)
+void policy_fc_q_rows_s16(const policy_fc_q_params_t *p, const int16_t *x, int16_t *out)
 {
-    policy_fc_rows_any(p, x, out, x16 ? POLICY_FC_IN_S16 | POLICY_FC_OUT_S16 : POLICY_FC_OUT_S16);
+    policy_fc_rows_any(p, x, out, POLICY_FC_IN_S16 | POLICY_FC_OUT_S16);
 }
 
 void policy_fc_q_rows_acc(const policy_fc_q_params_t *p, const void *x, void *out, int32_t x16)
@@ -459,12 +513,37 @@ void policy_fc_q_rows_acc(const policy_fc_q_params_t *p, const void *x, void *ou
 }
 #endif
 
+#if !POLICY_FC_X8_IN
+/* int16 builds: int8 inputs, one row at a time (linked only if policy_fc_s8 / policy_fc_acc_s8 are). */
+static void policy_fc_rows_x8(const policy_fc_q_params_t *p, const int8_t *x, void *out, int32_t kind)
+{
+    const int32_t n = p->n_in;
+    for (int32_t o = 0; o < p->n_out; o++) {
+        int32_t a = p->bias[o];
+        for (int32_t i = 0; i < n; i++) {
+            a += p->w[o * n + i] * x[i];
+        }
+        policy_fc_put(p, out, kind, o, a);
+    }
+}
+#endif
+
 void policy_fc_s8(const policy_fc_q_params_t *p, const int8_t *x, int8_t *y)
 {
+#if POLICY_FC_X8_IN
     policy_fc_q_rows_s8(p, x, y, 0);
+#else
+    policy_fc_rows_x8(p, x, y, POLICY_FC_OUT_S8);
+#endif
 }
 
 void policy_fc_acc_s8(const policy_fc_q_params_t *p, const int8_t *x, int32_t *acc)
 {
+#if !POLICY_FC_X8_IN
+    policy_fc_rows_x8(p, x, acc, POLICY_FC_OUT_ACC);
+#elif POLICY_FC_ROWS == 4
+    policy_fc_acc_rows(p, x, acc, 0);
+#else
     policy_fc_q_rows_acc(p, x, acc, 0);
+#endif
 }
