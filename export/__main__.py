@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="nav: a navigation policy (inputs of its sensor_layout metadata, the paper's without it); "
                          "generic: any MLP, a plain input vector with ranges from --calib (a CSV of numeric columns, "
                          "header optional, optional trailing label column); auto (default): nav when the model "
-                         "carries navpolicy metadata, or has none and exactly 18 inputs and 3 outputs, else generic")
+                         "carries navpolicy metadata, or has none and the paper's 18 inputs, else generic")
     ap.add_argument("--output", default=None, help="graph output to compile (default: probs/logits/first)")
     ap.add_argument("--out-dir", default=None, help="output folder (default build/firmware/<dtype>/); with several "
                     "dtypes the parent of one <dtype>/ folder each")

@@ -35,7 +35,7 @@ import numpy as np
 
 from export import cc_cache
 from export.codegen import header_text, model_json_text
-from export.contract import N_ACTIONS, N_SENSORS, PAPER_LAYOUT, SENSOR_COLUMNS, SensorLayout, generic_inputs
+from export.contract import N_SENSORS, PAPER_LAYOUT, SENSOR_COLUMNS, SensorLayout, generic_inputs
 from export.emulator import InputSpec
 from export.csources import FIRMWARE_C, HOST_PROGRAMS, REPO, host_cflags, policy_sources
 from export.onnx_reader import load_model, memory_columns
@@ -188,7 +188,8 @@ CONTRACTS = ("auto", "nav", "generic")
 
 def choose_contract(fm, contract: str = "auto") -> str:
     """auto: nav when the model carries navigation metadata (onnx_reader NAV_METADATA_KEYS), or has
-    none and exactly the paper's 18 inputs and 3 outputs; generic otherwise."""
+    none and the paper's 18 inputs (d1..d17, phi; any number of outputs, as before the generic contract);
+    generic otherwise."""
     if contract not in CONTRACTS:
         raise ValueError(f"--contract {contract!r} is not one of {', '.join(CONTRACTS)}")
     if contract != "auto":
@@ -198,7 +199,7 @@ def choose_contract(fm, contract: str = "auto") -> str:
         return contract
     if fm.nav_meta:
         return "nav"
-    return "nav" if (fm.n_in == N_SENSORS and fm.n_out == N_ACTIONS) else "generic"
+    return "nav" if fm.n_in == N_SENSORS else "generic"
 
 
 def read_calib(calib: str | os.PathLike | list | tuple, n_prev: int = 0, layout: SensorLayout = PAPER_LAYOUT) -> np.ndarray:
@@ -557,7 +558,13 @@ def export(model: str | os.PathLike, dtype: str = "int8", rounding: str = "doubl
                 if calib is None:
                     raise ValueError(f"{model}: a generic model ({fm.n_in} inputs, {fm.n_out} outputs) needs --calib: "
                                      "its input ranges come from the calibration CSV")
-                calib_X = read_generic_calib(calib, fm.n_in)
+                try:
+                    calib_X = read_generic_calib(calib, fm.n_in)
+                except ValueError as e:  # name the model too: its width decided the generic contract
+                    why = "--contract generic" if contract == "generic" else (
+                        f"--contract auto: no navigation metadata and {fm.n_in} inputs, not the paper's {N_SENSORS}")
+                    raise ValueError(f"{model}: exported as a generic model ({why}); its calibration CSV does not "
+                                     f"fit: {e}") from None
             calib_X = np.asarray(calib_X, dtype=np.float64)
             if calib_X.ndim != 2 or calib_X.shape[1] != fm.n_in or not len(calib_X):
                 raise ValueError(f"calibration inputs have shape {calib_X.shape}, expected (N>0, {fm.n_in})")
