@@ -29,8 +29,10 @@ def headers(tmp_path_factory):
     return make_headers(tmp_path_factory.mktemp("asan_headers"))
 
 
-# int16 is slow-marked (about a minute; .ci/run runs it after make test): int8 and float32 stay in make test
-@pytest.mark.parametrize("dtype", ["int8", pytest.param("int16", marks=pytest.mark.slow), "float32"])
+# int8 and int16 are slow-marked (a minute or two each; .ci/run runs them after make test): float32 stays in make
+# test, and tests/test_firmware.py runs the integer builds under gcc's ASan + UBSan there
+@pytest.mark.parametrize("dtype", [pytest.param("int8", marks=pytest.mark.slow), pytest.param("int16", marks=pytest.mark.slow),
+                                   "float32"])
 def test_c_under_sanitizers_equals_emulator(headers, tmp_path, dtype):
     r = asan_check.run_dtype(CC, headers / dtype, tmp_path / dtype, n=2000)
     print(r["stdout"])
@@ -57,6 +59,7 @@ def test_asan_vectors_detects_a_wrong_expectation(headers, tmp_path):
 
 
 
+@pytest.mark.slow  # a sanitized library and tier 1 under it, about a minute: .ci/run runs it after make test
 def test_parity_tier1_on_sanitized_library(headers, tmp_path):
     """host_sim.parity's tier 1 + stochastic tier (libpolicy.so vs emulator via host_sim.binding) on an ASan+UBSan libpolicy.so."""
     t = asan_check.tier1_under_asan(headers / "int8", tmp_path, 2000)

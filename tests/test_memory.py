@@ -197,6 +197,8 @@ def test_trainer_memory_path_end_to_end_small(tmp_path, syn_csv, capsys):
     assert "'cave'" in capsys.readouterr().err and not (tmp_path / "bad").exists()
 
 
+@pytest.mark.slow  # two trainings, about a minute: .ci/run runs it after make test (tests/test_sensor_layout.py's
+# golden weights check the same-seed bytes of the paper and demo presets in make test)
 def test_trainer_memory_path_same_seed_same_bytes(tmp_path, syn_csv):
     from training.train import main
 
