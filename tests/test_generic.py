@@ -140,6 +140,21 @@ def test_generic_policy_eval_rows(g6):
     assert [x[3] for x in out][-1] == "sanitized"
 
 
+@pytest.mark.parametrize("dtype", ["int8", "float32"])
+def test_generic_policy_bench_checks_itself(g6, tmp_path, dtype):
+    """policy_bench on a generic set: its random vectors come from the header's input domains, and its
+    reference check (single and batch == policy_forward_* on every row) passes; the footprint line is the header's."""
+    from export.build import compile_c
+
+    exe = tmp_path / "policy_bench"
+    compile_c("cc", g6["fw"][dtype], exe, "bench")
+    r = subprocess.run([str(exe), "--n", "512"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "reference     OK" in r.stdout and " ok=1" in r.stdout
+    h = Policy(g6["fw"][dtype]).header
+    assert f"footprint     {h['POLICY_WEIGHT_BYTES']} B constants, {h['POLICY_SCRATCH_BYTES']} B scratch" in r.stdout
+
+
 def test_generic_cli_says_which_contract(g6, tmp_path):
     r = subprocess.run([sys.executable, "-m", "export", "--model", g6["model"], "--calib", g6["calib"], "--dtype", "int8",
                         "--out-dir", str(tmp_path / "fw")], capture_output=True, text=True, cwd=REPO)
