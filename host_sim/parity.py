@@ -1079,6 +1079,17 @@ def generic_data(pol: Policy, data: Path | None, calib) -> np.ndarray | None:
     return read_generic_calib(src, pol.n_inputs).astype(np.float32)
 
 
+def _integer_tiers(T: dict, pol: Policy, raw_sets: dict, f32_sets: dict, step, n: int, seed: int) -> None:
+    """Tiers 1 (with the step sets, if any) and S of an integer build into T, each with its seconds."""
+    t = time.time()
+    T["1"] = tier1(pol, raw_sets, f32_sets, step)
+    T["1"]["seconds"] = round(time.time() - t, 2)
+    t = time.time()
+    all_raw = np.concatenate(list(raw_sets.values()))
+    T["S"] = tier_stochastic(pol, all_raw[:n], seed, np.concatenate(list(f32_sets.values()))[: max(1, n // 10)])
+    T["S"]["seconds"] = round(time.time() - t, 2)
+
+
 def run_domain_dtype(dtype: str, model: Path, build: Path, n: int, seed: int, data: Path | None, calib,
                      fw: Path, pol: Policy, log=print, episodes: int = 0, visited_out: Path | None = None,
                      success_gate: str = "fail", backend: Backend = Backend()) -> dict:
@@ -1095,13 +1106,7 @@ def run_domain_dtype(dtype: str, model: Path, build: Path, n: int, seed: int, da
     raw_sets, f32_sets, sets2 = domain_tier_sets(pol, data_X, n, rng)
     T = out["tiers"]
     if dtype != "float32":
-        t = time.time()
-        T["1"] = tier1(pol, raw_sets, f32_sets, None)
-        T["1"]["seconds"] = round(time.time() - t, 2)
-        t = time.time()
-        all_raw = np.concatenate(list(raw_sets.values()))
-        T["S"] = tier_stochastic(pol, all_raw[:n], seed, np.concatenate(list(f32_sets.values()))[: max(1, n // 10)])
-        T["S"]["seconds"] = round(time.time() - t, 2)
+        _integer_tiers(T, pol, raw_sets, f32_sets, None, n, seed)
     else:
         T["1"] = {"skipped": "float32 build: no integer contract (tier 4)", "ok": True}
         T["S"] = {"skipped": "float32 build: float softmax (expf) has no bit-exact specification", "ok": True}
@@ -1185,13 +1190,7 @@ def run_dtype(dtype: str, model: Path, build: Path, n: int, episodes: int, seed:
     T = out["tiers"]
     step = (step_raw_s, step_f_s, seed) if len(step_raw_s) and len(step_f_s) else None
     if dtype != "float32":
-        t = time.time()
-        T["1"] = tier1(pol, raw_sets, f32_sets_full, step)
-        T["1"]["seconds"] = round(time.time() - t, 2)
-        t = time.time()
-        all_raw = np.concatenate(list(raw_sets.values()))
-        T["S"] = tier_stochastic(pol, all_raw[:n], seed, np.concatenate(list(f32_sets_full.values()))[: max(1, n // 10)])
-        T["S"]["seconds"] = round(time.time() - t, 2)
+        _integer_tiers(T, pol, raw_sets, f32_sets_full, step, n, seed)
     else:
         t = time.time()
         T["1"] = tier1(pol, {}, {}, step)  # the step API vs the numpy-built input + the C decide
