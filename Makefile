@@ -140,15 +140,16 @@ test-parity: setup $(call esc,$(MODEL)) $(foreach d,$(EXPORT_DTYPES),$(call fw_l
 	  --n $(or $(PARITY_N),100000) --episodes $(EPISODES) --success-gate $(or $(SUCCESS_GATE),fail)
 
 # evaluation suite (host_sim/evaluate.py): EVAL_N= maps (open/cluttered/traps), MAPS= glob or folder of map JSON, POLICIES=
-eval: setup $(call esc,$(MODEL)) $(call fw_lib,int8) ## the shipped policy as int8 C (with and without the shield, argmax and sampled), expert, APF, DWA on EVAL_N=300 seeded maps (+MAPS=, FAMILIES=all|maze,... FAMILY_N=100, POLICIES= e.g. torch+shield) -> build/eval/
+eval: setup $(call esc,$(MODEL)) $(call fw_lib,int8) ## the shipped policy as int8 C (with and without the shield, argmax and sampled), expert, APF, DWA on EVAL_N=300 seeded maps (+MAPS=, FAMILIES=all|maze,... FAMILY_N=100, POLICIES= e.g. torch+shield, GOAL_INPUT=goal|route) -> build/eval/
 	$(PY) -m host_sim.evaluate --n $(EVAL_N) --seed $(SEED) --model '$(MODEL:.onnx=.pt)' --onnx '$(MODEL)' --firmware '$(FW)' \
 	  --out-dir $(BUILD)/eval $(if $(MAPS),--maps '$(MAPS)') $(if $(POLICIES),--policies $(POLICIES)) \
-	  $(if $(FAMILIES),--families $(FAMILIES) --family-n $(or $(FAMILY_N),100))
+	  $(if $(FAMILIES),--families $(FAMILIES) --family-n $(or $(FAMILY_N),100)) $(if $(GOAL_INPUT),--goal-input $(GOAL_INPUT))
 
 # leave-one-family-out (host_sim/generalize.py): one training per held-out map family; long (see host_sim/README.md)
-eval-generalize: setup $(DATA) ## train without each map family, evaluate on it (GEN_FAMILIES=all GEN_N=100 maps, GEN_WORKERS=2) -> build/generalize/ table + pictures (long: one training per family)
+eval-generalize: setup $(DATA) ## train without each map family, evaluate on it (GEN_FAMILIES=all GEN_N=100 maps, GEN_WORKERS=2, GEN_GOAL_INPUT=goal|route: re-evaluates trained folds) -> build/generalize/ table + pictures (long: one training per family)
 	$(PY) -m host_sim.generalize --families $(or $(GEN_FAMILIES),all) --n $(or $(GEN_N),100) --seed $(SEED) \
-	  --preset $(PRESET) --data $(DATA) --workers $(or $(GEN_WORKERS),2) --out-dir $(BUILD)/generalize
+	  --preset $(PRESET) --data $(DATA) --workers $(or $(GEN_WORKERS),2) --out-dir $(BUILD)/generalize \
+	  $(if $(GEN_GOAL_INPUT),--goal-input $(GEN_GOAL_INPUT))
 
 results: setup    ## RESULTS.md from build/*.json, stamped with the machine, the commit and the model hashes
 	$(PY) -m host_sim.results --build $(BUILD) --out RESULTS.md

@@ -30,6 +30,12 @@ expert, APF and DWA. A policy whose artefact is missing is skipped with the reas
 runs every episode (one per map, from the map's start pose); all the episodes of a policy advance
 together, one policy call per decision step on the running robots of every map (MultiSim).
 
+Goal input (`--goal-input`): goal (default) senses phi (and goal_dist) toward the map's goal, the
+paper's task; route toward the look-ahead point of a global route on the known map
+(world.planner.GeodesicField.subgoal, recomputed before every decision), for every policy alike: a
+robot with a map, whose global planner feeds the local policy its next waypoint. Success is always
+the map's goal.
+
 Metrics (per policy, per tier and over all maps; world.metrics, defined in world/README.md):
 success / collision / timeout rates, spinning share, SPL, path length and smoothness (means over
 the successful episodes), decisions per episode (mean over all), compute per decision (wall time
@@ -58,6 +64,7 @@ from world.expert import Expert
 from world.fileio import atomic_write_text, sha256_file
 from world.maps import MapFormatError, find_map_files, load_map, save_map
 from world.metrics import MetricConfig, episode_metrics, rate_bound, shortest_length
+from world.planner import GeodesicField
 from world.render import render_map
 from world.sensors import observe
 from world.shield import DEFAULT_SHIELD
@@ -74,6 +81,11 @@ SUPPORTED = (f"expert, apf, dwa, NAME=module:factory, or a network {'|'.join(NET
 EVAL_FORMAT, EVAL_VERSION = "navpolicy-eval", 2
 METRICS_FORMAT, METRICS_VERSION = "navpolicy-eval-metrics", 1
 SHARD_MAPS = 20  # default maps per shard (--shard-maps)
+# --goal-input: what the goal inputs (phi, goal_dist) of every policy point at. goal: the map's goal (the
+# paper's task: the robot knows only where the goal is). route: the look-ahead point of a global route on
+# the known map (world.planner.GeodesicField.subgoal, recomputed at every decision): a map-based deployment,
+# a global planner feeding the policy (and APF / DWA alike) its next waypoint; success is still the map's goal.
+GOAL_INPUTS = ("goal", "route")
 CI_LEVEL = 0.95  # the collision-rate intervals
 _FAR = 1.0e6  # padding geometry lives here: never hit, never near
 
@@ -110,6 +122,7 @@ class MultiSim:
             self.circ[i, : w.circles.shape[0]] = w.circles
             self.size[i] = (w.width, w.height)
             self.goal[i] = w.goal
+        self.sense_goal = self.goal.copy()  # the point phi / goal_dist are sensed toward (run_policy's goal input)
         self.is_wall = np.zeros(E, dtype=bool)
         self.is_wall[: World.N_WALLS] = True
         self.P = P
@@ -186,7 +199,7 @@ class MultiSim:
             tc = np.where(disc >= 0, tc, np.inf)
             best = np.minimum(best, tc.min(axis=2))
             out[a:a + step, :L.n_beams] = np.minimum(best, self.d_max)
-            g = self.goal[ii]
+            g = self.sense_goal[ii]
             if L.phi:
                 bearing = np.rad2deg(np.arctan2(g[:, 1] - p[:, 1], g[:, 0] - p[:, 0]))
                 out[a:a + step, L.phi_index] = wrap_deg(bearing - p[:, 2])
@@ -378,6 +391,7 @@ class PolicyArgs:
     shield: dict = field(default_factory=lambda: dict(DEFAULT_SHIELD))  # world.shield args of the +shield policies
     sample_seed: int = 0  # the ~sample policies: episode i starts from binding.prng_seed(sample_seed, i)
     layout: SensorLayout = PAPER_LAYOUT  # the robot's sensors (main: model_layout, the model's)
+    goal_input: str = "goal"  # what phi / goal_dist point at: GOAL_INPUTS (run_policy)
 
 
 def model_layout(onnx_path: Path | None) -> SensorLayout:
@@ -460,9 +474,14 @@ class Episode:
     info: dict = field(default_factory=dict)
 
 
-def run_policy(policy: BatchPolicy, episodes: list[Episode], episode_ids: np.ndarray | None = None) -> dict[str, Any]:
+def run_policy(policy: BatchPolicy, episodes: list[Episode], episode_ids: np.ndarray | None = None,
+               goal_input: str = "goal") -> dict[str, Any]:
     """Every episode with the policy (grouped by robot / d_max); returns paths, status names, timing.
-    episode_ids (default 0..n-1): the episodes' indices in the whole run (the ~sample policies seed by them)."""
+    episode_ids (default 0..n-1): the episodes' indices in the whole run (the ~sample policies seed by them).
+    goal_input (GOAL_INPUTS): "route" senses phi / goal_dist toward each robot's route subgoal, updated
+    before every decision (the subgoal computation is not counted in the policy's time)."""
+    if goal_input not in GOAL_INPUTS:
+        raise ValueError(f"goal_input {goal_input!r}: must be one of {', '.join(GOAL_INPUTS)}")
     gid = np.arange(len(episodes)) if episode_ids is None else np.asarray(episode_ids, dtype=np.int64)
     paths: list[np.ndarray | None] = [None] * len(episodes)
     status: list[str] = [""] * len(episodes)
@@ -477,9 +496,13 @@ def run_policy(policy: BatchPolicy, episodes: list[Episode], episode_ids: np.nda
             policy.reset_episodes(worlds, robot, gid[ids])
         else:  # a plugin with reset(worlds, robot) only
             policy.reset(worlds, robot)
+        fields = [GeodesicField.for_world(w, robot) for w in worlds] if goal_input == "route" else None
         hist = [sim.poses.copy()]
         while sim.running.any():
             idx = np.nonzero(sim.running)[0]
+            if fields is not None:
+                for k in idx:
+                    sim.sense_goal[k] = fields[k].subgoal(sim.poses[k, :2])[0]
             obs = sim.observe(idx)
             t0 = time.perf_counter()
             a = np.asarray(policy(sim.poses[idx].copy(), obs, idx)).reshape(-1).astype(np.int64)
@@ -641,7 +664,7 @@ def run_shard(payload: dict[str, Any]) -> dict[str, Any]:
     if pol is None:
         pol = _POLICIES[key] = build_policy(payload["spec"], payload["args"])
     eps: list[Episode] = payload["episodes"]
-    res = run_policy(pol, eps, np.asarray(payload["ids"], dtype=np.int64))
+    res = run_policy(pol, eps, np.asarray(payload["ids"], dtype=np.int64), payload["args"].goal_input)
     shortest = [shortest_length(e.world, e.robot) for e in eps]
     rows = [episode_metrics(e.world, e.robot, p, st, sh, payload["metric_config"])
             for e, p, st, sh in zip(eps, res["paths"], res["status"], shortest)]
@@ -888,6 +911,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sample-seed", type=int, default=0,
                     help="the ~sample policies: episode i (its index in the run: suite maps, family maps, then map files) starts "
                          "from the xorshift32 state host_sim.binding.prng_seed(SAMPLE_SEED, i), its own stream")
+    ap.add_argument("--goal-input", default="goal", choices=GOAL_INPUTS,
+                    help="what phi (and goal_dist) point at, for every policy: goal = the map's goal (the paper's task); "
+                         "route = the look-ahead point of a global route planned on the known map (a map-based "
+                         "deployment: global planner + local policy); success is always reaching the map's goal")
     ap.add_argument("--out-dir", type=Path, default=Path("build/eval"), help="eval.json and the pictures go here")
     ap.add_argument("--max-steps", type=int, default=None, help="override RobotConfig.max_steps (decisions per episode, default 1500) for every map")
     ap.add_argument("--spin-window", type=int, default=MetricConfig.spin_window, help="spinning: window W (decisions)")
@@ -947,10 +974,12 @@ def main(argv: list[str] | None = None) -> int:
     except (LayoutError, OSError, ValueError) as e:
         print(f"evaluate: error: {e}", file=sys.stderr)
         return 2
+    if a.goal_input != "goal":
+        print(f"evaluate: goal input {a.goal_input}: phi points at each robot's route subgoal on the known map", file=sys.stderr)
     print(f"evaluate: sensor layout {layout.describe()} (of {onnx_path if onnx_path.is_file() else 'the paper: no ONNX'})",
           file=sys.stderr)
     pargs = PolicyArgs(a.model, a.firmware, a.onnx, dict(DEFAULT_SHIELD, margin_px=a.shield_margin), a.sample_seed,
-                       layout)
+                       layout, a.goal_input)
     policies, skipped = [], {}
     requested = [s.strip() for s in a.policies.split(",") if s.strip()]
     for spec in requested:
@@ -982,7 +1011,7 @@ def main(argv: list[str] | None = None) -> int:
         "format": EVAL_FORMAT, "version": EVAL_VERSION, "seed": a.seed, "n_suite": a.n, "map_files": a.maps,
         "families": families, "family_n": a.family_n if families else 0,
         "sample_seed": a.sample_seed, "model": str(a.model), "firmware": str(a.firmware),
-        "sensor_layout": layout.to_dict(),
+        "sensor_layout": layout.to_dict(), "goal_input": a.goal_input,
         "policies_requested": requested, "policies": [p.name for p in policies], "skipped": skipped,
         "policy_info": {p.name: getattr(p, "info", {}) for p in policies},
         "robot": asdict(robot), "metric_config": asdict(mcfg),
@@ -998,7 +1027,7 @@ def main(argv: list[str] | None = None) -> int:
     mpath = a.out_dir / "eval.json"
     atomic_write_text(mpath, json.dumps(doc, indent=1, default=float) + "\n")
     head = {k: doc[k] for k in ("seed", "n_suite", "map_files", "families", "family_n", "sample_seed",
-                                "policies", "robot", "metric_config")}
+                                "policies", "robot", "metric_config", "goal_input")}
     head["shard_maps"] = a.shard_maps
     metrics = a.out_dir / "metrics.json"
     atomic_write_text(metrics, json.dumps(metrics_doc(res, episodes, head), indent=1, default=float) + "\n")

@@ -13,8 +13,13 @@ One fold per held-out family F (world.families.FAMILIES):
   3. evaluate: `python -m host_sim.evaluate --n 0 --families F --family-n N --seed SEED` with POLICIES
      (default: the int8 C argmax / sampled, with and without the shield, expert, DWA, APF) ->
      OUT/holdout-F/eval/ (eval.json, paths.png).
-A fold whose fold.json records the same arguments and whose files exist is reused (a killed run
-continues with the folds it had not finished). Folds run in parallel processes (--workers), each
+Stages are reused: a fold whose fold.json records the same training arguments keeps its model (and
+its firmware, unless that was made before manifests), and an evaluation folder whose fold-eval.json
+records the same maps, seed, policies and goal input keeps its figures; so a killed run continues
+with what it had not finished, and another --n, --policies or --goal-input only re-evaluates.
+--goal-input route (host_sim.evaluate) evaluates in OUT/holdout-F/eval-route/ and writes the
+*-route files below instead: the same models with phi pointing at a global route's look-ahead point
+on the known map. Folds run in parallel processes (--workers), each
 with one torch thread.
 
 Writes OUT/generalize.json (every fold's table, the intervals, the wall time), OUT/generalize.md
@@ -40,7 +45,7 @@ import numpy as np
 from scipy.stats import binomtest
 
 from export.__main__ import main as export_main
-from host_sim.evaluate import main as evaluate_main
+from host_sim.evaluate import GOAL_INPUTS, main as evaluate_main
 from training.dagger import parse_map_mix
 from training.train import LOOP_PRESETS, main as train_main
 from world.families import FAMILIES, FamilyError, parse_families
@@ -70,38 +75,69 @@ def _fold_args(family: str, a: argparse.Namespace) -> dict[str, Any]:
     train = ["--preset", a.preset, "--seed", str(a.seed), "--data", str(a.data), "--map-mix", mix,
              "--eval-families", ",".join(fams) if fams else "none", "--no-progress"] + list(a.train_arg)
     return {"family": family, "train": train, "n": a.n, "seed": a.seed, "policies": a.policies,
-            "data": str(a.data), "version": GEN_VERSION}
+            "data": str(a.data), "version": GEN_VERSION, "goal_input": a.goal_input}
+
+
+TRAIN_KEYS = ("family", "train", "data", "version")  # what a fold's model and firmware depend on
+EVAL_KEYS = ("n", "seed", "policies", "goal_input")  # what its evaluation depends on besides those
+
+
+def eval_dir_name(goal_input: str) -> str:
+    """A fold's evaluation folder: eval (goal input goal, the paper's task), eval-<goal input> otherwise."""
+    return "eval" if goal_input == "goal" else f"eval-{goal_input}"
+
+
+def _same(a: dict[str, Any] | None, b: dict[str, Any], keys: tuple[str, ...]) -> bool:
+    # a record written before the goal input existed evaluated with the map's goal
+    return a is not None and all(a.get(k, "goal" if k == "goal_input" else None) == b[k] for k in keys)
 
 
 def run_fold(family: str, fold: dict[str, Any], out: str) -> dict[str, Any]:
-    """Train, export and evaluate one held-out family (module doc) in this process -> its result."""
+    """Train, export and evaluate one held-out family (module doc) in this process -> its result.
+    Stages are reused separately: the training when fold.json records the same TRAIN_KEYS and the model is
+    there; the export when the firmware's manifest is there too (a set made before manifests is exported
+    again); the evaluation when its folder's fold-eval.json records the same EVAL_KEYS (fold.json for
+    the goal input goal). So another --goal-input, --n or --policies re-evaluates without retraining."""
     d = Path(out) / f"holdout-{family}"
     d.mkdir(parents=True, exist_ok=True)
     model = d / "model"
+    ev_dir = d / eval_dir_name(fold["goal_input"])
     t0 = time.perf_counter()
     done = d / "fold.json"
     prev = json.loads(done.read_text()) if done.exists() else None
-    reuse = (prev is not None and prev.get("args") == fold and (d / "eval" / "eval.json").exists()
-             and (model / "policy.onnx").exists())
-    if not reuse:
-        with open(d / "log.txt", "w") as log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
-            rc = train_main(fold["train"] + ["--out-dir", str(model)])
-            if rc != 0:
-                return {"family": family, "error": f"training exited {rc}", "log": str(d / "log.txt")}
-            calib = f"{fold['data']},{model / 'visited.csv'}"
-            rc = export_main(["--model", str(model / "policy.onnx"), "--dtype", "int8", "--calib", calib,
-                              "--build", str(d)])
-            if rc != 0:
-                return {"family": family, "error": f"export exited {rc}", "log": str(d / "log.txt")}
+    trained = _same(prev and prev.get("args"), fold, TRAIN_KEYS) and (model / "policy.onnx").exists()
+    exported = trained and (d / "firmware" / "int8" / "policy_manifest.sha256").exists()
+    ev_rec = ev_dir / "fold-eval.json"
+    prev_ev = json.loads(ev_rec.read_text()) if ev_rec.exists() else (prev.get("args") if prev and fold["goal_input"] == "goal" else None)
+    evaluated = exported and _same(prev_ev, fold, EVAL_KEYS) and (ev_dir / "eval.json").exists()
+    t_train = prev.get("seconds") if trained and prev else None
+    if not evaluated:
+        with open(d / "log.txt", "w" if not trained else "a") as log, contextlib.redirect_stdout(log), \
+                contextlib.redirect_stderr(log):
+            if not trained:
+                rc = train_main(fold["train"] + ["--out-dir", str(model)])
+                if rc != 0:
+                    return {"family": family, "error": f"training exited {rc}", "log": str(d / "log.txt")}
+            if not exported:
+                calib = f"{fold['data']},{model / 'visited.csv'}"
+                rc = export_main(["--model", str(model / "policy.onnx"), "--dtype", "int8", "--calib", calib,
+                                  "--build", str(d)])
+                if rc != 0:
+                    return {"family": family, "error": f"export exited {rc}", "log": str(d / "log.txt")}
+            if not trained:
+                t_train = time.perf_counter() - t0
+                atomic_write_text(done, json.dumps({"args": {k: fold[k] for k in TRAIN_KEYS + EVAL_KEYS},
+                                                    "seconds": t_train}, indent=1) + "\n")
             rc = evaluate_main(["--n", "0", "--families", family, "--family-n", str(fold["n"]), "--seed", str(fold["seed"]),
                                 "--model", str(model / "policy.pt"), "--onnx", str(model / "policy.onnx"),
                                 "--firmware", str(d / "firmware"), "--policies", fold["policies"],
-                                "--out-dir", str(d / "eval")])
+                                "--goal-input", fold["goal_input"], "--out-dir", str(ev_dir)])
             if rc != 0:
                 return {"family": family, "error": f"evaluate exited {rc}", "log": str(d / "log.txt")}
-        atomic_write_text(done, json.dumps({"args": fold, "seconds": time.perf_counter() - t0}, indent=1) + "\n")
-    ev = json.loads((d / "eval" / "eval.json").read_text())
-    return {"family": family, "dir": str(d), "reused": reuse, "seconds": json.loads(done.read_text())["seconds"],
+        atomic_write_text(ev_rec, json.dumps({k: fold[k] for k in EVAL_KEYS}, indent=1) + "\n")
+    ev = json.loads((ev_dir / "eval.json").read_text())
+    return {"family": family, "dir": str(d), "eval_dir": str(ev_dir), "reused": evaluated, "retrained": not trained,
+            "seconds": t_train, "seconds_now": time.perf_counter() - t0,
             "eval": ev, "model_sha256": sha256_file(model / "policy.onnx"),
             "header_sha256": sha256_file(d / "firmware" / "int8" / "policy_weights.h")}
 
@@ -151,7 +187,7 @@ def format_table(tables: dict[str, dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def plot_success(tables: dict[str, dict[str, Any]], out: Path) -> None:
+def plot_success(tables: dict[str, dict[str, Any]], out: Path, goal_input: str = "goal") -> None:
     import matplotlib  # noqa: PLC0415 (figures only)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # noqa: PLC0415
@@ -170,7 +206,8 @@ def plot_success(tables: dict[str, dict[str, Any]], out: Path) -> None:
     ax.set_ylim(0, 105)
     ax.axhline(95, color="grey", lw=0.8, ls="--")
     ax.legend(fontsize=7, ncol=min(4, len(pols)), loc="lower left")
-    ax.set_title("Leave-one-family-out: each family evaluated by the model trained without it")
+    ax.set_title("Leave-one-family-out: each family evaluated by the model trained without it"
+                 + ("" if goal_input == "goal" else f"\n(goal input: {goal_input})"), fontsize=10)
     fig.tight_layout()
     fig.savefig(out, metadata={"Software": None})
     plt.close(fig)
@@ -190,6 +227,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--train-arg", action="append", default=[], metavar="ARG",
                     help="extra argument for training.train (repeatable, e.g. --train-arg=--rounds --train-arg=6)")
     ap.add_argument("--workers", type=int, default=2, help="folds in parallel (processes)")
+    ap.add_argument("--goal-input", default="goal", choices=GOAL_INPUTS,
+                    help="what phi points at in the evaluations (host_sim.evaluate --goal-input): goal = the map's goal "
+                         "(the paper's task); route = a global route's look-ahead point on the known map. Training is "
+                         "the same; a fold trained before is reused, only evaluated again; route writes *-route files")
     ap.add_argument("--out-dir", type=Path, default=Path("build/generalize"))
     a = ap.parse_args(argv)
     try:
@@ -215,7 +256,8 @@ def main(argv: list[str] | None = None) -> int:
         for k, fut in enumerate(as_completed(futs), 1):
             r = fut.result()
             results[r["family"]] = r
-            msg = r.get("error") or ("reused" if r["reused"] else f"{r['seconds']:.0f} s")
+            msg = r.get("error") or ("reused" if r["reused"] else f"{r['seconds_now']:.0f} s"
+                                     + ("" if r["retrained"] else " (evaluation only: the trained fold reused)"))
             print(f"generalize: [{k}/{len(fams)}] holdout {r['family']}: {msg}", file=sys.stderr)
     failed = [r for r in results.values() if "error" in r]
     for r in failed:
@@ -225,21 +267,25 @@ def main(argv: list[str] | None = None) -> int:
     tables = {f: fold_table(results[f]["eval"], f) for f in fams}
     wall = time.perf_counter() - t0
     doc = {"format": GEN_FORMAT, "version": GEN_VERSION, "families": fams, "n": a.n, "seed": a.seed, "preset": a.preset,
-           "map_mix": a.map_mix, "policies": a.policies.split(","), "wall_seconds": wall,
+           "map_mix": a.map_mix, "policies": a.policies.split(","), "goal_input": a.goal_input, "wall_seconds": wall,
            "folds": {f: {"train": folds[f]["train"], "seconds": results[f]["seconds"], "reused": results[f]["reused"],
                          "model_sha256": results[f]["model_sha256"], "header_sha256": results[f]["header_sha256"],
                          "table": tables[f]} for f in fams}}
-    atomic_write_text(a.out_dir / "generalize.json", json.dumps(doc, indent=1) + "\n")
+    sfx = "" if a.goal_input == "goal" else f"-{a.goal_input}"
+    atomic_write_text(a.out_dir / f"generalize{sfx}.json", json.dumps(doc, indent=1) + "\n")
     md = format_table(tables)
-    atomic_write_text(a.out_dir / "generalize.md", md + "\n")
-    plot_success(tables, a.out_dir / "success.png")
+    if a.goal_input != "goal":
+        md = f"Goal input: {a.goal_input} (phi points at a global route's look-ahead point on the known map).\n\n" + md
+    atomic_write_text(a.out_dir / f"generalize{sfx}.md", md + "\n")
+    plot_success(tables, a.out_dir / f"success{sfx}.png", a.goal_input)
     for f in fams:
-        src = Path(results[f]["dir"]) / "eval" / "paths.png"
+        src = Path(results[f]["eval_dir"]) / "paths.png"
         if src.exists():
-            shutil.copyfile(src, a.out_dir / f"paths-{f}.png")
+            shutil.copyfile(src, a.out_dir / f"paths{sfx}-{f}.png")
     print(md)
-    print(f"generalize: wrote {a.out_dir}/generalize.json, generalize.md, success.png, paths-<family>.png in {wall:.0f} s "
-          f"(folds: {sum(not r['reused'] for r in results.values())} computed, {sum(r['reused'] for r in results.values())} reused)")
+    print(f"generalize: wrote {a.out_dir}/generalize{sfx}.json, generalize{sfx}.md, success{sfx}.png, "
+          f"paths{sfx}-<family>.png in {wall:.0f} s (folds: {sum(r['retrained'] for r in results.values())} trained, "
+          f"{sum(not r['reused'] for r in results.values())} evaluated, {sum(r['reused'] for r in results.values())} reused)")
     return 0
 
 

@@ -247,11 +247,7 @@ def section_eval(build: Path) -> tuple[list[str], list[str]]:
     return lines, []
 
 
-def section_generalize(build: Path) -> tuple[list[str], list[str]]:
-    f = build / "generalize" / "generalize.json"
-    if not f.is_file():
-        return [], [f"{build.name}/generalize/generalize.json: leave-one-family-out (`make eval-generalize`)"]
-    g = read_json(f)
+def _generalize_lines(g: dict, title: str, goal_input: str) -> list[str]:
     rows = []
     for fam, fold in (g.get("folds") or {}).items():
         for p, r in (fold.get("table") or {}).items():
@@ -262,13 +258,28 @@ def section_generalize(build: Path) -> tuple[list[str], list[str]]:
                          f"{_pct(r.get('collision'))} [{_pct(cc[0])}, {_pct(cc[1])}]", _pct(r.get("timeout")),
                          _pct(r.get("spinning")), _num(r.get("spl"), 3),
                          f"{100 * v['diff']:+.1f} [{100 * v['low']:+.1f}, {100 * v['high']:+.1f}]" if v else "-"])
-    lines = ["## Leave-one-family-out", "",
-             f"`python -m host_sim.generalize --families {','.join(g.get('families') or [])} --n {g.get('n')} "
-             f"--seed {g.get('seed')} --preset {g.get('preset')}` (`make eval-generalize`): each family evaluated by "
-             f"the model trained without it; {_num(g.get('wall_seconds'), 0)} s wall. Intervals: 95 % Clopper-Pearson; "
-             "the difference to DWA on the same maps, 95 % paired bootstrap.", "",
-             *table(["held-out family", "policy", "maps", "success [CI]", "collision [CI]", "timeout", "spinning", "SPL",
-                     "success - DWA, pts [CI]"], rows), ""]
+    gi = "" if goal_input == "goal" else f" --goal-input {goal_input}"
+    mk = "" if goal_input == "goal" else f" GEN_GOAL_INPUT={goal_input}"
+    what = ("" if goal_input == "goal" else
+            " phi points at a global route's look-ahead point on the known map (`host_sim.evaluate --goal-input route`), "
+            "for every policy alike; the same trained folds;")
+    return [title, "",
+            f"`python -m host_sim.generalize --families {','.join(g.get('families') or [])} --n {g.get('n')} "
+            f"--seed {g.get('seed')} --preset {g.get('preset')}{gi}` (`make eval-generalize{mk}`): each family evaluated by "
+            f"the model trained without it;{what} {_num(g.get('wall_seconds'), 0)} s wall. Intervals: 95 % Clopper-Pearson; "
+            "the difference to DWA on the same maps, 95 % paired bootstrap.", "",
+            *table(["held-out family", "policy", "maps", "success [CI]", "collision [CI]", "timeout", "spinning", "SPL",
+                    "success - DWA, pts [CI]"], rows), ""]
+
+
+def section_generalize(build: Path) -> tuple[list[str], list[str]]:
+    f = build / "generalize" / "generalize.json"
+    if not f.is_file():
+        return [], [f"{build.name}/generalize/generalize.json: leave-one-family-out (`make eval-generalize`)"]
+    lines = _generalize_lines(read_json(f), "## Leave-one-family-out", "goal")
+    r = build / "generalize" / "generalize-route.json"
+    if r.is_file():  # optional: the same folds with the route goal input
+        lines += _generalize_lines(read_json(r), "### Leave-one-family-out, goal input route", "route")
     return lines, []
 
 

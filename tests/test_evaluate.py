@@ -284,3 +284,95 @@ def test_default_policies_evaluate_the_shipped_model(tmp_path, capsys):
     assert "c-int8+shield~sample" in table and "dwa" in table
     assert main(["--n", "1", "--policies", "c-int8-mem", "--out-dir", str(out)]) == 2
     assert "the -mem policies are gone" in capsys.readouterr().err
+
+
+def _walled_world():
+    """A wall between start and goal: the straight line is blocked, the route goes around an end."""
+    wall = np.array([[490, 150], [510, 150], [510, 650], [490, 650]], dtype=np.float64)
+    return make_world([], [wall], (300, 400, 0.0), (700, 400))
+
+
+def test_route_subgoal_leads_around_the_wall_and_is_the_goal_in_view():
+    from world.planner import GeodesicField
+
+    robot = RobotConfig()
+    w = _walled_world()
+    f = GeodesicField.for_world(w, robot)
+    start = w.start[None, :2]
+    sg = f.subgoal(start)[0]
+    assert not np.allclose(sg, w.goal)  # the goal is behind the wall
+    assert f.cost_to_go(sg[None, :])[0] < f.cost_to_go(start)[0]  # a step along the route
+    # at most 4 look-aheads of chain steps (diagonal steps: sqrt 2 cells each)
+    assert np.hypot(*(sg - start[0])) <= 4 * f.cfg.lookahead * np.sqrt(2) + 2 * f.cfg.cell
+    assert clearance(w, sg[None, :])[0] > robot.radius
+    # from past the wall the goal is in straight view: the subgoal is the goal itself
+    assert np.allclose(f.subgoal(np.array([[620.0, 400.0]]))[0], w.goal)
+    # an open map: the goal everywhere
+    o = make_world([], [], (100, 400, 0.0), (800, 400))
+    pts = np.array([[100.0, 400.0], [300.0, 200.0], [700, 600]])
+    assert np.allclose(GeodesicField.for_world(o, robot).subgoal(pts), o.goal)
+
+
+class _Recorder:
+    """A policy that drives ahead and keeps what it was shown."""
+    name, spec, info = "rec", "rec", {}
+    from world.config import PAPER_LAYOUT as layout
+
+    def __init__(self):
+        self.poses, self.obs = [], []
+
+    def reset(self, worlds, robot):
+        pass
+
+    def __call__(self, poses, obs, idx):
+        self.poses.append(poses.copy())
+        self.obs.append(obs.copy())
+        return np.zeros(len(idx), dtype=np.int64)
+
+
+def test_route_goal_input_points_phi_at_the_subgoal_and_success_stays_the_goal():
+    from host_sim.evaluate import Episode
+    from world.planner import GeodesicField
+    from world.world import wrap_deg
+
+    robot = RobotConfig(max_steps=30)
+    w = _walled_world()
+    ep = Episode(w, "files", "walled", robot)
+    f = GeodesicField.for_world(w, robot)
+    want = {}
+    for mode in ("goal", "route"):
+        rec = _Recorder()
+        res = run_policy(rec, [ep], goal_input=mode)
+        P = np.concatenate(rec.poses)
+        O = np.concatenate(rec.obs)
+        g = f.subgoal(P[:, :2]) if mode == "route" else np.repeat(w.goal[None, :], len(P), axis=0)
+        phi = wrap_deg(np.rad2deg(np.arctan2(g[:, 1] - P[:, 1], g[:, 0] - P[:, 0])) - P[:, 2])
+        assert np.allclose(O[:, 17], phi, atol=1e-9)
+        assert np.allclose(O[:, :17], observe(w, P)[:, :17], atol=1e-9)  # the ranges do not change
+        want[mode] = O[0, 17]
+        assert res["status"] == ["collision"]  # straight ahead into the wall, in both modes
+    assert abs(want["goal"]) < 1e-9 and abs(want["route"]) > 5.0  # at the start: goal dead ahead, route off it
+    with pytest.raises(ValueError, match="goal_input 'map'"):
+        run_policy(_Recorder(), [ep], goal_input="map")
+
+
+def test_route_goal_input_helps_dwa_around_a_wall_and_is_recorded(tmp_path, capsys):
+    robot = RobotConfig(max_steps=600)
+    f = save_map(tmp_path / "maps" / "walled.json", _walled_world(), robot, name="walled")
+    runs = {}
+    for mode in ("goal", "route"):
+        out = tmp_path / mode
+        assert main(["--n", "0", "--maps", str(f), "--policies", "expert,dwa", "--goal-input", mode,
+                     "--out-dir", str(out), "--no-figures"]) == 0
+        runs[mode] = json.loads((out / "eval.json").read_text())
+        assert runs[mode]["goal_input"] == mode
+        assert json.loads((out / "metrics.json").read_text())["goal_input"] == mode
+    # the privileged expert ignores the goal input; DWA follows the route to the goal, past the wall's end
+    # instead of along its face
+    res = {m: {e["label"]: e["results"] for e in r["episodes"]} for m, r in runs.items()}
+    assert res["goal"]["walled"]["expert"] == res["route"]["walled"]["expert"]
+    assert res["route"]["walled"]["dwa"]["status"] == "success"
+    assert res["route"]["walled"]["dwa"]["decisions"] < res["goal"]["walled"]["dwa"]["decisions"]
+    assert "goal input route" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--n", "0", "--maps", str(f), "--goal-input", "map"])

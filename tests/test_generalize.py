@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from host_sim.evaluate import main as evaluate_main
+import host_sim.generalize as gen
 from host_sim.generalize import _fold_args, fold_table, format_table, holdout_mix, main, paired_diff
 from training.dagger import DEFAULT_MAP_MIX, parse_map_mix
 from world.families import FAMILIES
@@ -21,6 +22,7 @@ def test_holdout_mix_drops_only_the_family_and_the_validation_follows():
 
     class A:  # the parsed arguments a fold needs
         map_mix, preset, seed, data, n, policies, train_arg = DEFAULT_MAP_MIX, "demo", 3, "d.csv", 5, "dwa", ["--rounds", "1"]
+        goal_input = "goal"
     fold = _fold_args("office", A)
     t = fold["train"]
     assert "office" not in t[t.index("--map-mix") + 1] and "office" not in t[t.index("--eval-families") + 1].split(",")
@@ -89,3 +91,81 @@ def test_results_section_lists_every_fold_row(tmp_path):
     lines, missing = section_generalize(tmp_path)
     assert not missing and any(ln.startswith("| maze | c-int8+shield | 4 | 75.0% [") and "+25.0 [" in ln for ln in lines)
     assert sum(ln.startswith("| maze |") for ln in lines) == 2
+    assert not any("goal input route" in ln for ln in lines)
+    (tmp_path / "generalize" / "generalize-route.json").write_text(json.dumps(dict(doc, goal_input="route")))
+    lines, _ = section_generalize(tmp_path)
+    assert sum(ln.startswith("| maze |") for ln in lines) == 4
+    assert any(ln.startswith("### Leave-one-family-out, goal input route") for ln in lines)
+    assert any("--goal-input route" in ln and "GEN_GOAL_INPUT=route" in ln for ln in lines)
+
+
+def test_fold_stages_are_reused_apart_train_export_evaluate(tmp_path, monkeypatch):
+    """run_fold: the same arguments reuse everything; another goal input or --n only evaluates again;
+    a firmware set without its manifest (made before manifests) is exported again, the model kept."""
+    calls = []
+
+    def fake_train(argv):
+        out = tmp_path / "g" / "holdout-maze" / "model"
+        assert argv[argv.index("--out-dir") + 1] == str(out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "policy.onnx").write_bytes(b"onnx")
+        calls.append("train")
+        return 0
+
+    def fake_export(argv):
+        fw = tmp_path / "g" / "holdout-maze" / "firmware" / "int8"
+        fw.mkdir(parents=True, exist_ok=True)
+        (fw / "policy_weights.h").write_text("// h\n")
+        (fw / "policy_manifest.sha256").write_text("m\n")
+        calls.append("export")
+        return 0
+
+    def fake_eval(argv):
+        out = argv[argv.index("--out-dir") + 1]
+        gi = argv[argv.index("--goal-input") + 1]
+        (tmp_path / out).mkdir(parents=True, exist_ok=True)
+        (tmp_path / out / "eval.json").write_text(json.dumps({"goal_input": gi, "n": argv[argv.index("--family-n") + 1]}))
+        calls.append(f"eval:{gi}")
+        return 0
+
+    monkeypatch.setattr(gen, "train_main", fake_train)
+    monkeypatch.setattr(gen, "export_main", fake_export)
+    monkeypatch.setattr(gen, "evaluate_main", fake_eval)
+
+    class A:
+        map_mix, preset, seed, data, n, policies, train_arg = DEFAULT_MAP_MIX, "demo", 0, "d.csv", 5, "dwa", []
+        goal_input = "goal"
+
+    out = str(tmp_path / "g")
+
+    def run(**kw):
+        a = A()
+        for k, v in kw.items():
+            setattr(a, k, v)
+        calls.clear()
+        r = gen.run_fold("maze", _fold_args("maze", a), out)
+        assert "error" not in r
+        return list(calls), r
+
+    c, r = run()
+    assert c == ["train", "export", "eval:goal"] and r["retrained"] and not r["reused"]
+    assert r["eval"]["goal_input"] == "goal" and r["eval_dir"].endswith("holdout-maze/eval")
+    c, r = run()
+    assert c == [] and r["reused"]
+    c, r = run(goal_input="route")
+    assert c == ["eval:route"] and not r["retrained"] and r["eval_dir"].endswith("holdout-maze/eval-route")
+    c, r = run(goal_input="route")
+    assert c == [] and r["eval"]["goal_input"] == "route"
+    c, r = run(n=7)
+    assert c == ["eval:goal"] and r["eval"]["n"] == "7"
+    c, _ = run(train_arg=["--rounds", "1"])  # other training arguments: everything again
+    assert c == ["train", "export", "eval:goal"]
+    # a record from before the goal input, and a firmware set from before manifests
+    d = tmp_path / "g" / "holdout-maze"
+    rec = json.loads((d / "fold.json").read_text())
+    del rec["args"]["goal_input"]
+    (d / "fold.json").write_text(json.dumps(rec))
+    (d / "eval" / "fold-eval.json").unlink()
+    (d / "firmware" / "int8" / "policy_manifest.sha256").unlink()
+    c, _ = run(train_arg=["--rounds", "1"])
+    assert c == ["export", "eval:goal"]

@@ -196,6 +196,10 @@ class GeodesicField:
         near_goal = (sees[near] & reach).reshape(ny, nx)
         f = cls(world, goal, robot, cfg, clear, valid, cost, lvec, near_goal)
         f.pred, f.near_index, f.goal_index = pred, near, g
+        # the look-ahead point itself (the goal where it is in view or nothing is reachable): subgoal()
+        look = np.stack([lx[near], ly[near]], axis=1)
+        look[~reach] = goal
+        f.look = look.reshape(ny, nx, 2)
         return f
 
     @classmethod
@@ -246,6 +250,18 @@ class GeodesicField:
         cells = np.concatenate(out)
         c = self.cfg.cell
         return np.stack([(cells % self.nx + 0.5) * c, (cells // self.nx + 0.5) * c], axis=1)
+
+    def subgoal(self, xy: np.ndarray) -> np.ndarray:
+        """The route's look-ahead point (N, 2) for each point (N, 2): the goal where the containing cell
+        sees it (near_goal) or cannot reach it, else the cell's look-ahead point on the geodesic path
+        (the farthest of lookahead * 1, 2, 4 px along it in straight view). A global planner's carrot:
+        the heading toward it is the cell's own desired direction, without desired_heading's smoothing."""
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        iy, ix = self._cell(xy)
+        out = self.look[iy, ix].copy()
+        ng = self.near_goal[iy, ix]
+        out[ng] = self.goal
+        return out
 
     def desired_heading(self, xy: np.ndarray) -> np.ndarray:
         """Desired heading (deg, (-180, 180]) at each point (N, 2) -> (N,); nan when unreachable."""
