@@ -85,3 +85,51 @@ def test_dagger_rounds_grow_the_data_and_select(tmp_path):
     assert scores[best.selected] == max(scores) and best.selected == max(i for i, v in enumerate(scores) if v == max(scores))
     with pytest.raises(DaggerError, match="'first'"):
         dagger_rounds(model, d, test, LoopSettings(select="first"), np.random.default_rng(2), worlds)
+
+
+def test_shield_veto_is_the_deployed_shields_decision():
+    from training.dagger import shield_veto
+    from world.config import AHEAD, LEFT
+    from world.shield import DEFAULT_SHIELD, Shield
+
+    rng = np.random.default_rng(3)
+    X = np.concatenate([rng.uniform(20, 500, (4000, 17)), rng.uniform(-180, 180, (4000, 1))], axis=1)
+    near = rng.random(4000) < 0.4  # one beam close by, in some rows
+    X[np.flatnonzero(near), rng.integers(0, 17, near.sum())] = rng.uniform(0, 30, near.sum())
+    v = shield_veto(X)
+    sh = Shield(**DEFAULT_SHIELD)
+    want = sh(X, np.full(len(X), AHEAD), np.ones(len(X), dtype=bool)) == LEFT
+    assert np.array_equal(v, want) and 0.05 < v.mean() < 0.95  # both kinds of rows occur
+    assert shield_veto(X[:0]).shape == (0,)
+
+
+def test_veto_loss_pushes_ahead_down_only_where_the_shield_vetoes():
+    from training.dagger import shield_veto, veto_loss
+
+    z = torch.tensor([[3.0, 0.0, 0.0], [3.0, 0.0, 0.0], [-3.0, 1.0, 0.0]], requires_grad=True)
+    veto = torch.tensor([1.0, 0.0, 1.0])
+    loss = veto_loss(z, veto)
+    p = torch.softmax(z, 1)
+    want = (-torch.log(1 - p[0, 0]) - torch.log(1 - p[2, 0])) / 3
+    assert torch.allclose(loss, want)
+    loss.backward()
+    assert z.grad[0, 0] > 0 and z.grad[1].abs().sum() == 0  # descent lowers z_ahead where vetoed; no pull elsewhere
+    # a training run: every label "ahead", so only the veto loss can teach the vetoed rows a rotation
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(5)
+    X = np.concatenate([rng.uniform(200, 500, (600, 17)), rng.uniform(-180, 180, (600, 1))], axis=1)
+    X[:300, 6:11] = rng.uniform(0, 20, (300, 5))  # something right in front: vetoed
+    v = shield_veto(X)
+    assert v[:300].all() and not v[300:].any()
+    y = np.zeros(600, dtype=np.int64)
+    model = build_model(ModelConfig(hidden=(16,)), seed=0)
+    ahead = {}
+    for w in (0.0, 4.0):
+        m = finetune(model, X, y, epochs=20, lr=3e-3, batch=20, seed=1, veto_weight=w)
+        with torch.no_grad():
+            a = m(torch.from_numpy(X.astype(np.float32))).argmax(1).numpy()
+        ahead[w] = ((a[:300] == 0).mean(), (a[300:] == 0).mean())
+    assert ahead[0.0][0] == 1.0 and ahead[4.0][0] < 0.05  # the vetoed rows: ahead without, a rotation with
+    assert ahead[4.0][1] > 0.95  # the clear rows keep their label
+    with pytest.raises(DaggerError, match="veto weight -1"):
+        finetune(model, X, y, epochs=1, veto_weight=-1.0)

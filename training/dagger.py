@@ -52,9 +52,10 @@ import torch
 import torch.nn.functional as F
 
 from world.backend import Backend, run_shards
-from world.config import N_ACTIONS, PAPER_LAYOUT, SensorLayout
+from world.config import AHEAD, LEFT, N_ACTIONS, PAPER_LAYOUT, RIGHT, SensorLayout
 from world.expert import Expert
 from world.metrics import MetricConfig, geodesic_field, spins
+from world.shield import DEFAULT_SHIELD, ahead_clear, ranges_px
 from world.sim import STATUS_NAMES, BatchSim, rollout_batch
 from world.families import FAMILIES, make_family_suite, make_kind_world
 from world.suite import make_suite
@@ -405,15 +406,37 @@ def fmt_row(name: str, r: dict[str, Any]) -> str:
 
 # --------------------------------------------------------------------------- warm-start training
 
+def shield_veto(X: np.ndarray, layout: SensorLayout = PAPER_LAYOUT) -> np.ndarray:
+    """(N,) bool: the deployed shield (world.shield.DEFAULT_SHIELD) vetoes "ahead" in the states of the raw
+    network inputs X (N, >= layout.n_beams; the beams rounded as the firmware's float entry does)."""
+    X = np.asarray(X)
+    if len(X) == 0:
+        return np.zeros(0, dtype=bool)
+    return ~ahead_clear(ranges_px(X, layout=layout), **DEFAULT_SHIELD, layout=layout)
+
+
+def veto_loss(logits: torch.Tensor, veto: torch.Tensor) -> torch.Tensor:
+    """mean over the batch of veto * -log(1 - p_ahead) = veto * (logsumexp(z) - logsumexp(z_left, z_right)):
+    in a state where the shield would veto "ahead", any rotation is right and "ahead" is the one wrong answer."""
+    turns = logits[:, [LEFT, RIGHT]]
+    nll = torch.logsumexp(logits, dim=1) - torch.logsumexp(turns, dim=1)
+    return (veto * nll).mean()
+
+
 def finetune(model: PolicyNet, X: np.ndarray, y: np.ndarray, epochs: int, lr: float = 1e-3, batch: int = 64,
-             seed: int = 0, class_weight: np.ndarray | None = None) -> PolicyNet:
+             seed: int = 0, class_weight: np.ndarray | None = None, veto_weight: float = 0.0) -> PolicyNet:
     """Continue training `model` (a copy) on inputs X (N, 18 + 3k) and labels y: Adam, cosine lr,
     mean cross entropy, batches reshuffled each epoch (a remainder smaller than a batch is left out).
-    class_weight (3,): per-class weights of the cross entropy (None: plain mean)."""
+    class_weight (3,): per-class weights of the cross entropy (None: plain mean).
+    veto_weight > 0 adds veto_weight * veto_loss: the shield's veto distilled into the network (the rows where
+    shield_veto holds are pushed away from "ahead", whatever rotation their label is); 0: plain cross entropy."""
+    if veto_weight < 0:
+        raise DaggerError(f"veto weight {veto_weight}: must be >= 0")
     torch.manual_seed(seed)  # RReLU's random slopes
     m = copy.deepcopy(model)
     Xt = torch.from_numpy(np.asarray(X, dtype=np.float32))
     yt = torch.from_numpy(np.asarray(y, dtype=np.int64))
+    vt = (torch.from_numpy(shield_veto(X, model.config.layout).astype(np.float32)) if veto_weight > 0 else None)
     opt = torch.optim.Adam(m.parameters(), lr=lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, epochs))
     gen = torch.Generator().manual_seed(seed + 1)
@@ -424,7 +447,10 @@ def finetune(model: PolicyNet, X: np.ndarray, y: np.ndarray, epochs: int, lr: fl
         order = torch.randperm(n, generator=gen)
         for j in range(0, n - batch + 1, batch):
             bi = order[j:j + batch]
-            loss = F.cross_entropy(m(Xt[bi]), yt[bi], weight=cw)
+            z = m(Xt[bi])
+            loss = F.cross_entropy(z, yt[bi], weight=cw)
+            if vt is not None:
+                loss = loss + veto_weight * veto_loss(z, vt[bi])
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -460,6 +486,7 @@ class LoopSettings:
     shield_rollouts: dict[str, int] | None = None  # the learner drives through this shield (None: bare)
     shield_eval: dict[str, int] | None = None  # the rounds are evaluated / selected through this shield
     select: str = "best"  # "best" on the evaluation suite, or "last"
+    veto_weight: float = 0.0  # finetune's weight of the shield-veto loss (0: off)
     # None: the rounds' rollouts draw from the loop's one rng stream, map after map, in this process; a
     # world/backend.py Backend: one shard per map (sharded_rows, map j seeded [round seed, j], the round seed
     # one draw of the loop's rng) and the evaluations in shards; equal rows for every backend and worker count
@@ -512,7 +539,8 @@ def dagger_rounds(model: PolicyNet, data: OnPolicyData, test: np.ndarray, s: Loo
         data = data.concat(d)
         test = np.concatenate([test, rng.random(len(d.y)) < 0.1])
         Xf = data.features(k)
-        model = finetune(model, Xf[~test], data.y[~test], s.ft_epochs, s.ft_lr, s.batch, s.seed + it)
+        model = finetune(model, Xf[~test], data.y[~test], s.ft_epochs, s.ft_lr, s.batch, s.seed + it,
+                         veto_weight=s.veto_weight)
         record(it, int(len(d.y)), {st: d.status.count(st) for st in ("success", "collision", "timeout")})
         score = (hist[-1]["eval"]["success"], -hist[-1]["eval"]["collision"])
         if score >= best[0]:  # ties -> the later round (more data)

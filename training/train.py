@@ -497,6 +497,7 @@ class LoopConfig:
     select: str = "best"
     shield: bool = True  # ship the policy with world.shield.DEFAULT_SHIELD: rounds evaluated, states visited through it
     shield_rollouts: bool = False  # the DAgger learner drives through the shield too
+    veto_weight: float = 0.0  # the shield's veto distilled into the net (training.dagger.veto_loss; 0: off)
     visited_maps: int = 20
     visited_starts: int = 10
 
@@ -524,6 +525,8 @@ class LoopConfig:
                 raise TrainError(f"{name}={getattr(self, name)} must be >= 0")
         if not 0.0 <= self.noise <= 1.0:
             raise TrainError(f"noise={self.noise} must be in [0, 1]")
+        if not self.veto_weight >= 0.0:
+            raise TrainError(f"veto_weight={self.veto_weight} must be >= 0")
         if self.select not in ("best", "last"):
             raise TrainError(f"select {self.select!r}: use 'best' or 'last'")
         if self.activation not in ACTIVATIONS:
@@ -579,13 +582,13 @@ def train_closed_loop(cfg: LoopConfig, seed: int = 0, log=print,
         f"on {cfg.maps} maps [{time.perf_counter() - t0:.0f} s]")
     model = build_model(ModelConfig(n_prev=k, hidden=cfg.hidden, activation=cfg.activation, layout=layout), seed=seed)
     Xf = d.features(k)
-    model = dg.finetune(model, Xf[~test], d.y[~test], cfg.epochs, cfg.lr, cfg.batch_size, seed)
+    model = dg.finetune(model, Xf[~test], d.y[~test], cfg.epochs, cfg.lr, cfg.batch_size, seed, veto_weight=cfg.veto_weight)
     shield = DEFAULT_SHIELD if cfg.shield else None
     st = dg.LoopSettings(rounds=cfg.rounds, maps_per_round=cfg.dagger_maps, map_mix=mix, map_seed=seed * 1000 + 600,
                          starts_per_map=cfg.starts_per_map, near_starts=cfg.near_starts, per_episode=cfg.per_episode,
                          teacher=cfg.teacher, ft_epochs=cfg.ft_epochs, ft_lr=cfg.ft_lr, batch=cfg.batch_size, seed=seed,
                          shield_rollouts=shield if cfg.shield_rollouts else None, shield_eval=shield, select=cfg.select,
-                         backend=backend)
+                         backend=backend, veto_weight=cfg.veto_weight)
     res = dg.dagger_rounds(model, d, test, st, rng, ev, robot, log=log)
     log(f"train[{cfg.preset}] k={k}: final model = round {res.selected} ({cfg.select}: success, then fewest "
         f"collisions, on the {cfg.eval_maps} maps of seed {cfg.eval_seed}, a validation suite: quote make eval's)")
@@ -697,7 +700,7 @@ SUPERVISED_OPTS = ("subset", "train_fraction", "val_fraction", "lr_schedule", "p
 LOOP_OPTS = ("n_prev", "maps", "dagger_maps", "rounds", "map_mix", "starts_per_map", "near_starts", "per_episode",
              "noise", "band", "stop_band", "safety", "ft_epochs", "ft_lr", "eval_maps", "eval_seed", "eval_families",
              "eval_family_maps", "select",
-             "shield", "shield_rollouts")
+             "shield", "shield_rollouts", "veto_weight")
 SHARED_OPTS = ("epochs", "lr", "batch_size", "hidden", "activation")
 
 
@@ -765,6 +768,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ship with world.shield.DEFAULT_SHIELD (rounds evaluated and states visited through it)")
     g.add_argument("--shield-rollouts", action=argparse.BooleanOptionalAction,
                    help="the DAgger learner drives through the shield too")
+    g.add_argument("--veto-weight", type=float,
+                   help="weight of the shield-veto loss (training.dagger.veto_loss): in every training row where the "
+                        "deployed shield would veto ahead, -log(1 - p_ahead) is added, so the bare network learns the "
+                        "veto itself (0 = off)")
     add_backend_args(ap, optional=True, title="parallel backend of the closed-loop presets' rollouts and evaluations "
                      "(world/backend.py): any of these shards the rollouts per map, each map seeded by its own stream, "
                      "equal bytes for every backend and worker count; without them the rollouts draw from one stream "
