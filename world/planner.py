@@ -199,7 +199,7 @@ class GeodesicField:
         # the look-ahead point itself (the goal where it is in view or nothing is reachable): subgoal()
         look = np.stack([lx[near], ly[near]], axis=1)
         look[~reach] = goal
-        f.look = look.reshape(ny, nx, 2)
+        f.look = look.reshape(ny, nx, 2).astype(np.float32)  # grid points: exact in float32
         return f
 
     @classmethod
@@ -258,7 +258,7 @@ class GeodesicField:
         the heading toward it is the cell's own desired direction, without desired_heading's smoothing."""
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         iy, ix = self._cell(xy)
-        out = self.look[iy, ix].copy()
+        out = self.look[iy, ix].astype(np.float64)
         ng = self.near_goal[iy, ix]
         out[ng] = self.goal
         return out
