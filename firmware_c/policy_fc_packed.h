@@ -38,9 +38,15 @@
  * (n_out + 15) (n_in + 3) weights of 2 bytes per layer (sum n_out n_in <= POLICY_WEIGHT_BYTES),
  * 5 int32 vectors of n_out + 15 lanes, 64-byte alignment of the 6 arrays; a multiple of 64 (the
  * buffers of the paths follow each other). */
-#define POLICY_PK_CAP                                                                                           \
-    ((2 * ((POLICY_WEIGHT_BYTES) + 18 * (POLICY_MAX_WIDTH) * (POLICY_N_LAYERS) + 45 * (POLICY_N_LAYERS)) +      \
-      20 * ((POLICY_MAX_WIDTH) + 15) * (POLICY_N_LAYERS) + 6 * 64 * (POLICY_N_LAYERS) + 63) / 64 * 64)
+#define POLICY_PK_CAP_GROUPS                                                                                    \
+    (2 * ((POLICY_WEIGHT_BYTES) + 18 * (POLICY_MAX_WIDTH) * (POLICY_N_LAYERS) + 45 * (POLICY_N_LAYERS)) +       \
+     20 * ((POLICY_MAX_WIDTH) + 15) * (POLICY_N_LAYERS) + 6 * 64 * (POLICY_N_LAYERS))
+/* + the AVX2 tile form: int32 pairs, n_out (n_in + 1) / 2 per layer (<= 2 (weights + n_out) bytes),
+ * and 24 bytes of policy_avx2_rq_t per output, each array 64-byte aligned */
+#define POLICY_PK_CAP_TILE                                                                                      \
+    (2 * ((POLICY_WEIGHT_BYTES) + (POLICY_MAX_WIDTH) * (POLICY_N_LAYERS)) +                                     \
+     24 * (POLICY_MAX_WIDTH) * (POLICY_N_LAYERS) + 2 * 64 * (POLICY_N_LAYERS))
+#define POLICY_PK_CAP ((POLICY_PK_CAP_GROUPS + POLICY_PK_CAP_TILE + 63) / 64 * 64)
 
 typedef struct policy_pk_layer {
     int32_t n_in, n_out, steps, groups;
@@ -53,6 +59,9 @@ typedef struct policy_pk_layer {
     const void *w;        /* [group][step][V][K]: int16 (words) or int8 (bytes) */
     const int32_t *bias;  /* [groups * V]; byte form: bias - 128 sum_i w */
     const int32_t *mp, *mn, *ep, *en; /* [groups * V]; NULL on the last layer */
+    /* the AVX2 tile form (V == 8: policy_pk_tile_avx2): */
+    const int32_t *wp;           /* int32 pairs [n_out][(n_in + 1) / 2] (policy_net_avx2's layout) */
+    const policy_avx2_rq_t *rq;  /* [n_out] 16-bit requantization constants, or NULL: the generic one */
 } policy_pk_layer_t;
 
 typedef struct policy_pk_net {
@@ -79,6 +88,58 @@ static int32_t policy_pk_weight(const policy_fc_q_params_t *p, int32_t o, int32_
         return 0;
     }
     return p->w16 ? (int32_t)p->w16[o * p->n_in + i] : (int32_t)p->w[o * p->n_in + i];
+}
+
+/* The policy_avx2_rq_t constants of a layer (not the last) into rq, if every output meets the
+ * conditions of policy_avx2_requant_rq (policy_fc_tile_avx2.h): 0 <= m16 of both signs; double
+ * rounding e <= 0 and |acc| < 2^30 (bounded here from the weights and the bias, for any int16
+ * inputs); single rounding e <= -2; (|z| + 1) 2^r <= 2^30. Returns 0 (rq unusable) otherwise, or
+ * with -DPOLICY_PK_FAST_RQ=0 (the tests' build of the generic path). */
+#ifndef POLICY_PK_FAST_RQ
+#define POLICY_PK_FAST_RQ 1
+#endif
+static int policy_pk_rq_build(const policy_fc_q_params_t *p, policy_avx2_rq_t *rq)
+{
+    if (!POLICY_PK_FAST_RQ) {
+        return 0;
+    }
+    const int64_t z = p->z_out;
+    for (int32_t o = 0; o < p->n_out; o++) {
+        int64_t bound = p->bias[o] < 0 ? -(int64_t)p->bias[o] : (int64_t)p->bias[o];
+        for (int32_t i = 0; i < p->n_in; i++) {
+            const int64_t w = policy_pk_weight(p, o, i);
+            bound += (w < 0 ? -w : w) * 32768;
+        }
+        const int32_t m16[2] = {p->m_pos[o], p->m_neg[o]};
+        const int32_t e[2] = {p->e_pos[o], p->e_neg[o]};
+        int32_t r[2], nz[2];
+        for (int s = 0; s < 2; s++) {
+#if POLICY_ROUNDING_SINGLE
+            if (e[s] > -2 || e[s] < -31) {
+                return 0;
+            }
+            r[s] = -1 - e[s];
+            const int64_t nudge = (int64_t)1 << (r[s] - 1);
+#else
+            if (e[s] > 0 || e[s] < -31 || bound >= ((int64_t)1 << 30)) {
+                return 0;
+            }
+            r[s] = -e[s];
+            const int64_t nudge = ((((int64_t)1 << r[s]) - 1) + (s == 0)) >> 1;
+#endif
+            if (m16[s] < 0 || ((z < 0 ? -z : z) + 1) * ((int64_t)1 << r[s]) > ((int64_t)1 << 30)) {
+                return 0;
+            }
+            nz[s] = (int32_t)(nudge + z * ((int64_t)1 << r[s]));
+        }
+        rq[o].mp = m16[0];
+        rq[o].mn = m16[1];
+        rq[o].nzp = nz[0];
+        rq[o].nzn = nz[1];
+        rq[o].rp = r[0];
+        rq[o].rn = r[1];
+    }
+    return 1;
 }
 
 /* Packs layers into net (V lanes per group; bytes_ok: layers 1.. with int8 weights take the byte
@@ -158,6 +219,30 @@ static int policy_pk_build(policy_pk_net_t *net, unsigned char *buf, size_t cap,
                 mv[3][o] = in ? (int32_t)p->e_neg[o] : 0;
                 q->any_left |= mv[2][o] > 0 || mv[3][o] > 0;
                 q->any_sat |= mv[0][o] == INT32_MIN || mv[1][o] == INT32_MIN;
+            }
+        }
+        q->wp = 0;
+        q->rq = 0;
+        if (V == 8) { /* AVX2: the tile form too */
+            const int32_t np = (p->n_in + 1) / 2;
+            int32_t *wp = policy_pk_take(buf, cap, &at, (size_t)p->n_out * (size_t)np * sizeof(int32_t));
+            if (!wp) {
+                return 0;
+            }
+            for (int32_t o = 0; o < p->n_out; o++) {
+                for (int32_t i = 0; i < np; i++) {
+                    const uint32_t lo = (uint16_t)policy_pk_weight(p, o, 2 * i);
+                    const uint32_t hi = (uint16_t)policy_pk_weight(p, o, 2 * i + 1);
+                    wp[o * np + i] = (int32_t)(lo | hi << 16);
+                }
+            }
+            q->wp = wp;
+            if (!last) {
+                policy_avx2_rq_t *rq = policy_pk_take(buf, cap, &at, (size_t)p->n_out * sizeof *rq);
+                if (!rq) {
+                    return 0;
+                }
+                q->rq = policy_pk_rq_build(p, rq) ? rq : 0;
             }
         }
         q->w = w;
@@ -641,6 +726,25 @@ POLICY_AVX2 static void policy_pk_four_avx2(const policy_pk_net_t *net, const in
         } else {
             policy_pk256_rows(L, 0, x, y, out, ldo);
         }
+    }
+}
+
+/* Rows from which a batch on AVX2 takes policy_pk_tile_avx2 (fewer: four rows / one row at a time). */
+#define POLICY_PK_TILE_MIN 8
+
+/* The AVX2 batch kernel on a tile of nr (1..POLICY_WIDE_ROWS) rows, rows in lanes: policy_net_avx2's
+ * blocks on the pairs packed once per process (no widening per tile) and, on the layers that
+ * qualify, the 16-bit requantization (policy_avx2_requant_rq). q (nr, ldq) int16 layer-0 inputs (no
+ * padding) -> out (nr, ldo). */
+POLICY_AVX2 static void policy_pk_tile_avx2(const policy_pk_net_t *net, const int16_t *q, int32_t ldq, int32_t nr,
+                                            int32_t *out, int32_t ldo)
+{
+    int32_t act[2][POLICY_AVX2_WIDE_PAIRS * POLICY_WIDE_ROWS];
+    policy_avx2_rows_to_pairs(q, ldq, nr, net->l[0].n_in, act[0]);
+    for (int32_t l = 0; l < net->n_layers; l++) {
+        const policy_pk_layer_t *L = &net->l[l];
+        policy_avx2_tile_layers(&net->src[l], L->wp, L->rq, act[l & 1], l == net->n_layers - 1 ? 0 : act[(l + 1) & 1],
+                                nr, out, ldo);
     }
 }
 

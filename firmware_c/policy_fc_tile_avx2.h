@@ -188,12 +188,15 @@ POLICY_AVX2 static void policy_fc_rows_avx2(const policy_fc_q_params_t *p, const
  * policy_net_avx2: the whole network on a tile of up to POLICY_WIDE_ROWS (32) rows, rows in lanes
  * (the AVX2 form of policy_fc_tile_avx512.h). Activations are int32 words, each a pair of int16
  * inputs of one row (x[r][2p] low, x[r][2p+1] high), at act[p * 32 + r]: one ymm is one input pair
- * of 8 rows. Per layer the weights are widened to int16 once per tile into wbuf (rows padded to an
- * even length), so the pair (w[o][2p], w[o][2p+1]) is one int32 broadcast and one vpmaddwd gives 8
- * rows x 2 products, summed with vpaddd: no horizontal sums. A block of K outputs (6, 4, 2, 1) over
- * 16 rows keeps 2K accumulators; per input pair: 2 loads of x, K broadcasts, 2K vpmaddwd + vpaddd.
- * The 8 accumulators of an output are requantized together (its multipliers broadcast, chosen per
- * lane by the sign; both roundings) and two outputs packed into the next layer's pairs.
+ * of 8 rows. A layer's weights are int32 pairs (w[o][2p] low, w[o][2p+1] high) at wp[o * np + p]
+ * (np = (n_in + 1) / 2, an odd row ends with a zero): one broadcast and one vpmaddwd give 8 rows x 2
+ * products, summed with vpaddd: no horizontal sums. Here the pairs are widened from the layer's
+ * int8 (or int16) rows once per tile into a stack buffer; policy_fc_packed.h's policy_pk_tile_avx2
+ * runs the same blocks on pairs packed once per process. A block of K outputs (6, 4, 2, 1) over 16
+ * rows keeps 2K accumulators; per input pair: 2 loads of x, K broadcasts, 2K vpmaddwd + vpaddd.
+ * The 8 accumulators of an output are requantized together (policy_avx2_requant: the contract's
+ * arithmetic lane by lane, both roundings; or, on a layer packed with policy_avx2_rq_t constants,
+ * policy_avx2_requant_rq) and two outputs packed into the next layer's pairs.
  */
 
 /* clamp(z + mbqm(a, M, e)) of 8 accumulators of one output: M, e those of a >= 0 (mp, ep) or a < 0. */
@@ -212,30 +215,70 @@ POLICY_AVX2 static inline __m256i policy_avx2_requant(__m256i a, int32_t mp, int
     return _mm256_min_epi32(_mm256_max_epi32(q, _mm256_set1_epi32(POLICY_QMIN)), _mm256_set1_epi32(POLICY_QMAX));
 }
 
+/* The requantization of one output in 16-bit multiplies (policy_avx2_rq_t: built once per process by
+ * policy_pk_rq_build, which proves the conditions below for every output of the layer, else the layer
+ * keeps policy_avx2_requant). With M = m16 * 2^16, 0 <= m16 <= 32767, and s the sign (a >= 0 / a < 0):
+ *   double (e <= 0, r = -e, |a| < 2^30): srdhm(a, M) = floor((a m16 + 2^14) / 2^15)
+ *          = ah m16 + floor((al m16 + 2^14) / 2^15), ah = a >> 15, al = a & 0x7FFF:
+ *          vpmaddwd(ah, m16) (ah fits int16) + vpmulhrsw(al, m16) (al in [0, 2^15): no sign cases);
+ *          rdbpot(t, r) + z = (t + nz) >> r, nz = (2^r - 1 + (s == +)) / 2 + z 2^r (ties away from
+ *          zero: t has the sign of a, t == 0 gives z either way).
+ *   single (e <= -2, r = -e - 1 >= 1): (a M + 2^(30-e)) >> (31-e) = (a m16 + 2^(r+15)) >> (r+16)
+ *          = (ah m16 + floor(al m16 / 2^16) + 2^(r-1)) >> r, ah = a >> 16, al = a & 0xFFFF:
+ *          vpmaddwd(ah, m16) + vpmulhuw(al, m16); nz = 2^(r-1) + z 2^r.
+ * (m16 in the low half of a 32-bit lane, zero high half: both multiplies see only the low words.)
+ * Every sum stays below 2^31 in magnitude (policy_pk_rq_build checks (|z| + 1) 2^r <= 2^30). */
+typedef struct policy_avx2_rq {
+    int32_t mp, mn;   /* m16 of a >= 0 / a < 0, as (uint16) m16 in the low half */
+    int32_t nzp, nzn; /* nudge + z 2^r */
+    int32_t rp, rn;   /* the final right shift r */
+} policy_avx2_rq_t;
+
+POLICY_AVX2 static inline __m256i policy_avx2_sel(__m256i pos, __m256i neg, __m256i a)
+{
+    /* vblendvps: the sign bit of each 32-bit lane of a picks neg */
+    return _mm256_castps_si256(
+        _mm256_blendv_ps(_mm256_castsi256_ps(pos), _mm256_castsi256_ps(neg), _mm256_castsi256_ps(a)));
+}
+
+POLICY_AVX2 static inline __m256i policy_avx2_requant_rq(__m256i a, const policy_avx2_rq_t *c)
+{
+    const __m256i m = policy_avx2_sel(_mm256_set1_epi32(c->mp), _mm256_set1_epi32(c->mn), a);
+#if POLICY_ROUNDING_SINGLE
+    const __m256i hi = _mm256_madd_epi16(_mm256_srai_epi32(a, 16), m);
+    const __m256i lo = _mm256_mulhi_epu16(_mm256_and_si256(a, _mm256_set1_epi32(0xFFFF)), m);
+#else
+    const __m256i hi = _mm256_madd_epi16(_mm256_srai_epi32(a, 15), m);
+    const __m256i lo = _mm256_mulhrs_epi16(_mm256_and_si256(a, _mm256_set1_epi32(0x7FFF)), m);
+#endif
+    const __m256i t = _mm256_add_epi32(_mm256_add_epi32(hi, lo),
+                                       policy_avx2_sel(_mm256_set1_epi32(c->nzp), _mm256_set1_epi32(c->nzn), a));
+    const __m256i v = _mm256_srav_epi32(t, policy_avx2_sel(_mm256_set1_epi32(c->rp), _mm256_set1_epi32(c->rn), a));
+    return _mm256_min_epi32(_mm256_max_epi32(v, _mm256_set1_epi32(POLICY_QMIN)), _mm256_set1_epi32(POLICY_QMAX));
+}
+
 #define POLICY_AVX2_WIDE_PAIRS ((POLICY_MAX_WIDTH + 1) / 2)
-#define POLICY_AVX2_PACK(y0, y1) \
-    _mm256_or_si256(_mm256_and_si256((y0), _mm256_set1_epi32(0xFFFF)), _mm256_slli_epi32((y1), 16))
+/* y0 (output o, even) low, y1 (o + 1) high: int16 values in int32 lanes -> the next layer's pairs */
+#define POLICY_AVX2_PACK(y0, y1) _mm256_blend_epi16((y0), _mm256_slli_epi32((y1), 16), 0xAA)
 #define POLICY_AVX2_INIT(K, k) \
     __m256i a0##k = _mm256_set1_epi32(p->bias[o0 + ((k) < K ? (k) : K - 1)]), a1##k = a0##k; /* unused if k >= K */
 #define POLICY_AVX2_MAC2(K, k)                                                                                    \
     if ((k) < K) {                                                                                                \
-        int32_t wp;                                                                                               \
-        memcpy(&wp, w + (k) * np2 + 2 * i, sizeof wp);                                                            \
-        const __m256i wv = _mm256_set1_epi32(wp);                                                                 \
+        const __m256i wv = _mm256_set1_epi32(w[(k) * np + i]);                                                    \
         a0##k = _mm256_add_epi32(a0##k, _mm256_madd_epi16(x0, wv));                                               \
         a1##k = _mm256_add_epi32(a1##k, _mm256_madd_epi16(x1, wv));                                               \
     }
 
-/* One block of K outputs from o0 over the 16 rows of act from row h (0 or 16): act -> nxt (pairs) or out. */
+/* One block of K outputs from o0 over the 16 rows of act from row h (0 or 16): act -> nxt (pairs) or out.
+ * wp: the layer's pairs (np a row); rq: its policy_avx2_rq_t constants, or NULL (policy_avx2_requant). */
 #define POLICY_AVX2_BLOCK(K)                                                                                      \
     POLICY_AVX2 static inline __attribute__((always_inline)) void policy_net_avx2_block##K(                      \
-        const policy_fc_q_params_t *p, const int16_t *wbuf, int32_t np2, const int32_t *act, int32_t o0,          \
-        int32_t *nxt, int32_t *out, int32_t ldo, int32_t h, int32_t nr)                                           \
+        const policy_fc_q_params_t *p, const int32_t *wp, int32_t np, const policy_avx2_rq_t *rq,                 \
+        const int32_t *act, int32_t o0, int32_t *nxt, int32_t *out, int32_t ldo, int32_t h, int32_t nr)           \
     {                                                                                                             \
         POLICY_AVX2_INIT(K, 0) POLICY_AVX2_INIT(K, 1) POLICY_AVX2_INIT(K, 2)                                      \
         POLICY_AVX2_INIT(K, 3) POLICY_AVX2_INIT(K, 4) POLICY_AVX2_INIT(K, 5)                                      \
-        const int32_t np = np2 / 2;                                                                               \
-        const int16_t *w = wbuf + o0 * np2;                                                                       \
+        const int32_t *w = wp + o0 * np;                                                                          \
         for (int32_t i = 0; i < np; i++) {                                                                        \
             const __m256i x0 = _mm256_loadu_si256((const __m256i *)(const void *)(act + i * POLICY_WIDE_ROWS + h)); \
             const __m256i x1 = _mm256_loadu_si256((const __m256i *)(const void *)(act + i * POLICY_WIDE_ROWS + h + 8)); \
@@ -258,9 +301,14 @@ POLICY_AVX2 static inline __m256i policy_avx2_requant(__m256i a, int32_t mp, int
         __m256i y0[K], y1[K];                                                                                     \
         for (int k = 0; k < K; k++) {                                                                             \
             const int32_t o = o0 + k;                                                                             \
-            const int32_t mp = policy_mult(p->m_pos[o]), mn = policy_mult(p->m_neg[o]);                           \
-            y0[k] = policy_avx2_requant(r0[k], mp, p->e_pos[o], mn, p->e_neg[o], p->z_out);                       \
-            y1[k] = policy_avx2_requant(r1[k], mp, p->e_pos[o], mn, p->e_neg[o], p->z_out);                       \
+            if (rq) {                                                                                             \
+                y0[k] = policy_avx2_requant_rq(r0[k], rq + o);                                                    \
+                y1[k] = policy_avx2_requant_rq(r1[k], rq + o);                                                    \
+            } else {                                                                                              \
+                const int32_t mp = policy_mult(p->m_pos[o]), mn = policy_mult(p->m_neg[o]);                       \
+                y0[k] = policy_avx2_requant(r0[k], mp, p->e_pos[o], mn, p->e_neg[o], p->z_out);                   \
+                y1[k] = policy_avx2_requant(r1[k], mp, p->e_pos[o], mn, p->e_neg[o], p->z_out);                   \
+            }                                                                                                     \
         }                                                                                                         \
         if (K == 1) { /* the last, odd output: high half 0 */                                                    \
             const __m256i zz = _mm256_setzero_si256();                                                            \
@@ -281,28 +329,67 @@ POLICY_AVX2_BLOCK(4)
 POLICY_AVX2_BLOCK(2)
 POLICY_AVX2_BLOCK(1)
 
-/* The network on a tile: q (nr, ldq) int16 rows (inputs of layer 0, zero from n_in to ldq) -> out (nr, ldo). */
+/* q (nr, ldq) int16 rows, n_in inputs each -> act pairs (act[p * 32 + r]); rows nr..31 and the high
+ * half of an odd last pair are zero (nothing past a row's n_in is read). */
+POLICY_AVX2 static inline void policy_avx2_rows_to_pairs(const int16_t *q, int32_t ldq, int32_t nr, int32_t n_in,
+                                                         int32_t *act)
+{
+    const int32_t np = (n_in + 1) / 2;
+    memset(act, 0, (size_t)np * POLICY_WIDE_ROWS * sizeof *act);
+    for (int32_t r = 0; r < nr; r++) {
+        const int16_t *x = q + r * ldq;
+        int32_t i = 0;
+        for (; i + 1 < np || (i < np && !(n_in & 1)); i++) {
+            int32_t v;
+            memcpy(&v, x + 2 * i, sizeof v);
+            act[i * POLICY_WIDE_ROWS + r] = v;
+        }
+        if (i < np) { /* odd n_in: the last input alone */
+            act[i * POLICY_WIDE_ROWS + r] = (int32_t)(uint16_t)x[2 * i];
+        }
+    }
+}
+
+/* The layers on a tile from act0 (layer 0's pairs) -> out (nr, ldo); wps[l]: layer l's pairs, rqs[l]:
+ * its constants or NULL. */
+POLICY_AVX2 static inline __attribute__((always_inline)) void
+policy_avx2_tile_layers(const policy_fc_q_params_t *p, const int32_t *wp, const policy_avx2_rq_t *rq,
+                        const int32_t *cur, int32_t *nxt, int32_t nr, int32_t *out, int32_t ldo)
+{
+    const int32_t np = (p->n_in + 1) / 2;
+    const int32_t halves = nr > 16 ? 2 : 1; /* rows 16..31 only when there are any */
+    for (int32_t h = 0; h < 16 * halves; h += 16) {
+        int32_t o = 0;
+        for (; o + 6 <= p->n_out; o += 6) {
+            policy_net_avx2_block6(p, wp, np, rq, cur, o, nxt, out, ldo, h, nr);
+        }
+        if (o + 4 <= p->n_out) {
+            policy_net_avx2_block4(p, wp, np, rq, cur, o, nxt, out, ldo, h, nr);
+            o += 4;
+        }
+        if (o + 2 <= p->n_out) {
+            policy_net_avx2_block2(p, wp, np, rq, cur, o, nxt, out, ldo, h, nr);
+            o += 2;
+        }
+        if (o < p->n_out) {
+            policy_net_avx2_block1(p, wp, np, rq, cur, o, nxt, out, ldo, h, nr);
+        }
+    }
+}
+
+/* The network on a tile: q (nr, ldq) int16 rows (inputs of layer 0) -> out (nr, ldo); the pairs of each
+ * layer widened once per tile, the contract's requantization (policy_avx2_requant). */
 POLICY_AVX2 static void policy_net_avx2(const policy_fc_q_params_t *layers, int32_t n_layers, const int16_t *q,
                                         int32_t ldq, int32_t nr, int32_t *out, int32_t ldo)
 {
     int32_t act[2][POLICY_AVX2_WIDE_PAIRS * POLICY_WIDE_ROWS];
-    int16_t wbuf[POLICY_MAX_WIDTH * (POLICY_MAX_WIDTH + 1)];
-    const int32_t np0 = (layers[0].n_in + 1) / 2;
-    for (int32_t i = 0; i < np0; i++) { /* rows -> pairs; rows past nr are zero */
-        for (int32_t r = 0; r < POLICY_WIDE_ROWS; r++) {
-            int32_t v = 0;
-            if (r < nr) {
-                memcpy(&v, q + r * ldq + 2 * i, sizeof v);
-            }
-            act[0][i * POLICY_WIDE_ROWS + r] = v;
-        }
-    }
-    const int32_t halves = nr > 16 ? 2 : 1; /* rows 16..31 only when there are any */
+    int32_t wbuf[POLICY_MAX_WIDTH * POLICY_AVX2_WIDE_PAIRS];
+    policy_avx2_rows_to_pairs(q, ldq, nr, layers[0].n_in, act[0]);
     for (int32_t l = 0; l < n_layers; l++) {
         const policy_fc_q_params_t *p = &layers[l];
-        const int32_t n = p->n_in, np2 = (n + 1) & ~1;
-        for (int32_t o = 0; o < p->n_out; o++) { /* int16 weights, rows padded to even */
-            int16_t *d = wbuf + o * np2;
+        const int32_t n = p->n_in, np = (n + 1) / 2;
+        for (int32_t o = 0; o < p->n_out; o++) { /* int16 pairs, an odd row ending with a zero */
+            int16_t *d = (int16_t *)(void *)(wbuf + o * np);
             if (p->w16) {
                 memcpy(d, p->w16 + o * n, (size_t)n * sizeof *d);
             } else {
@@ -316,29 +403,11 @@ POLICY_AVX2 static void policy_net_avx2(const policy_fc_q_params_t *layers, int3
                     d[i] = s[i];
                 }
             }
-            if (np2 > n) {
+            if (n & 1) {
                 d[n] = 0;
             }
         }
-        const int32_t *cur = act[l & 1];
-        int32_t *nxt = l == n_layers - 1 ? 0 : act[(l + 1) & 1];
-        for (int32_t h = 0; h < 16 * halves; h += 16) {
-            int32_t o = 0;
-            for (; o + 6 <= p->n_out; o += 6) {
-                policy_net_avx2_block6(p, wbuf, np2, cur, o, nxt, out, ldo, h, nr);
-            }
-            if (o + 4 <= p->n_out) {
-                policy_net_avx2_block4(p, wbuf, np2, cur, o, nxt, out, ldo, h, nr);
-                o += 4;
-            }
-            if (o + 2 <= p->n_out) {
-                policy_net_avx2_block2(p, wbuf, np2, cur, o, nxt, out, ldo, h, nr);
-                o += 2;
-            }
-            if (o < p->n_out) {
-                policy_net_avx2_block1(p, wbuf, np2, cur, o, nxt, out, ldo, h, nr);
-            }
-        }
+        policy_avx2_tile_layers(p, wbuf, 0, act[l & 1], l == n_layers - 1 ? 0 : act[(l + 1) & 1], nr, out, ldo);
     }
 }
 

@@ -37,6 +37,7 @@ VARIANTS = {
     "no_simd": ["-DPOLICY_TILE_SIMD=0"],          # the portable C only
     "no_avx512": ["-DPOLICY_TILE_AVX512=0"],      # up to AVX2
     "no_vnni": ["-DPOLICY_TILE_VNNI=0"],          # up to AVX-512BW
+    "no_fast_rq": ["-DPOLICY_PK_FAST_RQ=0"],      # the AVX2 packed tile kernel on the generic requantization
 }
 VARIANT_TOP = {"no_simd": "scalar", "no_avx512": "avx2", "no_vnni": "avx512bw"}
 
@@ -227,6 +228,51 @@ def test_first_layer_int16_weights_on_every_path(request, models, tmp_path, path
     for chunk in (1, 8, 33, len(raw16)):
         a, o, _ = _batch(lib, raw16, qm["n_out"], chunk)
         assert np.array_equal(o, ref[1]) and np.array_equal(a, ref[0]), f"path {path} chunk {chunk}"
+
+
+@pytest.fixture(scope="module")
+def memory_builds(tmp_path_factory):
+    """(dtype, rounding) -> (qm, raw rows, reference (actions, outputs), {variant: CDLL}) of a short-memory
+    model (21 inputs: 18 + 3 one-hot), exported and compiled once per module."""
+    d = tmp_path_factory.mktemp("memory")
+    onnx = em.memory_mlp(d / "m.onnx", 1, seed=4)[0]
+    calib = em.write_calib_csv(d / "calib.csv", n=400)
+    raw18 = _vectors(1500, 13)
+    prev = np.random.default_rng(2).integers(0, 4, len(raw18))  # none / one of three previous actions
+    onehot = (prev[:, None] == np.arange(1, 4)[None, :]).astype(np.int16)
+    raw = np.ascontiguousarray(np.concatenate([raw18, onehot], axis=1), dtype=np.int16)
+    cache: dict = {}
+
+    def get(dtype: str, rounding: str):
+        if (dtype, rounding) not in cache:
+            root = d / f"{dtype}_{rounding}"
+            qm = export(onnx, dtype, rounding, calib, root / "fw", compile_c_too=False)
+            libs = {v: _compile(root / "fw", root / f"{v}.so", VARIANTS[v]) for v in ("reference", "default", "no_fast_rq")}
+            ref = _batch(libs["reference"], raw, qm["n_out"], len(raw))
+            cache[(dtype, rounding)] = (qm, ref, libs)
+        return (raw, *cache[(dtype, rounding)])
+
+    return get
+
+
+@pytest.mark.parametrize("path", PATHS)
+@pytest.mark.parametrize("dtype,rounding", [("int8", "double"), ("int8", "single"), ("int16", "double")])
+def test_memory_model_odd_inputs_on_every_path(request, memory_builds, dtype, rounding, path):
+    """A short-memory model (21 inputs: an odd layer-0 width, the shipped model's shape of input), batches
+    of every size around the tiles, with the AVX2 packed tile kernel's 16-bit requantization on (default)
+    and off (no_fast_rq): the reference's integers, which equal the emulator's."""
+    run_path(request, path)
+    raw, qm, ref, libs = memory_builds(dtype, rounding)
+    assert qm["n_in"] == 21
+    assert np.array_equal(ref[1].astype(np.int64), np.asarray(emulator.forward(qm, raw.astype(np.int64))[1]))
+    for v in ("default", "no_fast_rq"):
+        lib = libs[v]
+        _force(lib, path)
+        for chunk in (1, 5, 8, 13, 16, 17, 24, 32, 33, 100, len(raw)):
+            a, o, _ = _batch(lib, raw, qm["n_out"], chunk)
+            bad = np.flatnonzero(np.any(o != ref[1], axis=1) | (a != ref[0]))
+            assert bad.size == 0, (f"{v} path {path} chunk {chunk}: row {bad[0]} {raw[bad[0]].tolist()}: "
+                                   f"{o[bad[0]].tolist()} vs reference {ref[1][bad[0]].tolist()}; {bad.size} rows")
 
 
 @pytest.mark.parametrize("path", PATHS[:3])
