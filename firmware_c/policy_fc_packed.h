@@ -59,8 +59,9 @@ typedef struct policy_pk_layer {
     const void *w;        /* [group][step][V][K]: int16 (words) or int8 (bytes) */
     const int32_t *bias;  /* [groups * V]; byte form: bias - 128 sum_i w */
     const int32_t *mp, *mn, *ep, *en; /* [groups * V]; NULL on the last layer */
-    /* the AVX2 tile form (V == 8: policy_pk_tile_avx2): */
-    const int32_t *wp;           /* int32 pairs [n_out][(n_in + 1) / 2] (policy_net_avx2's layout) */
+    /* the tile form (rows in lanes; avx2: policy_pk_tile_avx2, avx512vnni: policy_pk_tile_avx512vnni): */
+    const int32_t *wp;           /* words: int32 pairs [n_out][(n_in + 1) / 2] (policy_net_avx2's layout) */
+    const int8_t *wq;            /* bytes (avx512vnni): int8 rows [n_out][(n_in + 3) & ~3], zero padded */
     const policy_avx2_rq_t *rq;  /* [n_out] 16-bit requantization constants, or NULL: the generic one */
 } policy_pk_layer_t;
 
@@ -143,9 +144,10 @@ static int policy_pk_rq_build(const policy_fc_q_params_t *p, policy_avx2_rq_t *r
 }
 
 /* Packs layers into net (V lanes per group; bytes_ok: layers 1.. with int8 weights take the byte
- * form). Returns 0 if the buffer is too small or the shapes are not this build's. */
+ * form; w8_ok: word layers keep int8 weights; tile_ok: the tile form too). Returns 0 if the buffer is
+ * too small or the shapes are not this build's. */
 static int policy_pk_build(policy_pk_net_t *net, unsigned char *buf, size_t cap, const policy_fc_q_params_t *layers,
-                           int32_t n_layers, int32_t V, int bytes_ok, int w8_ok)
+                           int32_t n_layers, int32_t V, int bytes_ok, int w8_ok, int tile_ok)
 {
     size_t at = 0;
     if (n_layers < 1 || n_layers > POLICY_N_LAYERS) {
@@ -222,11 +224,23 @@ static int policy_pk_build(policy_pk_net_t *net, unsigned char *buf, size_t cap,
             }
         }
         q->wp = 0;
+        q->wq = 0;
         q->rq = 0;
-        if (V == 8) { /* AVX2: the tile form too */
-            const int32_t np = (p->n_in + 1) / 2;
-            int32_t *wp = policy_pk_take(buf, cap, &at, (size_t)p->n_out * (size_t)np * sizeof(int32_t));
-            if (!wp) {
+        if (tile_ok) { /* avx2, avx512vnni: the tile form too */
+            const int32_t np = q->bytes_in ? 0 : (p->n_in + 1) / 2;
+            const int32_t nb = q->bytes_in ? (p->n_in + 3) & ~3 : 0;
+            int8_t *wq = nb ? policy_pk_take(buf, cap, &at, (size_t)p->n_out * (size_t)nb) : 0;
+            if (nb && !wq) {
+                return 0;
+            }
+            for (int32_t o = 0; o < p->n_out && nb; o++) {
+                for (int32_t i = 0; i < nb; i++) {
+                    wq[o * nb + i] = (int8_t)policy_pk_weight(p, o, i);
+                }
+            }
+            q->wq = wq;
+            int32_t *wp = np ? policy_pk_take(buf, cap, &at, (size_t)p->n_out * (size_t)np * sizeof(int32_t)) : 0;
+            if (np && !wp) {
                 return 0;
             }
             for (int32_t o = 0; o < p->n_out; o++) {
@@ -280,7 +294,8 @@ static const policy_pk_net_t *policy_pk_net(int path, const policy_fc_q_params_t
             const int bytes_ok = path == POLICY_SIMD_AVX512VNNI && POLICY_QMIN >= -128 && POLICY_QMAX <= 127;
             const int ok = policy_pk_build(&policy_pk_nets[k], policy_pk_bufs[k], sizeof policy_pk_bufs[k], layers,
                                            n_layers, path == POLICY_SIMD_AVX2 ? 8 : 16, bytes_ok,
-                                           path == POLICY_SIMD_AVX2);
+                                           path == POLICY_SIMD_AVX2,
+                                           path == POLICY_SIMD_AVX2 || path == POLICY_SIMD_AVX512VNNI);
             st = ok ? 2 : 3;
             __atomic_store_n(&policy_pk_states[k], st, __ATOMIC_RELEASE);
         } else {
@@ -729,7 +744,66 @@ POLICY_AVX2 static void policy_pk_four_avx2(const policy_pk_net_t *net, const in
     }
 }
 
-/* Rows from which a batch on AVX2 takes policy_pk_tile_avx2 (fewer: four rows / one row at a time). */
+#if POLICY_TILE_AVX512 && POLICY_TILE_VNNI
+/* The avx512vnni batch kernel on a tile of nr (1..POLICY_WIDE_ROWS) rows: policy_net_avx512vnni's blocks
+ * (vpdpwssd on word layers, vpdpbusd on byte layers) on weights packed once per process (no widening
+ * or padding per tile; the byte layers' bias - 128 sum w from the pack) and, where the layer qualifies,
+ * the 16-bit requantization (policy_avx512_requant_rq). q (nr, ldq) -> out (nr, ldo). */
+__attribute__((target(POLICY_AVX512_VNNI_TARGET))) static void
+policy_pk_tile_avx512vnni(const policy_pk_net_t *net, const int16_t *q, int32_t ldq, int32_t nr, int32_t *out,
+                          int32_t ldo)
+{
+    int32_t act[2][POLICY_WIDE_PAIRS * POLICY_WIDE_ROWS];
+    policy_avx2_rows_to_pairs(q, ldq, nr, net->l[0].n_in, act[0]);
+    for (int32_t l = 0; l < net->n_layers; l++) {
+        const policy_pk_layer_t *L = &net->l[l];
+        const policy_fc_q_params_t *p = &net->src[l];
+        const int32_t *cur = act[l & 1];
+        int32_t *nxt = l == net->n_layers - 1 ? 0 : act[(l + 1) & 1];
+        int32_t o = 0;
+#if POLICY_AVX512_BYTES
+        if (L->bytes_in) {
+            const int32_t nb = (p->n_in + 3) & ~3;
+            for (; o + 8 <= p->n_out; o += 8) {
+                policy_avx512_bblock8(p, L->wq, nb, L->bias, cur, o, nxt, 1, out, ldo, nr, L->rq);
+            }
+            if (o + 4 <= p->n_out) {
+                policy_avx512_bblock4(p, L->wq, nb, L->bias, cur, o, nxt, 1, out, ldo, nr, L->rq);
+                o += 4;
+            }
+            if (o + 2 <= p->n_out) {
+                policy_avx512_bblock2(p, L->wq, nb, L->bias, cur, o, nxt, 1, out, ldo, nr, L->rq);
+                o += 2;
+            }
+            if (o < p->n_out) {
+                policy_avx512_bblock1(p, L->wq, nb, L->bias, cur, o, nxt, 1, out, ldo, nr, L->rq);
+            }
+            continue;
+        }
+#endif
+        const int16_t *w = (const int16_t *)(const void *)L->wp;
+        const int32_t np2 = 2 * ((p->n_in + 1) / 2);
+        const int nb_out = L->bytes_out;
+        for (; o + 8 <= p->n_out; o += 8) {
+            policy_net_avx512vnni_block8(p, w, np2, cur, o, nxt, nb_out, out, ldo, nr, L->rq);
+        }
+        if (o + 4 <= p->n_out) {
+            policy_net_avx512vnni_block4(p, w, np2, cur, o, nxt, nb_out, out, ldo, nr, L->rq);
+            o += 4;
+        }
+        if (o + 2 <= p->n_out) {
+            policy_net_avx512vnni_block2(p, w, np2, cur, o, nxt, nb_out, out, ldo, nr, L->rq);
+            o += 2;
+        }
+        if (o < p->n_out) {
+            policy_net_avx512vnni_block1(p, w, np2, cur, o, nxt, nb_out, out, ldo, nr, L->rq);
+        }
+    }
+}
+#endif
+
+/* Rows from which a batch on avx2 / avx512vnni takes the tile kernels (fewer: four rows / one row at
+ * a time). */
 #define POLICY_PK_TILE_MIN 8
 
 /* The AVX2 batch kernel on a tile of nr (1..POLICY_WIDE_ROWS) rows, rows in lanes: policy_net_avx2's

@@ -331,12 +331,18 @@ int policy_net_packed_rows(const policy_fc_q_params_t *layers, int32_t n_layers,
         return net != 0; /* out == NULL: the query */
     }
     int32_t r = 0;
-    if (path == POLICY_SIMD_AVX2) { /* tiles of 8..32 rows: rows in lanes on the packed pairs */
-        while (nr - r >= POLICY_PK_TILE_MIN) {
-            const int32_t k = nr - r < POLICY_WIDE_ROWS ? nr - r : POLICY_WIDE_ROWS;
+    /* tiles of POLICY_PK_TILE_MIN..32 rows: rows in lanes on the packed weights (avx2, avx512vnni) */
+    while (nr - r >= POLICY_PK_TILE_MIN && (path == POLICY_SIMD_AVX2 || path == POLICY_SIMD_AVX512VNNI)) {
+        const int32_t k = nr - r < POLICY_WIDE_ROWS ? nr - r : POLICY_WIDE_ROWS;
+#if POLICY_TILE_AVX512 && POLICY_TILE_VNNI
+        if (path == POLICY_SIMD_AVX512VNNI) {
+            policy_pk_tile_avx512vnni(net, q + r * ldq, ldq, k, out + r * ldo, ldo);
+        } else
+#endif
+        {
             policy_pk_tile_avx2(net, q + r * ldq, ldq, k, out + r * ldo, ldo);
-            r += k;
         }
+        r += k;
     }
     for (; r + 4 <= nr; r += 4) {
         switch (path) {

@@ -350,8 +350,8 @@ POLICY_AVX2 static inline void policy_avx2_rows_to_pairs(const int16_t *q, int32
     }
 }
 
-/* The layers on a tile from act0 (layer 0's pairs) -> out (nr, ldo); wps[l]: layer l's pairs, rqs[l]:
- * its constants or NULL. */
+/* One layer on a tile: cur (its input pairs) -> nxt (the next layer's pairs), or out (nr, ldo) when nxt is
+ * NULL (the last layer); wp: the layer's pairs, rq: its policy_avx2_rq_t constants or NULL. */
 POLICY_AVX2 static inline __attribute__((always_inline)) void
 policy_avx2_tile_layers(const policy_fc_q_params_t *p, const int32_t *wp, const policy_avx2_rq_t *rq,
                         const int32_t *cur, int32_t *nxt, int32_t nr, int32_t *out, int32_t ldo)

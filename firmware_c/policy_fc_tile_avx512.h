@@ -86,6 +86,26 @@ policy_avx512_requant(__m512i a, int32_t mp, int32_t ep, int32_t mn, int32_t en,
     return policy_avx512_requant_v(a, m, e, z, ep > 0 || en > 0, mp == INT32_MIN || mn == INT32_MIN);
 }
 
+/* policy_avx2_requant_rq (policy_fc_tile_avx2.h: the 16-bit form and its conditions) on 16 lanes. */
+__attribute__((target(POLICY_AVX512_TARGET))) static inline __m512i policy_avx512_requant_rq(__m512i a,
+                                                                                           const policy_avx2_rq_t *c)
+{
+    const __mmask16 neg = _mm512_cmplt_epi32_mask(a, _mm512_setzero_si512());
+    const __m512i m = _mm512_mask_blend_epi32(neg, _mm512_set1_epi32(c->mp), _mm512_set1_epi32(c->mn));
+#if POLICY_ROUNDING_SINGLE
+    const __m512i hi = _mm512_madd_epi16(_mm512_srai_epi32(a, 16), m);
+    const __m512i lo = _mm512_mulhi_epu16(_mm512_and_si512(a, _mm512_set1_epi32(0xFFFF)), m);
+#else
+    const __m512i hi = _mm512_madd_epi16(_mm512_srai_epi32(a, 15), m);
+    const __m512i lo = _mm512_mulhrs_epi16(_mm512_and_si512(a, _mm512_set1_epi32(0x7FFF)), m);
+#endif
+    const __m512i t = _mm512_add_epi32(
+        _mm512_add_epi32(hi, lo), _mm512_mask_blend_epi32(neg, _mm512_set1_epi32(c->nzp), _mm512_set1_epi32(c->nzn)));
+    const __m512i v =
+        _mm512_srav_epi32(t, _mm512_mask_blend_epi32(neg, _mm512_set1_epi32(c->rp), _mm512_set1_epi32(c->rn)));
+    return _mm512_min_epi32(_mm512_max_epi32(v, _mm512_set1_epi32(POLICY_QMIN)), _mm512_set1_epi32(POLICY_QMAX));
+}
+
 /* Requantized int32 y0 (output o, even) and y1 (output o + 1) -> the next layer's pairs. */
 #define POLICY_AVX512_PACK(y0, y1) \
     _mm512_or_si512(_mm512_and_si512((y0), _mm512_set1_epi32(0xFFFF)), _mm512_slli_epi32((y1), 16))
@@ -110,7 +130,7 @@ policy_avx512_requant(__m512i a, int32_t mp, int32_t ep, int32_t mn, int32_t en,
 #define POLICY_AVX512_BLOCK(NAME, TARGET, MAC, K)                                                                 \
     __attribute__((target(TARGET))) static inline __attribute__((always_inline)) void NAME##_block##K(            \
         const policy_fc_q_params_t *p, const int16_t *wbuf, int32_t np2, const int32_t *act, int32_t o0,          \
-        int32_t *nxt, int nxt_bytes, int32_t *out, int32_t ldo, int32_t nr)                                       \
+        int32_t *nxt, int nxt_bytes, int32_t *out, int32_t ldo, int32_t nr, const policy_avx2_rq_t *rq)           \
     {                                                                                                             \
         POLICY_AVX512_INIT(K, 0) POLICY_AVX512_INIT(K, 1) POLICY_AVX512_INIT(K, 2) POLICY_AVX512_INIT(K, 3)                   \
         POLICY_AVX512_INIT(K, 4) POLICY_AVX512_INIT(K, 5) POLICY_AVX512_INIT(K, 6) POLICY_AVX512_INIT(K, 7)                   \
@@ -124,7 +144,7 @@ policy_avx512_requant(__m512i a, int32_t mp, int32_t ep, int32_t mn, int32_t en,
         }                                                                                                         \
         const __m512i r0[8] = {a00, a01, a02, a03, a04, a05, a06, a07};                                           \
         const __m512i r1[8] = {a10, a11, a12, a13, a14, a15, a16, a17};                                           \
-        policy_avx512_emit(p, r0, r1, K, o0, nxt, nxt_bytes, out, ldo, nr);                                       \
+        policy_avx512_emit(p, r0, r1, K, o0, nxt, nxt_bytes, out, ldo, nr, rq);                                       \
     }
 
 /* Byte layers (the VNNI kernel of the int8 build, layers 1..: int8 activations, int8 weights): the
@@ -149,7 +169,7 @@ policy_avx512_requant(__m512i a, int32_t mp, int32_t ep, int32_t mn, int32_t en,
  * quads (1), or out (nr, ldo) int32 for the last layer (nxt NULL). */
 __attribute__((target(POLICY_AVX512_TARGET))) static inline __attribute__((always_inline)) void
 policy_avx512_emit(const policy_fc_q_params_t *p, const __m512i *r0, const __m512i *r1, int K, int32_t o0,
-                   int32_t *nxt, int nxt_bytes, int32_t *out, int32_t ldo, int32_t nr)
+                   int32_t *nxt, int nxt_bytes, int32_t *out, int32_t ldo, int32_t nr, const policy_avx2_rq_t *rq)
 {
     if (!nxt) {
         int32_t tmp[POLICY_WIDE_ROWS];
@@ -164,9 +184,15 @@ policy_avx512_emit(const policy_fc_q_params_t *p, const __m512i *r0, const __m51
     }
     for (int k = 0; k < K; k++) {
         const int32_t o = o0 + k;
-        const int32_t mp = policy_mult(p->m_pos[o]), mn = policy_mult(p->m_neg[o]);
-        const __m512i y0 = policy_avx512_requant(r0[k], mp, p->e_pos[o], mn, p->e_neg[o], p->z_out);
-        const __m512i y1 = policy_avx512_requant(r1[k], mp, p->e_pos[o], mn, p->e_neg[o], p->z_out);
+        __m512i y0, y1;
+        if (rq) { /* constants packed once per process (policy_fc_packed.h) */
+            y0 = policy_avx512_requant_rq(r0[k], rq + o);
+            y1 = policy_avx512_requant_rq(r1[k], rq + o);
+        } else {
+            const int32_t mp = policy_mult(p->m_pos[o]), mn = policy_mult(p->m_neg[o]);
+            y0 = policy_avx512_requant(r0[k], mp, p->e_pos[o], mn, p->e_neg[o], p->z_out);
+            y1 = policy_avx512_requant(r1[k], mp, p->e_pos[o], mn, p->e_neg[o], p->z_out);
+        }
         if (nxt_bytes) { /* byte o % 4 of quad o / 4: x + 128 as an unsigned byte */
             const int sh = 8 * (o & 3);
             const __m512i lo = _mm512_set1_epi32(0xFF), c = _mm512_set1_epi32(0x80);
@@ -198,7 +224,7 @@ policy_avx512_emit(const policy_fc_q_params_t *p, const __m512i *r0, const __m51
     __attribute__((target(POLICY_AVX512_VNNI_TARGET))) static inline __attribute__((always_inline)) void          \
     policy_avx512_bblock##K(const policy_fc_q_params_t *p, const int8_t *wb, int32_t nb, const int32_t *cb,       \
                             const int32_t *act, int32_t o0, int32_t *nxt, int nxt_bytes, int32_t *out,           \
-                            int32_t ldo, int32_t nr)                                                              \
+                            int32_t ldo, int32_t nr, const policy_avx2_rq_t *rq)                                  \
     {                                                                                                             \
         POLICY_AVX512_BINIT(K, 0) POLICY_AVX512_BINIT(K, 1) POLICY_AVX512_BINIT(K, 2) POLICY_AVX512_BINIT(K, 3)   \
         POLICY_AVX512_BINIT(K, 4) POLICY_AVX512_BINIT(K, 5) POLICY_AVX512_BINIT(K, 6) POLICY_AVX512_BINIT(K, 7)   \
@@ -212,7 +238,7 @@ policy_avx512_emit(const policy_fc_q_params_t *p, const __m512i *r0, const __m51
         }                                                                                                         \
         const __m512i r0[8] = {a00, a01, a02, a03, a04, a05, a06, a07};                                           \
         const __m512i r1[8] = {a10, a11, a12, a13, a14, a15, a16, a17};                                           \
-        policy_avx512_emit(p, r0, r1, K, o0, nxt, nxt_bytes, out, ldo, nr);                                       \
+        policy_avx512_emit(p, r0, r1, K, o0, nxt, nxt_bytes, out, ldo, nr, rq);                                       \
     }
 
 #if POLICY_TILE_VNNI && POLICY_QMIN >= -128 && POLICY_QMAX <= 127
@@ -246,18 +272,18 @@ policy_avx512_byte_layer(const policy_fc_q_params_t *p, int8_t *wb, const int32_
     }
     int32_t o = 0;
     for (; o + 8 <= p->n_out; o += 8) {
-        policy_avx512_bblock8(p, w, nb, cb, cur, o, nxt, 1, out, ldo, nr);
+        policy_avx512_bblock8(p, w, nb, cb, cur, o, nxt, 1, out, ldo, nr, 0);
     }
     if (o + 4 <= p->n_out) {
-        policy_avx512_bblock4(p, w, nb, cb, cur, o, nxt, 1, out, ldo, nr);
+        policy_avx512_bblock4(p, w, nb, cb, cur, o, nxt, 1, out, ldo, nr, 0);
         o += 4;
     }
     if (o + 2 <= p->n_out) {
-        policy_avx512_bblock2(p, w, nb, cb, cur, o, nxt, 1, out, ldo, nr);
+        policy_avx512_bblock2(p, w, nb, cb, cur, o, nxt, 1, out, ldo, nr, 0);
         o += 2;
     }
     if (o < p->n_out) {
-        policy_avx512_bblock1(p, w, nb, cb, cur, o, nxt, 1, out, ldo, nr);
+        policy_avx512_bblock1(p, w, nb, cb, cur, o, nxt, 1, out, ldo, nr, 0);
     }
 }
 #else
@@ -322,18 +348,18 @@ static inline void policy_avx512_byte_layer(const policy_fc_q_params_t *p, int8_
             int32_t *nxt = l == n_layers - 1 ? 0 : act[(l + 1) & 1];                                              \
             int32_t o = 0;                                                                                        \
             for (; o + 8 <= p->n_out; o += 8) {                                                                   \
-                NAME##_block8(p, wbuf, np2, cur, o, nxt, (BYTES) && nxt, out, ldo, nr);                                           \
+                NAME##_block8(p, wbuf, np2, cur, o, nxt, (BYTES) && nxt, out, ldo, nr, 0);                                           \
             }                                                                                                     \
             if (o + 4 <= p->n_out) {                                                                              \
-                NAME##_block4(p, wbuf, np2, cur, o, nxt, (BYTES) && nxt, out, ldo, nr);                                           \
+                NAME##_block4(p, wbuf, np2, cur, o, nxt, (BYTES) && nxt, out, ldo, nr, 0);                                           \
                 o += 4;                                                                                           \
             }                                                                                                     \
             if (o + 2 <= p->n_out) {                                                                              \
-                NAME##_block2(p, wbuf, np2, cur, o, nxt, (BYTES) && nxt, out, ldo, nr);                                           \
+                NAME##_block2(p, wbuf, np2, cur, o, nxt, (BYTES) && nxt, out, ldo, nr, 0);                                           \
                 o += 2;                                                                                           \
             }                                                                                                     \
             if (o < p->n_out) {                                                                                   \
-                NAME##_block1(p, wbuf, np2, cur, o, nxt, (BYTES) && nxt, out, ldo, nr);                                           \
+                NAME##_block1(p, wbuf, np2, cur, o, nxt, (BYTES) && nxt, out, ldo, nr, 0);                                           \
             }                                                                                                     \
         }                                                                                                         \
     }

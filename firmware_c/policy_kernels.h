@@ -158,8 +158,9 @@ int policy_net_wide(const policy_fc_q_params_t *layers, int32_t n_layers, const 
  * one-row kernels. */
 int policy_net_one(const policy_fc_q_params_t *layers, int32_t n_layers, const int16_t *q, int32_t *out);
 /* The packed batch path: nr rows q (nr, ldq) int16 layer-0 inputs (no padding) -> out (nr, ldo) int32
- * last-layer accumulators, four rows per pass over the packed weights (policy_fc_packed.h), a rest
- * of 1..3 rows by the one-row kernel. Returns 0 (nothing done) on the scalar path or while the
+ * last-layer accumulators on the packed weights (policy_fc_packed.h): on avx2 / avx512vnni tiles of
+ * 8..32 rows in lanes (policy_pk_tile_*), then (and on avx512bw) four rows per pass, a rest of 1..3
+ * rows by the one-row kernel. Returns 0 (nothing done) on the scalar path or while the
  * path's weights are being packed by another thread (the caller runs another path); out == NULL
  * only asks (and packs). Bit-identical to the one-row kernels. */
 int policy_net_packed_rows(const policy_fc_q_params_t *layers, int32_t n_layers, const int16_t *q, int32_t ldq,
