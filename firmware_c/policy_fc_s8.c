@@ -458,10 +458,199 @@ static inline __attribute__((always_inline)) void policy_fc_rows(const policy_fc
 /* Cortex-M4 -O2: one copy per output kind (a build links the ones its layers use: int8 or int16
  * outputs, and the accumulators of the last layer), no kind test per row. The last layer is small:
  * its accumulators take the portable one-row loop. */
+#if POLICY_FC_ROWS == 4 && !POLICY_ROUNDING_SINGLE && defined(__GNUC__)
+/* Cortex-M4 -O2, int8 outputs, double rounding: the whole layer loop in assembly, so that one copy of
+ * the requantization serves every row (a C loop around the 13-register dot product spills, and
+ * unrolled its four copies cost 180 B more). Registers, per block of up to 4 rows:
+ *   dot products  r0-r3 a0-a3, r4 xp, r5 w0, r6 w2, r7 quads, r8/r9 inputs, r10/r11 temps, r12 s,
+ *                 lr p (POLICY_S8_ROWS4_ASM: rows w0 + s, w0, w2 + s, w2 into a1, a0, a3, a2);
+ *   requantization  r0 the row's accumulator (then a1..a3 move down one), r4 bias, r5 m_pos, r6 e_pos
+ *                 (post-incremented), r7 / r8 the m_neg / e_neg offsets from them, r9 y, r10 the rows
+ *                 left - 1 (bits 8 and up) and z (bits 0-7: SXTAB adds it), r11 / r12 / lr temps.
+ * Frame: the 9 saved registers and 5 words (p, x, out, x16, o): 56 B, the static bound's figure (no .su:
+ * host_sim/footprint.py reads it from the image). Per row (27 instructions + 3 moves): with left =
+ * max(e, 0), right = left - e (policy_mbqm16_wide),
+ *   v = ((acc << left) * m + 2^14) >> 15                     SMULL, ADDS / ADC, two shifts
+ *   rdbpot(v, right) = (v >> right) + inc, inc the carry of (v << (32 - right)) + 2^31 + (v >> 31):
+ *     the remainder's bits at the top (0 for right = 0: LSL by 32), so the carry is set iff
+ *     rem >= 2^(right-1) (v >= 0) or rem > 2^(right-1) (v < 0), policy_rdbpot's rem > thr;
+ *   then z (SXTAB), the clamp (SSAT) and the store. */
+#define POLICY_FC_S8_ASM 1
+#define POLICY_S8_ROW_ASM(a, w, ld)       \
+    "ldr r11, [" w ld "\n\t"              \
+    "sxtb16 r10, r11\n\t"                 \
+    "smlad " a ", r10, r8, " a "\n\t"     \
+    "sxtb16 r11, r11, ror #8\n\t"         \
+    "smlad " a ", r11, r9, " a "\n\t"
+#define POLICY_S8_ROWS4_ASM                                                                    \
+    POLICY_S8_ROW_ASM("r1", "r5", ", r12]") POLICY_S8_ROW_ASM("r0", "r5", "], #4")             \
+    POLICY_S8_ROW_ASM("r3", "r6", ", r12]") POLICY_S8_ROW_ASM("r2", "r6", "], #4")
+#define POLICY_S8_X8_ASM       \
+    "ldr r9, [r4], #4\n\t"     \
+    "sxtb16 r8, r9\n\t"        \
+    "sxtb16 r9, r9, ror #8\n\t"
+__asm__(".pushsection .text.policy_fc_q_rows_s8,\"ax\",%progbits\n\t"
+        ".syntax unified\n\t"
+        ".thumb\n\t"
+        ".p2align 2\n\t"
+        ".global policy_fc_q_rows_s8\n\t"
+        ".type policy_fc_q_rows_s8, %function\n\t"
+        ".thumb_func\n"
+        "policy_fc_q_rows_s8:\n\t"
+        "push {r4-r11, lr}\n\t"
+        "sub sp, #20\n\t"
+        "ldr r4, [r0, #4]\n\t" /* n_out */
+        "cmp r4, #0\n\t"
+        "ble 9f\n\t"
+        "stm sp, {r0-r3}\n\t" /* [sp] p, +4 x, +8 out, +12 x16, +16 o */
+        "movs r7, #0\n\t"
+        "str r7, [sp, #16]\n\t"
+        "mov lr, r0\n"
+        /* a block: lr = p, r7 = o */
+        "1:\n\t"
+        "ldr r11, [lr, #0]\n\t"    /* n */
+        "ldr r10, [lr, #4]\n\t"
+        "ldr r5, [lr, #8]\n\t"
+        "sub r10, r10, r7\n\t"     /* rows left */
+        "mla r5, r7, r11, r5\n\t"  /* w0 = w + o n */
+        "mov r6, r5\n\t"
+        "cmp r10, #1\n\t"
+        "ite gt\n\t"
+        "movgt r12, r11\n\t"       /* s = n: rows 0, 1 */
+        "movle r12, #0\n\t"        /* one row: s = 0 */
+        "cmp r10, #3\n\t"
+        "it ge\n\t"
+        "addge r6, r5, r11\n\t"    /* 3 rows: w2 = row 1 (rows 0, 1, 1, 2) */
+        "it gt\n\t"
+        "addgt r6, r6, r11\n\t"    /* 4: w2 = row 2 */
+        "movs r0, #0\n\t"
+        "movs r1, #0\n\t"
+        "movs r2, #0\n\t"
+        "movs r3, #0\n\t"
+        "ldr r4, [sp, #4]\n\t"     /* xp = x */
+        "asrs r7, r11, #2\n\t"     /* quads */
+        "beq 5f\n\t"
+        "ldr r10, [sp, #12]\n\t"
+        "cmp r10, #0\n\t"
+        "beq 3f\n"
+        /* int16 inputs: one quad per iteration; (x0, x1), (x2, x3) -> r8 = (x0, x2), r9 = (x1, x3) */
+        "2:\n\t"
+        "ldr r8, [r4], #4\n\t"
+        "ldr r10, [r4], #4\n\t"
+        "pkhtb r9, r10, r8, asr #16\n\t"
+        "pkhbt r8, r8, r10, lsl #16\n\t" POLICY_S8_ROWS4_ASM
+        "subs r7, #1\n\t"
+        "bne 2b\n\t"
+        "b 5f\n"
+        /* int8 inputs: two quads per iteration, entered at the second for an odd count */
+        "3:\n\t"
+        "ands r10, r7, #1\n\t"
+        "add r7, r7, #1\n\t"
+        "lsr r7, r7, #1\n\t"
+        "bne 4f\n"
+        "33:\n\t" POLICY_S8_X8_ASM POLICY_S8_ROWS4_ASM "4:\n\t" POLICY_S8_X8_ASM POLICY_S8_ROWS4_ASM
+        "subs r7, #1\n\t"
+        "bne 33b\n"
+        /* the inputs past the last multiple of 4 */
+        "5:\n\t"
+        "ldr r11, [lr, #0]\n\t"
+        "ands r11, r11, #3\n\t"
+        "beq 7f\n\t"
+        "ldr r10, [sp, #12]\n"
+        "6:\n\t"
+        "cmp r10, #0\n\t"
+        "ite ne\n\t"
+        "ldrshne r8, [r4], #2\n\t"
+        "ldrsbeq r8, [r4], #1\n\t"
+        "ldrsb r9, [r5, r12]\n\t"
+        "mla r1, r9, r8, r1\n\t"
+        "ldrsb r9, [r5], #1\n\t"
+        "mla r0, r9, r8, r0\n\t"
+        "ldrsb r9, [r6, r12]\n\t"
+        "mla r3, r9, r8, r3\n\t"
+        "ldrsb r9, [r6], #1\n\t"
+        "mla r2, r9, r8, r2\n\t"
+        "subs r11, #1\n\t"
+        "bne 6b\n"
+        /* the requantization: r0 = row o's accumulator, a1..a3 the next rows' */
+        "7:\n\t"
+        "ldr r7, [sp, #16]\n\t"    /* o */
+        "ldr r10, [lr, #4]\n\t"
+        "sub r10, r10, r7\n\t"
+        "cmp r10, #3\n\t"
+        "it eq\n\t"
+        "moveq r2, r3\n\t"         /* 3 rows: a0, a1, a3 */
+        "cmp r10, #4\n\t"
+        "it gt\n\t"
+        "movgt r10, #4\n\t"
+        "add r12, lr, #16\n\t"
+        "ldm r12, {r4, r5, r6, r8, r11, r12}\n\t" /* bias, m_pos, e_pos, m_neg, e_neg, z_out */
+        "sub r10, r10, #1\n\t"
+        "lsl r10, r10, #8\n\t"
+        "bfi r10, r12, #0, #8\n\t"
+        "sub r8, r8, r5\n\t"
+        "sub r11, r11, r6\n\t"
+        "add r4, r4, r7, lsl #2\n\t"
+        "add r5, r5, r7, lsl #1\n\t"
+        "add r6, r6, r7\n\t"
+        "ldr r9, [sp, #8]\n\t"
+        "add r9, r9, r7\n\t"       /* y = out + o */
+        "sub r7, r8, #2\n\t"       /* from m_pos + k + 1 to m_neg + k */
+        "sub r8, r11, #1\n"        /* from e_pos + k + 1 to e_neg + k */
+        "8:\n\t"
+        "ldr r11, [r4], #4\n\t"
+        "adds r0, r0, r11\n\t"     /* the sign picks the multiplier */
+        "ldrsh r12, [r5], #2\n\t"
+        "ldrsb lr, [r6], #1\n\t"
+        "itt mi\n\t"
+        "ldrshmi r12, [r5, r7]\n\t"
+        "ldrsbmi lr, [r6, r8]\n\t"
+        "bic r11, lr, lr, asr #31\n\t" /* left */
+        "sub lr, r11, lr\n\t"          /* right */
+        "lsl r0, r0, r11\n\t"
+        "smull r11, r12, r0, r12\n\t"
+        "adds r11, r11, #16384\n\t"
+        "adc r12, r12, #0\n\t"
+        "lsr r11, r11, #15\n\t"
+        "orr r11, r11, r12, lsl #17\n\t" /* v */
+        "rsb r12, lr, #32\n\t"
+        "lsl r0, r11, r12\n\t"
+        "mov r12, #0x80000000\n\t"
+        "add r12, r12, r11, asr #31\n\t"
+        "asr r11, r11, lr\n\t"
+        "adds r0, r0, r12\n\t"
+        "adc r11, r11, #0\n\t"
+        "sxtab r11, r11, r10\n\t"
+        "ssat r11, #8, r11\n\t"
+        "strb r11, [r9], #1\n\t"
+        "mov r0, r1\n\t"
+        "mov r1, r2\n\t"
+        "mov r2, r3\n\t"
+        "subs r10, r10, #256\n\t"
+        "bpl 8b\n\t"
+        /* the next block */
+        "ldr lr, [sp, #0]\n\t"
+        "ldr r7, [sp, #16]\n\t"
+        "ldr r10, [lr, #4]\n\t"
+        "adds r7, r7, #4\n\t"
+        "str r7, [sp, #16]\n\t"
+        "cmp r7, r10\n\t"
+        "blt 1b\n"
+        "9:\n\t"
+        "add sp, #20\n\t"
+        "pop {r4-r11, pc}\n\t"
+        ".size policy_fc_q_rows_s8, . - policy_fc_q_rows_s8\n\t"
+        ".popsection");
+#else
+#define POLICY_FC_S8_ASM 0
+#endif
+
+#if !POLICY_FC_S8_ASM
 POLICY_FC_LOOP_ATTR void policy_fc_q_rows_s8(const policy_fc_q_params_t *p, const void *x, void *out, int32_t x16)
 {
     policy_fc_rows(p, x, out, x16 ? POLICY_FC_IN_S16 | POLICY_FC_OUT_S8 : POLICY_FC_OUT_S8);
 }
+#endif
 
 POLICY_FC_LOOP_ATTR void policy_fc_q_rows_s16(const policy_fc_q_params_t *p, const int16_t *x, int16_t *out)
 {
