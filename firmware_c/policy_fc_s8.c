@@ -289,13 +289,16 @@ static int32_t policy_dot_s16(const int8_t *restrict w, const int16_t *restrict 
     return acc + s;
 }
 #else
-/* The portable path: one row, unrolled by 4. */
+/* The portable path: one row, unrolled by 4, each product added to acc in turn (two temporaries: no
+ * spill in the Cortex-M3's layer loop). */
 static int32_t policy_dot_s8(const int8_t *w, const int8_t *x, int32_t n, int32_t acc)
 {
     int32_t i = 0;
     for (; i + 4 <= n; i += 4) {
-        acc += (int32_t)w[i] * (int32_t)x[i] + (int32_t)w[i + 1] * (int32_t)x[i + 1] +
-               (int32_t)w[i + 2] * (int32_t)x[i + 2] + (int32_t)w[i + 3] * (int32_t)x[i + 3];
+        acc += (int32_t)w[i] * (int32_t)x[i];
+        acc += (int32_t)w[i + 1] * (int32_t)x[i + 1];
+        acc += (int32_t)w[i + 2] * (int32_t)x[i + 2];
+        acc += (int32_t)w[i + 3] * (int32_t)x[i + 3];
     }
     for (; i < n; i++) {
         acc += (int32_t)w[i] * (int32_t)x[i];
@@ -307,8 +310,10 @@ static int32_t policy_dot_s16(const int8_t *w, const int16_t *x, int32_t n, int3
 {
     int32_t i = 0;
     for (; i + 4 <= n; i += 4) {
-        acc += (int32_t)w[i] * (int32_t)x[i] + (int32_t)w[i + 1] * (int32_t)x[i + 1] +
-               (int32_t)w[i + 2] * (int32_t)x[i + 2] + (int32_t)w[i + 3] * (int32_t)x[i + 3];
+        acc += (int32_t)w[i] * (int32_t)x[i];
+        acc += (int32_t)w[i + 1] * (int32_t)x[i + 1];
+        acc += (int32_t)w[i + 2] * (int32_t)x[i + 2];
+        acc += (int32_t)w[i + 3] * (int32_t)x[i + 3];
     }
     for (; i < n; i++) {
         acc += (int32_t)w[i] * (int32_t)x[i];
@@ -329,6 +334,12 @@ static int32_t policy_dot_s16(const int8_t *w, const int16_t *x, int32_t n, int3
 #define POLICY_FC_ROWS 2
 #else
 #define POLICY_FC_ROWS 1
+#if defined(__OPTIMIZE_SIZE__) && defined(__GNUC__) && !defined(__clang__)
+/* -Os: gcc hoists the requantization's constants 0 and 1 out of the row loop into two registers, which
+ * the dot product then lacks: kept in the loop, the Cortex-M3's frame is 16 B smaller (int8) and the
+ * code 8 B. */
+#define POLICY_FC_LOOP_ATTR __attribute__((optimize("no-move-loop-invariants")))
+#endif
 #endif
 #ifndef POLICY_FC_LOOP_ATTR
 #define POLICY_FC_LOOP_ATTR
