@@ -332,6 +332,11 @@ static int32_t policy_dot_s16(const int8_t *w, const int16_t *x, int32_t n, int3
 #endif
 #elif POLICY_FC_DSP || POLICY_FC_T1
 #define POLICY_FC_ROWS 2
+#if POLICY_FC_DSP && defined(POLICY_DTYPE_INT16) && POLICY_DTYPE_INT16 && defined(__GNUC__) && !defined(__clang__)
+/* Cortex-M4 -Os, int16 builds: the requantization's constants kept in the row loop (below), 12 B less
+ * code (int8 builds: 6 B more, not taken) */
+#define POLICY_FC_LOOP_ATTR __attribute__((optimize("no-move-loop-invariants")))
+#endif
 #else
 #define POLICY_FC_ROWS 1
 #if defined(__OPTIMIZE_SIZE__) && defined(__GNUC__) && !defined(__clang__)

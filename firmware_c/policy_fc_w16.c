@@ -52,6 +52,13 @@ static int32_t policy_dot_w16(const int16_t *w, const int16_t *x, int32_t n, int
 }
 #endif /* POLICY_DOT_DSP */
 
+/* the clamps: one SSAT on Cortex-M3 and up */
+#if defined(__ARM_FEATURE_SAT) && __ARM_FEATURE_SAT
+#define POLICY_W16_SAT(v, bits, lo, hi) __builtin_arm_ssat((v), (bits))
+#else
+#define POLICY_W16_SAT(v, bits, lo, hi) policy_clamp_i32((v), (lo), (hi))
+#endif
+
 static int32_t policy_requant_one(const policy_fc_q_params_t *p, int32_t o, int32_t acc)
 {
     const int neg = acc < 0;
@@ -62,7 +69,7 @@ void policy_fc_w16_s8(const policy_fc_q_params_t *p, const int16_t *x, int8_t *y
 {
     for (int32_t o = 0; o < p->n_out; o++) {
         const int32_t acc = policy_dot_w16(p->w16 + o * p->n_in, x, p->n_in, p->bias[o]);
-        y[o] = (int8_t)policy_clamp_i32(policy_requant_one(p, o, acc), -128, 127);
+        y[o] = (int8_t)POLICY_W16_SAT(policy_requant_one(p, o, acc), 8, -128, 127);
     }
 }
 
@@ -70,7 +77,7 @@ void policy_fc_w16_s16(const policy_fc_q_params_t *p, const int16_t *x, int16_t 
 {
     for (int32_t o = 0; o < p->n_out; o++) {
         const int32_t acc = policy_dot_w16(p->w16 + o * p->n_in, x, p->n_in, p->bias[o]);
-        y[o] = (int16_t)policy_clamp_i32(policy_requant_one(p, o, acc), -32768, 32767);
+        y[o] = (int16_t)POLICY_W16_SAT(policy_requant_one(p, o, acc), 16, -32768, 32767);
     }
 }
 
