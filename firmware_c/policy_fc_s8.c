@@ -524,27 +524,25 @@ __asm__(".pushsection .text.policy_fc_q_rows_s8,\"ax\",%progbits\n\t"
         "mov lr, r0\n"
         /* a block: lr = p, r7 = o */
         "1:\n\t"
-        "ldr r11, [lr, #0]\n\t"    /* n */
-        "ldr r10, [lr, #4]\n\t"
-        "ldr r5, [lr, #8]\n\t"
+        "ldm lr, {r8, r10, r11}\n\t" /* n, n_out, w */
         "sub r10, r10, r7\n\t"     /* rows left */
-        "mla r5, r7, r11, r5\n\t"  /* w0 = w + o n */
+        "mla r5, r7, r8, r11\n\t"  /* w0 = w + o n */
         "mov r6, r5\n\t"
         "cmp r10, #1\n\t"
         "ite gt\n\t"
-        "movgt r12, r11\n\t"       /* s = n: rows 0, 1 */
+        "movgt r12, r8\n\t"        /* s = n: rows 0, 1 */
         "movle r12, #0\n\t"        /* one row: s = 0 */
         "cmp r10, #3\n\t"
         "it ge\n\t"
-        "addge r6, r5, r11\n\t"    /* 3 rows: w2 = row 1 (rows 0, 1, 1, 2) */
+        "addge r6, r5, r8\n\t"     /* 3 rows: w2 = row 1 (rows 0, 1, 1, 2) */
         "it gt\n\t"
-        "addgt r6, r6, r11\n\t"    /* 4: w2 = row 2 */
+        "addgt r6, r6, r8\n\t"     /* 4: w2 = row 2 */
         "movs r0, #0\n\t"
         "movs r1, #0\n\t"
         "movs r2, #0\n\t"
         "movs r3, #0\n\t"
         "ldr r4, [sp, #4]\n\t"     /* xp = x */
-        "asrs r7, r11, #2\n\t"     /* quads */
+        "asrs r7, r8, #2\n\t"      /* quads */
         "beq 5f\n\t"
         "ldr r10, [sp, #12]\n\t"
         "cmp r10, #0\n\t"
@@ -599,8 +597,8 @@ __asm__(".pushsection .text.policy_fc_q_rows_s8,\"ax\",%progbits\n\t"
         "cmp r10, #4\n\t"
         "it gt\n\t"
         "movgt r10, #4\n\t"
-        "add r12, lr, #16\n\t"
-        "ldm r12, {r4, r5, r6, r8, r11, r12}\n\t" /* bias, m_pos, e_pos, m_neg, e_neg, z_out */
+        "add r9, lr, #16\n\t"
+        "ldm r9, {r4, r5, r6, r8, r11, r12}\n\t" /* bias, m_pos, e_pos, m_neg, e_neg, z_out */
         "sub r10, r10, #1\n\t"
         "lsl r10, r10, #8\n\t"
         "bfi r10, r12, #0, #8\n\t"
