@@ -20,15 +20,17 @@
  *     (x0, x1), (x2, x3) -> (x0, x2), (x1, x3)); per row one LDR, SXTB16, SXTB16 ROR #8 and two
  *     SMLAD. 4 rows per block at -O2 (13 registers; 23 / 24 instructions per 16 multiply-
  *     accumulates; int8 inputs 8 per loop iteration, the loop entered in its middle for an odd count
- *     of quads, int16 inputs (a first layer) 4; one copy of the loop per output type, the block's
- *     four requantizations inline for int8 outputs, in a loop for int16 outputs), 2 at -Os (10
- *     registers, a smaller frame and less code; one copy for every kernel). int16 builds build the
- *     loop for int16 inputs only.
+ *     of quads, int16 inputs (a first layer) 4; one copy of the loop per output type: for int8
+ *     outputs with double rounding the whole layer loop in assembly with one requantization for
+ *     every row (policy_fc_q_rows_s8 below), else the block's requantizations in C, inline for
+ *     int8 outputs, in a loop for int16 outputs), 2 at -Os (10 registers, a smaller frame and less
+ *     code; one copy for every kernel). int16 builds build the loop for int16 inputs only.
  *   Cortex-M0/M0+/M23 (Thumb-1): 2 rows per block. LDRSB / LDRSH take only a register offset, so one
  *     negative index, counted up to zero by the ADDS that ends the iteration, addresses the input
  *     and both rows from their end pointers: 9 instructions per 2 multiply-accumulates (int8; at -O2
  *     two inputs per iteration, 17 per 4), 10 for int16 inputs (their base steps by one as well).
- *   elsewhere (hosts with -DPOLICY_TILE_ROWS=1, Cortex-M3): portable C, one row unrolled by 4.
+ *   elsewhere (hosts with -DPOLICY_TILE_ROWS=1, Cortex-M3): portable C, one row unrolled by 4, the
+ *     products added one at a time.
  * -DPOLICY_NO_ASM (or -DPOLICY_NO_DSP for the DSP bodies) selects the portable C on any core.
  */
 #include "policy_kernels.h"
