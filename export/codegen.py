@@ -93,10 +93,12 @@ def weight_bytes(qm: dict) -> int:
 
 
 def scratch_bytes(qm: dict) -> int:
-    """Stack bytes of one decision's data buffers (policy.c): 2 activation buffers + raw + outputs."""
+    """Stack bytes of one decision's data buffers (policy.c) live at once: 2 activation buffers + the
+    inputs + outputs; the inputs: int32 raw[] and int16 q_in[] (integer builds), float x[] (float32: its
+    raw[] is converted into x[] before the layers run and shares their buffers' stack slot)."""
     act = {"int8": 1, "int16": 2, "float32": 4}[qm["dtype"]]
-    extra = 4 * qm["n_in"] if qm["dtype"] == "float32" else 2 * qm["n_in"]  # float x[] / int16 q_in[]
-    return 2 * qm["max_width"] * act + 4 * qm["n_in"] + 4 * qm["n_out"] + extra
+    inputs = 4 * qm["n_in"] if qm["dtype"] == "float32" else (4 + 2) * qm["n_in"]
+    return 2 * qm["max_width"] * act + inputs + 4 * qm["n_out"]
 
 
 def header_text(qm: dict) -> str:

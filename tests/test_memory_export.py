@@ -192,13 +192,13 @@ GOLDEN_MODEL = "36b3f79e55dc67ec34eacd9887e149409cea7d77647cb698a15149bb2e35e764
 # the header / json of the contract; the header last changed when sensor layouts added POLICY_KIND_GENERIC,
 # POLICY_N_SENSORS, POLICY_LAYOUT_PAPER, POLICY_N_BEAMS, POLICY_FOV_CDEG, POLICY_BEAM_ANGLES_CDEG_INIT,
 # POLICY_HAS_PHI, POLICY_HAS_GOAL_DIST, POLICY_GOAL_DIST_MAX_PX (lines added, nothing else differs); the json
-# last changed with the scan adapter's "scan_sector"
+# last changed with the scan adapter's "scan_sector" (float32: with its POLICY_SCRATCH_BYTES, raw[] not counted)
 GOLDEN = {("int8", "double"): ("e19eb41c3937f656d2c008c3a07235fcfec9a06d220cea6e34cc79475527ec7b",
                                "f241982b9c017fc30a5198b94b834a90591a6ddf79367141808cfd6161cdd05e"),
           ("int16", "single"): ("7349d3b4f439344b2d6d63815710ccdc7c241756da176a888b69c5fcfd80a22c",
                                 "87ce9f68a59c6082c090d8641bce79df43f268c4ee40141661c46d4807b88e44"),
-          ("float32", "double"): ("d73312698fe8b6a898ae6d0cd75985f45d2eea6272a9e6048016a3e92286c990",
-                                  "99956952a7a25afccc56bda57617d1672df6d23c7fdac472c87ed041c124c89b")}
+          ("float32", "double"): ("fda6ae65b6aa705defb55b3d31eb7c545f8d52e8e5d712adf4e6136daa595d75",
+                                  "472a97e94e283fbc35dbfb62ce02386db9029e9d7c1818a3231aa2205f3be21a")}
 
 
 def test_memoryless_header_bytes_unchanged(tmp_path):
