@@ -3,7 +3,8 @@
  * Beam i (0..16) points at -90 + 11.25 i deg. With d = clamp(range_i, 0, 4096) px, its hit point
  * one step ahead is hx = (d * C_i + 2^13) >> 14, hy = (d * S_i + 2^13) >> 14 (C_i, S_i: cos, sin
  * in Q14), and ahead is clear when every beam has (hx - step)^2 + hy^2 > (radius + margin)^2, exact for
- * every int16 parameter (the square of radius + margin is taken in 64 bits).
+ * every int16 parameter (32-bit arithmetic only; |radius + margin| clamped where its square exceeds
+ * every hit point's).
  * world/shield.py is the executable specification (bit-exact; tests/test_shield.py).
  * Points between beams are not seen: a lower collision rate, not a proof of safety.
  * Header-only (static inline: no extra source file to link), C99, no state, no floating point.
@@ -51,10 +52,17 @@ static inline int policy_shield_ahead_clear(const policy_shield_t *shield,
         3196, 6270, 9102, 11585, 13623, 15137, 16069, 16384};
 #define POLICY_SHIELD_RANGE(i) ranges[i]
 #endif
-    /* (radius + margin)^2 in 64 bits: up to 65534^2 for int16 parameters. Each beam's dist2 fits
-     * int32: |hx| <= 4096 + 32768, |hy| <= 4096, so hx^2 + hy^2 <= 1,375,731,712 < 2^31. */
-    const int64_t r = (int64_t)shield->radius_px + shield->margin_px;
-    const int64_t r2 = r * r;
+    /* Each beam's dist2 fits int32: |hx| <= 4096 + 32768, |hy| <= 4096, so hx^2 + hy^2 <=
+     * 1,375,731,712 < 2^31. |radius + margin| (<= 65536 for int16 parameters) is clamped to 46341,
+     * whose square (2,147,488,281) is above every dist2 and fits uint32: the same comparison. */
+    int32_t r = (int32_t)shield->radius_px + shield->margin_px;
+    if (r < 0) {
+        r = -r;
+    }
+    if (r > 46341) {
+        r = 46341;
+    }
+    const uint32_t r2 = (uint32_t)r * (uint32_t)r;
     int i;
     for (i = 0; i < POLICY_SHIELD_N_BEAMS; ++i) {
         int32_t d = POLICY_SHIELD_RANGE(i);
@@ -66,7 +74,7 @@ static inline int policy_shield_ahead_clear(const policy_shield_t *shield,
         }
         hx = ((d * c_q14[i] + (1 << 13)) >> 14) - shield->step_px;
         hy = (d * s_q14[i] + (1 << 13)) >> 14;
-        if ((int64_t)(hx * hx + hy * hy) <= r2) {
+        if ((uint32_t)(hx * hx + hy * hy) <= r2) {
             return 0;
         }
     }

@@ -71,3 +71,24 @@ def test_geometry():
 def test_float_ranges_round_like_the_float_entry():
     obs = np.array([[0.49, 0.5, 1.5, 499.6, 600.0, -3.0, np.nan] + [10.0] * 10 + [0.0]])
     assert ranges_px(obs)[0, :7].tolist() == [0, 1, 2, 500, 500, 0, 0]
+
+
+def test_c_equals_the_spec_at_extreme_parameters(lib):
+    """|radius + margin| near the hit points' largest distance (beam 8 at 4096 px with step -32768:
+    36,864 px), both signs, around the clamp of the C's square (46,341) and at the int16 ends."""
+    rng = np.random.default_rng(1)
+    R = np.concatenate([rng.integers(-32768, 32768, (3000, 17)), rng.integers(3000, 4097, (3000, 17))])
+    R[:, 8] = np.where(np.arange(len(R)) % 3 == 0, 4096, R[:, 8])
+    R = R.astype(np.int16)
+    cfgs = [(-32768, 32767, 4097), (-32768, 32767, 4096), (-32768, -32768, -4096), (-32768, -32768, -4095),
+            (-32768, 20000, 16864), (-32768, -20000, -16863), (0, 23170, 23170), (0, 23170, 23171),
+            (0, -23171, -23171), (10, 32767, 32767), (10, -32768, -32768), (32767, 0, 0), (-32768, 0, 1)]
+    seen = set()
+    for cfg in cfgs:
+        s = Shield(*cfg)
+        want = ahead_clear(R, *cfg)
+        got = np.array([lib.shield_clear(ctypes.byref(s), r.ctypes.data_as(ctypes.POINTER(ctypes.c_int16)))
+                        for r in R])
+        np.testing.assert_array_equal(got.astype(bool), want, err_msg=str(cfg))
+        seen.update(want.tolist())
+    assert seen == {True, False}
