@@ -52,7 +52,7 @@ import torch
 import torch.nn.functional as F
 
 from world.backend import Backend, run_shards
-from world.config import AHEAD, LEFT, N_ACTIONS, PAPER_LAYOUT, RIGHT, SensorLayout
+from world.config import LEFT, N_ACTIONS, PAPER_LAYOUT, RIGHT, SensorLayout
 from world.expert import Expert
 from world.metrics import MetricConfig, geodesic_field, spins
 from world.shield import DEFAULT_SHIELD, ahead_clear, ranges_px
