@@ -68,7 +68,7 @@ from world.planner import GeodesicField
 from world.render import render_map
 from world.sensors import observe
 from world.shield import DEFAULT_SHIELD
-from world.sim import COLLISION, RUNNING, STATUS_NAMES, SUCCESS, TIMEOUT
+from world.sim import COLLISION, GOAL_INPUTS, RUNNING, STATUS_NAMES, SUCCESS, TIMEOUT
 from world.families import FAMILIES, FamilyError, make_family_suite, parse_families
 from world.suite import make_suite
 from world.world import RobotConfig, World, apply_actions, sample_free_points, wrap_deg
@@ -85,7 +85,7 @@ SHARD_MAPS = 20  # default maps per shard (--shard-maps)
 # paper's task: the robot knows only where the goal is). route: the look-ahead point of a global route on
 # the known map (world.planner.GeodesicField.subgoal, recomputed at every decision): a map-based deployment,
 # a global planner feeding the policy (and APF / DWA alike) its next waypoint; success is still the map's goal.
-GOAL_INPUTS = ("goal", "route")
+# GOAL_INPUTS: world.sim's (training's rollouts sense the same way)
 CI_LEVEL = 0.95  # the collision-rate intervals
 _FAR = 1.0e6  # padding geometry lives here: never hit, never near
 
@@ -403,6 +403,20 @@ def model_layout(onnx_path: Path | None) -> SensorLayout:
 
     m = onnx.load(str(onnx_path), load_external_data=False)
     return layout_from_metadata({p.key: p.value for p in m.metadata_props}, str(onnx_path))
+
+
+def model_goal_input(onnx_path: Path | None) -> str:
+    """What the model was trained to read in phi / goal_dist: its ONNX metadata goal_input (training.train
+    --goal-input route writes it), "goal" for a model without the key or a path that is None or no file."""
+    if onnx_path is None or not Path(onnx_path).is_file():
+        return "goal"
+    import onnx
+
+    m = onnx.load(str(onnx_path), load_external_data=False)
+    g = {p.key: p.value for p in m.metadata_props}.get("goal_input", "goal")
+    if g not in GOAL_INPUTS:
+        raise ValueError(f"{onnx_path}: metadata goal_input {g!r}: must be one of {', '.join(GOAL_INPUTS)}")
+    return g
 
 
 def parse_network(spec: str) -> tuple[str, bool, bool] | None:
@@ -911,10 +925,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sample-seed", type=int, default=0,
                     help="the ~sample policies: episode i (its index in the run: suite maps, family maps, then map files) starts "
                          "from the xorshift32 state host_sim.binding.prng_seed(SAMPLE_SEED, i), its own stream")
-    ap.add_argument("--goal-input", default="goal", choices=GOAL_INPUTS,
+    ap.add_argument("--goal-input", default=None, choices=GOAL_INPUTS,
                     help="what phi (and goal_dist) point at, for every policy: goal = the map's goal (the paper's task); "
                          "route = the look-ahead point of a global route planned on the known map (a map-based "
-                         "deployment: global planner + local policy); success is always reaching the map's goal")
+                         "deployment: global planner + local policy); success is always reaching the map's goal. "
+                         "Default: what the model was trained with (its ONNX metadata goal_input), else goal")
     ap.add_argument("--out-dir", type=Path, default=Path("build/eval"), help="eval.json and the pictures go here")
     ap.add_argument("--max-steps", type=int, default=None, help="override RobotConfig.max_steps (decisions per episode, default 1500) for every map")
     ap.add_argument("--spin-window", type=int, default=MetricConfig.spin_window, help="spinning: window W (decisions)")
@@ -971,9 +986,15 @@ def main(argv: list[str] | None = None) -> int:
     onnx_path = a.onnx if a.onnx is not None else a.model.with_suffix(".onnx")
     try:
         layout = model_layout(onnx_path)
+        trained_goal_input = model_goal_input(onnx_path)
     except (LayoutError, OSError, ValueError) as e:
         print(f"evaluate: error: {e}", file=sys.stderr)
         return 2
+    if a.goal_input is None:
+        a.goal_input = trained_goal_input
+    elif a.goal_input != trained_goal_input:
+        print(f"evaluate: warning: --goal-input {a.goal_input}, but {onnx_path} was trained with goal input "
+              f"{trained_goal_input}", file=sys.stderr)
     if a.goal_input != "goal":
         print(f"evaluate: goal input {a.goal_input}: phi points at each robot's route subgoal on the known map", file=sys.stderr)
     print(f"evaluate: sensor layout {layout.describe()} (of {onnx_path if onnx_path.is_file() else 'the paper: no ONNX'})",

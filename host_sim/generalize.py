@@ -229,8 +229,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="folds in parallel (processes)")
     ap.add_argument("--goal-input", default="goal", choices=GOAL_INPUTS,
                     help="what phi points at in the evaluations (host_sim.evaluate --goal-input): goal = the map's goal "
-                         "(the paper's task); route = a global route's look-ahead point on the known map. Training is "
-                         "the same; a fold trained before is reused, only evaluated again; route writes *-route files")
+                         "(the paper's task); route = a global route's look-ahead point on the known map. Training "
+                         "is not changed by it (train with a route too: --train-arg=--goal-input --train-arg=route); "
+                         "a fold trained before is reused, only evaluated again; route writes *-route files")
     ap.add_argument("--out-dir", type=Path, default=Path("build/generalize"))
     a = ap.parse_args(argv)
     try:

@@ -133,3 +133,53 @@ def test_veto_loss_pushes_ahead_down_only_where_the_shield_vetoes():
     assert ahead[4.0][1] > 0.95  # the clear rows keep their label
     with pytest.raises(DaggerError, match="veto weight -1"):
         finetune(model, X, y, epochs=1, veto_weight=-1.0)
+
+
+def test_route_goal_input_rows_sense_the_subgoal_and_keep_the_teachers_labels():
+    """goal_input "route": every row's phi points at the route subgoal of its pose (world.sim.BatchSim), the
+    ranges and the teacher's labels are those of the same poses in goal mode; a wall between start and goal
+    makes the two phis differ."""
+    from world.planner import GeodesicField
+    from world.world import make_world, wrap_deg
+
+    torch.set_num_threads(1)
+    wall = np.array([[490, 150], [510, 150], [510, 650], [490, 650]], dtype=np.float64)
+    worlds = [("walled", make_world([], [wall], (300, 400, 0.0), (700, 400)))] + tiny_worlds()[:1]
+    teacher = TeacherConfig()
+    d = noisy_expert_rollouts(worlds, np.random.default_rng(0), 0.2, starts_per_map=2, per_episode=30,
+                              max_steps=60, teacher=teacher, goal_input="route")
+    robot = RobotConfig()
+    differ = 0
+    for wi, (_, w) in enumerate(worlds):
+        m = d.world_index == wi
+        P = d.poses[m]
+        g = GeodesicField.for_world(w, robot).subgoal(P[:, :2])
+        phi = wrap_deg(np.rad2deg(np.arctan2(g[:, 1] - P[:, 1], g[:, 0] - P[:, 0])) - P[:, 2])
+        phi = np.where(phi < -179.9995, phi + 360, phi)
+        np.testing.assert_allclose(d.X[m, 17], phi, atol=1e-9)
+        np.testing.assert_allclose(d.X[m, :17], observe(w, P)[:, :17])
+        np.testing.assert_array_equal(teacher.label(teacher.expert(w, robot), P, d.prev_actions[m, 0]), d.y[m])
+        goal_phi = observe(w, P)[:, 17]
+        differ += int((np.abs(wrap_deg(goal_phi - d.X[m, 17])) > 5.0).sum())
+    assert differ > 0
+    with pytest.raises(ValueError, match="goal_input 'map'"):
+        closed_loop_rows(worlds[:1], None, np.random.default_rng(0), teacher, goal_input="map")
+
+
+def test_route_goal_input_reaches_the_validation_episodes():
+    """evaluate(goal_input=) drives with the subgoal: the same policy gets other phis, so on the walled map a
+    net that goes where phi points reaches the goal in route mode only."""
+    from world.world import make_world
+
+    wall = np.array([[490, 150], [510, 150], [510, 650], [490, 650]], dtype=np.float64)
+    w = make_world([], [wall], (300, 400, 0.0), (700, 400))
+
+    class Homing:
+        """Turns toward phi (10 deg band), else ahead: reaches whatever point phi names in an open field."""
+        def __call__(self, poses, obs):
+            phi = obs[:, 17]
+            return np.where(phi > 10, 1, np.where(phi < -10, 2, 0))
+
+    res = {m: evaluate([("walled", w)], Homing(), RobotConfig(max_steps=400), goal_input=m)["episodes"][0]["status"]
+           for m in ("goal", "route")}
+    assert res == {"goal": "collision", "route": "success"}

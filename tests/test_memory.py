@@ -2,6 +2,8 @@
 rows, the map mix, and `python -m training.train --preset demo` end to end (k = 1, DAgger, ONNX, visited.csv)."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import json
 
 import numpy as np
@@ -195,6 +197,29 @@ def test_trainer_memory_path_end_to_end_small(tmp_path, syn_csv, capsys):
     assert "--val-fraction" in capsys.readouterr().err
     assert main(args[:6] + ["--map-mix", "U:1,cave:2", "--out-dir", str(tmp_path / "bad")]) == 2
     assert "'cave'" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+
+
+def test_trainer_route_goal_input_is_recorded_and_read_back(tmp_path, syn_csv, capsys):
+    """--goal-input route: the config, the checkpoint and the ONNX metadata say so, host_sim.evaluate takes it as
+    its default goal input; the goal-input default records no key (the shipped recipe's bytes stay)."""
+    from host_sim.evaluate import model_goal_input
+    from training.model import load_checkpoint
+    from training.train import LOOP_PRESETS, TrainError, build_parser, config_from_args, main
+
+    ap = build_parser()
+    assert config_from_args(ap.parse_args(["--goal-input", "route"])).goal_input == "route"
+    assert "goal_input" not in LOOP_PRESETS["default"].to_dict()
+    with pytest.raises(TrainError, match="goal_input 'map'"):
+        replace(LOOP_PRESETS["demo"], goal_input="map")
+    out = tmp_path / "route"
+    assert main(["--preset", "demo", "--data", str(syn_csv), "--seed", "0", "--out-dir", str(out), "--goal-input", "route"]
+                + TINY_LOOP) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    _, ckpt = load_checkpoint(out / "policy.pt")
+    assert m["train_config"]["goal_input"] == ckpt["train_config"]["goal_input"] == "route"
+    meta = {p.key: p.value for p in onnx.load(str(out / "policy.onnx")).metadata_props}
+    assert meta["goal_input"] == "route" and model_goal_input(out / "policy.onnx") == "route"
+    assert model_goal_input(None) == "goal" and model_goal_input(tmp_path / "none.onnx") == "goal"
 
 
 @pytest.mark.slow  # two trainings, about a minute: .ci/run runs it after make test (tests/test_sensor_layout.py's

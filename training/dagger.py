@@ -37,6 +37,10 @@ Sensors: the rows' observations follow a sensor layout (world.config.SensorLayou
 `layout`, default the driving net's (TorchPolicy.layout) or, for the teacher, the paper's; evaluate
 drives a policy with the sensors of its `layout` attribute (the paper's if it has none).
 
+Goal input (goal_input of closed_loop_rows, sharded_rows, evaluate, LoopSettings; world.sim.GOAL_INPUTS):
+"goal" senses phi / goal_dist toward the map's goal, "route" toward the route subgoal of each pose
+(world.sim.BatchSim); the teacher's labels are the same either way.
+
 Spinning is world.metrics.spins (one definition for training and evaluation): a window of
 MetricConfig.spin_window decisions with >= 360 deg of rotation and < 20 px of geodesic progress.
 """
@@ -199,10 +203,12 @@ class OnPolicyData:
 def closed_loop_rows(worlds: Sequence[tuple[str, World]], driver, rng: np.random.Generator,
                      teacher: TeacherConfig = TeacherConfig(), noise: float = 0.0, robot: RobotConfig = RobotConfig(),
                      starts_per_map: int = 4, per_episode: int = 200, max_steps: int = 600,
-                     near_per_map: int = 0, layout: SensorLayout | None = None) -> OnPolicyData:
+                     near_per_map: int = 0, layout: SensorLayout | None = None,
+                     goal_input: str = "goal") -> OnPolicyData:
     """Drive each world from its start + near_per_map poses around it + random starts and label
     every visited state with the teacher given the executed history. The rows' observations are of
-    `layout` (None: the driver's `layout`, else the paper's).
+    `layout` (None: the driver's `layout`, else the paper's), their phi / goal_dist toward the goal or, with
+    goal_input "route", toward the route subgoal (world.sim.BatchSim); the labels are the teacher's either way.
 
     driver: None (the teacher drives) or a TorchPolicy-like callable (reset(B), (poses, obs) ->
     actions; the learner drives: DAgger). With noise > 0 a share of the executed actions is
@@ -219,7 +225,7 @@ def closed_loop_rows(worlds: Sequence[tuple[str, World]], driver, rng: np.random
         starts = np.concatenate([w.start[None, :], near_starts(w, ex.field, rng, near_per_map, robot),
                                  random_starts(w, ex.field, rng, starts_per_map - 1, robot)])
         B = starts.shape[0]
-        sim = BatchSim(w, starts, rb, layout=layout)
+        sim = BatchSim(w, starts, rb, layout=layout, goal_input=goal_input)
         if driver is not None and hasattr(driver, "reset"):
             driver.reset(B)
         hist = np.full((B, 2), -1, dtype=np.int64)
@@ -291,7 +297,8 @@ def rollout_shard(payload: dict) -> dict:
 def sharded_rows(worlds: Sequence[tuple[str, World]], driver, seed: int, backend: Backend,
                  teacher: TeacherConfig = TeacherConfig(), noise: float = 0.0, robot: RobotConfig = RobotConfig(),
                  starts_per_map: int = 4, per_episode: int = 200, max_steps: int = 600,
-                 near_per_map: int = 0, layout: SensorLayout | None = None) -> OnPolicyData:
+                 near_per_map: int = 0, layout: SensorLayout | None = None,
+                 goal_input: str = "goal") -> OnPolicyData:
     """closed_loop_rows with one shard per map on the backend: map j draws its starts, noise and subsample
     from default_rng(SeedSequence([seed, j])), so the rows are the same for every backend and worker count
     (and differ from closed_loop_rows' one stream over the maps). driver: None or an argmax TorchPolicy."""
@@ -299,7 +306,8 @@ def sharded_rows(worlds: Sequence[tuple[str, World]], driver, seed: int, backend
     if layout is None:
         layout = getattr(driver, "layout", None) or PAPER_LAYOUT
     kw = {"teacher": teacher, "noise": noise, "robot": robot, "starts_per_map": starts_per_map,
-          "per_episode": per_episode, "max_steps": max_steps, "near_per_map": near_per_map, "layout": layout}
+          "per_episode": per_episode, "max_steps": max_steps, "near_per_map": near_per_map, "layout": layout,
+          "goal_input": goal_input}
     payloads = [{"world": (t, _bare(w)), "driver": spec, "seed": np.random.SeedSequence([seed, j]), "kw": kw}
                 for j, (t, w) in enumerate(worlds)]
     run = run_shards("training.dagger:rollout_shard", payloads, backend, desc="rollouts", progress=None)
@@ -315,11 +323,13 @@ def sharded_rows(worlds: Sequence[tuple[str, World]], driver, seed: int, backend
 def noisy_expert_rollouts(worlds: Sequence[tuple[str, World]], rng: np.random.Generator, noise: float,
                           robot: RobotConfig = RobotConfig(), starts_per_map: int = 4, per_episode: int = 150,
                           max_steps: int = 600, teacher: TeacherConfig = TeacherConfig(),
-                          near_per_map: int = 0, layout: SensorLayout = PAPER_LAYOUT) -> OnPolicyData:
+                          near_per_map: int = 0, layout: SensorLayout = PAPER_LAYOUT,
+                          goal_input: str = "goal") -> OnPolicyData:
     """The teacher drives, a share `noise` of the executed actions is random; rows keep the executed
-    history (prev_actions, last first) and the teacher's label of each visited state (sensors of `layout`)."""
+    history (prev_actions, last first) and the teacher's label of each visited state (sensors of `layout`,
+    goal input `goal_input`)."""
     return closed_loop_rows(worlds, None, rng, teacher, noise, robot, starts_per_map, per_episode, max_steps,
-                            near_per_map, layout)
+                            near_per_map, layout, goal_input)
 
 
 # --------------------------------------------------------------------------- evaluation
@@ -328,13 +338,14 @@ EVAL_SHARD_MAPS = 10  # maps per shard of a sharded evaluate()
 
 
 def _episodes(worlds: Sequence[tuple[str, World]], policy: Policy, robot: RobotConfig, metric: MetricConfig,
-              keep_paths: bool) -> tuple[list[dict[str, Any]], list[np.ndarray]]:
+              keep_paths: bool, goal_input: str = "goal") -> tuple[list[dict[str, Any]], list[np.ndarray]]:
     eps = []
     paths = []
     for tier, w in worlds:
         if hasattr(policy, "reset"):
             policy.reset(1)
-        r = rollout_batch(w, policy, w.start[None, :], robot, layout=getattr(policy, "layout", None) or PAPER_LAYOUT)
+        r = rollout_batch(w, policy, w.start[None, :], robot, layout=getattr(policy, "layout", None) or PAPER_LAYOUT,
+                          goal_input=goal_input)
         path = r["paths"][0]
         geo = geodesic_field(w, robot).cost_to_go(path[:, :2])
         eps.append({"tier": tier, "status": r["status"][0], "steps": int(r["steps"][0]),
@@ -349,7 +360,7 @@ def eval_shard(payload: dict) -> dict:
     torch.set_num_threads(1)
     d = payload["driver"]
     eps, paths = _episodes(payload["worlds"], TorchPolicy(d["net"], shield=d["shield"]), payload["robot"],
-                           payload["metric"], payload["keep_paths"])
+                           payload["metric"], payload["keep_paths"], payload.get("goal_input", "goal"))
     out: dict[str, Any] = {"eps": eps}
     if payload["keep_paths"]:
         out["paths"] = np.concatenate(paths)
@@ -359,22 +370,23 @@ def eval_shard(payload: dict) -> dict:
 
 def evaluate(worlds: Sequence[tuple[str, World]], policy: Policy, robot: RobotConfig = RobotConfig(),
              metric: MetricConfig = MetricConfig(), keep_paths: bool = False,
-             backend: Backend | None = None) -> dict[str, Any]:
-    """One episode per map from its start pose -> rates overall and per tier (+ per-episode records).
+             backend: Backend | None = None, goal_input: str = "goal") -> dict[str, Any]:
+    """One episode per map from its start pose -> rates overall and per tier (+ per-episode records);
+    phi / goal_dist sensed toward goal_input's point (world.sim.GOAL_INPUTS).
     Spinning: world.metrics.spins on the geodesic distance of world.metrics.geodesic_field.
     backend: the maps in shards of EVAL_SHARD_MAPS on it (an argmax TorchPolicy only: every map's episode
     is independent, so the figures equal the sequential run's); None, or another policy: in this process."""
     if backend is not None and isinstance(policy, TorchPolicy) and policy.mode == "argmax":
         spec = _driver_spec(policy)
         payloads = [{"worlds": [(t, _bare(w)) for t, w in worlds[a:a + EVAL_SHARD_MAPS]], "driver": spec,
-                     "robot": robot, "metric": metric, "keep_paths": keep_paths}
+                     "robot": robot, "metric": metric, "keep_paths": keep_paths, "goal_input": goal_input}
                     for a in range(0, len(worlds), EVAL_SHARD_MAPS)]
         parts = run_shards("training.dagger:eval_shard", payloads, backend, desc="dagger eval", progress=False,
                            log=lambda m: None).results
         eps = [e for p in parts for e in p["eps"]]
         paths = [q for p in parts if keep_paths for q in np.split(np.asarray(p["paths"]), np.cumsum(p["path_steps"])[:-1])]
     else:
-        eps, paths = _episodes(worlds, policy, robot, metric, keep_paths)
+        eps, paths = _episodes(worlds, policy, robot, metric, keep_paths, goal_input)
     out = summarize(eps)
     out["per_tier"] = {t: summarize([e for e in eps if e["tier"] == t]) for t in dict.fromkeys(e["tier"] for e in eps)}
     out["episodes"] = eps
@@ -487,6 +499,7 @@ class LoopSettings:
     shield_eval: dict[str, int] | None = None  # the rounds are evaluated / selected through this shield
     select: str = "best"  # "best" on the evaluation suite, or "last"
     veto_weight: float = 0.0  # finetune's weight of the shield-veto loss (0: off)
+    goal_input: str = "goal"  # what the rollouts' and evaluations' phi / goal_dist point at (world.sim.GOAL_INPUTS)
     # None: the rounds' rollouts draw from the loop's one rng stream, map after map, in this process; a
     # world/backend.py Backend: one shard per map (sharded_rows, map j seeded [round seed, j], the round seed
     # one draw of the loop's rng) and the evaluations in shards; equal rows for every backend and worker count
@@ -517,7 +530,7 @@ def dagger_rounds(model: PolicyNet, data: OnPolicyData, test: np.ndarray, s: Loo
     hist: list[dict[str, Any]] = []
 
     def record(it: int, new_rows: int, rollouts: dict[str, int] | None) -> None:
-        r = evaluate(ev, TorchPolicy(model, shield=s.shield_eval), robot, backend=s.backend)
+        r = evaluate(ev, TorchPolicy(model, shield=s.shield_eval), robot, backend=s.backend, goal_input=s.goal_input)
         Xf = data.features(k)
         hist.append({"iter": it, "rows": int(len(data.y)), "new_rows": new_rows, "rollouts": rollouts,
                      "test_accuracy": accuracy(model, Xf[test], data.y[test]),
@@ -532,10 +545,11 @@ def dagger_rounds(model: PolicyNet, data: OnPolicyData, test: np.ndarray, s: Loo
         maps = mixed_worlds(s.maps_per_round, s.map_seed + it, mix, robot)
         if s.backend is None:
             d = closed_loop_rows(maps, driver, rng, s.teacher, 0.0, robot, s.starts_per_map, s.per_episode,
-                                 s.max_steps, near_per_map=s.near_starts)
+                                 s.max_steps, near_per_map=s.near_starts, goal_input=s.goal_input)
         else:
             d = sharded_rows(maps, driver, int(rng.integers(2**63)), s.backend, s.teacher, 0.0, robot,
-                             s.starts_per_map, s.per_episode, s.max_steps, near_per_map=s.near_starts)
+                             s.starts_per_map, s.per_episode, s.max_steps, near_per_map=s.near_starts,
+                             goal_input=s.goal_input)
         data = data.concat(d)
         test = np.concatenate([test, rng.random(len(d.y)) < 0.1])
         Xf = data.features(k)

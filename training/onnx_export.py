@@ -124,6 +124,9 @@ def build_metadata(model: PolicyNet, ckpt: dict[str, Any]) -> dict[str, str]:
         "torch_version": str(torch.__version__),
         "opset": OPSET,
     }
+    goal_input = (ckpt.get("train_config") or {}).get("goal_input", "goal")
+    if goal_input != "goal":  # phi / goal_dist point at a route subgoal (training.train --goal-input); absent: the goal
+        meta["goal_input"] = goal_input
     if cfg.phi_scale != PHI_SCALE:
         meta["warning"] = f"phi_scale differs from world.config ({PHI_SCALE})"
     return {k: (v if isinstance(v, str) else json.dumps(v)) for k, v in meta.items()}

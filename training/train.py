@@ -58,6 +58,7 @@ from world.backend import Backend, add_backend_args, backend_from_args
 from world.config import LABELS, N_ACTIONS, PAPER_LAYOUT, SensorLayout
 from world.fileio import atomic_write_text, sha256_file
 from world.shield import DEFAULT_SHIELD
+from world.sim import GOAL_INPUTS
 from world.world import RobotConfig
 from world.families import FAMILIES, FamilyError, parse_families
 from training import dagger as dg
@@ -498,6 +499,8 @@ class LoopConfig:
     shield: bool = True  # ship the policy with world.shield.DEFAULT_SHIELD: rounds evaluated, states visited through it
     shield_rollouts: bool = False  # the DAgger learner drives through the shield too
     veto_weight: float = 0.0  # the shield's veto distilled into the net (training.dagger.veto_loss; 0: off)
+    goal_input: str = "goal"  # what phi / goal_dist of every rollout point at (world.sim.GOAL_INPUTS): the map's goal,
+    # or "route": the route subgoal on the known map (the deployment of host_sim.evaluate --goal-input route)
     visited_maps: int = 20
     visited_starts: int = 10
 
@@ -525,6 +528,8 @@ class LoopConfig:
                 raise TrainError(f"{name}={getattr(self, name)} must be >= 0")
         if not 0.0 <= self.noise <= 1.0:
             raise TrainError(f"noise={self.noise} must be in [0, 1]")
+        if self.goal_input not in GOAL_INPUTS:
+            raise TrainError(f"goal_input {self.goal_input!r}: use one of {', '.join(GOAL_INPUTS)}")
         if not self.veto_weight >= 0.0:
             raise TrainError(f"veto_weight={self.veto_weight} must be >= 0")
         if self.select not in ("best", "last"):
@@ -543,6 +548,8 @@ class LoopConfig:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["hidden"] = list(self.hidden)
+        if d["goal_input"] == "goal":  # the default is the absent key: a goal-input recipe's records keep their bytes
+            del d["goal_input"]
         return d
 
 
@@ -573,10 +580,12 @@ def train_closed_loop(cfg: LoopConfig, seed: int = 0, log=print,
     start_maps = dg.mixed_worlds(cfg.maps, seed * 1000 + 500, mix, robot)
     if backend is None:
         d = dg.noisy_expert_rollouts(start_maps, rng, cfg.noise, robot, cfg.starts_per_map, cfg.per_episode,
-                                     teacher=cfg.teacher, near_per_map=cfg.near_starts, layout=layout)
+                                     teacher=cfg.teacher, near_per_map=cfg.near_starts, layout=layout,
+                                     goal_input=cfg.goal_input)
     else:
         d = dg.sharded_rows(start_maps, None, int(rng.integers(2**63)), backend, cfg.teacher, cfg.noise, robot,
-                            cfg.starts_per_map, cfg.per_episode, 600, cfg.near_starts, layout=layout)
+                            cfg.starts_per_map, cfg.per_episode, 600, cfg.near_starts, layout=layout,
+                            goal_input=cfg.goal_input)
     test = np.random.default_rng([8, seed, k]).random(len(d.y)) < 0.1
     log(f"train[{cfg.preset}] k={k}: {len(d.y)} closed-loop rows from the teacher ({cfg.teacher}, noise {cfg.noise}) "
         f"on {cfg.maps} maps [{time.perf_counter() - t0:.0f} s]")
@@ -588,7 +597,7 @@ def train_closed_loop(cfg: LoopConfig, seed: int = 0, log=print,
                          starts_per_map=cfg.starts_per_map, near_starts=cfg.near_starts, per_episode=cfg.per_episode,
                          teacher=cfg.teacher, ft_epochs=cfg.ft_epochs, ft_lr=cfg.ft_lr, batch=cfg.batch_size, seed=seed,
                          shield_rollouts=shield if cfg.shield_rollouts else None, shield_eval=shield, select=cfg.select,
-                         backend=backend, veto_weight=cfg.veto_weight)
+                         backend=backend, veto_weight=cfg.veto_weight, goal_input=cfg.goal_input)
     res = dg.dagger_rounds(model, d, test, st, rng, ev, robot, log=log)
     log(f"train[{cfg.preset}] k={k}: final model = round {res.selected} ({cfg.select}: success, then fewest "
         f"collisions, on the {cfg.eval_maps} maps of seed {cfg.eval_seed}, a validation suite: quote make eval's)")
@@ -600,7 +609,8 @@ def train_closed_loop(cfg: LoopConfig, seed: int = 0, log=print,
         if name == ("argmax+shield" if shield else "argmax"):
             r = res.history[res.selected]["eval"]  # the selection's own row
         else:
-            r = dg.evaluate(ev, TorchPolicy(res.model, mode, seed=seed, shield=sh), robot, backend=backend)
+            r = dg.evaluate(ev, TorchPolicy(res.model, mode, seed=seed, shield=sh), robot, backend=backend,
+                            goal_input=cfg.goal_input)
             r = {kk: v for kk, v in r.items() if kk != "episodes"}
         finals[name] = r
         log(dg.fmt_row(f"final {name}", r))
@@ -660,7 +670,8 @@ def finish(out_dir: Path, seed: int, visited_maps: int, visited_starts: int, log
         f"{fig['max_abs_probs_diff']:.3g}")
     net, ckpt = load_checkpoint(out_dir / "policy.pt")
     vis = write_visited(net, out_dir / "visited.csv", visited_maps, visited_starts, seed, shield=ckpt.get("shield"),
-                        source=str(out_dir / "policy.pt"))
+                        source=str(out_dir / "policy.pt"),
+                        goal_input=(ckpt.get("train_config") or {}).get("goal_input", "goal"))
     log(f"visited: {vis['rows']} distinct closed-loop states on {visited_maps} maps x {visited_starts} starts -> "
         f"{vis['path']} [{vis['seconds']} s]")
     mp = out_dir / "metrics.json"
@@ -700,7 +711,7 @@ SUPERVISED_OPTS = ("subset", "train_fraction", "val_fraction", "lr_schedule", "p
 LOOP_OPTS = ("n_prev", "maps", "dagger_maps", "rounds", "map_mix", "starts_per_map", "near_starts", "per_episode",
              "noise", "band", "stop_band", "safety", "ft_epochs", "ft_lr", "eval_maps", "eval_seed", "eval_families",
              "eval_family_maps", "select",
-             "shield", "shield_rollouts", "veto_weight")
+             "shield", "shield_rollouts", "veto_weight", "goal_input")
 SHARED_OPTS = ("epochs", "lr", "batch_size", "hidden", "activation")
 
 
@@ -772,6 +783,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="weight of the shield-veto loss (training.dagger.veto_loss): in every training row where the "
                         "deployed shield would veto ahead, -log(1 - p_ahead) is added, so the bare network learns the "
                         "veto itself (0 = off)")
+    g.add_argument("--goal-input", choices=GOAL_INPUTS,
+                   help="what phi / goal_dist point at in every rollout and validation episode: goal (the map's goal, "
+                        "the paper's task) or route (the look-ahead point of the global route on the known map, "
+                        "world.planner.GeodesicField.subgoal; deploy with host_sim.evaluate --goal-input route); the "
+                        "teacher's labels are the same either way; the ONNX records it (metadata goal_input)")
     add_backend_args(ap, optional=True, title="parallel backend of the closed-loop presets' rollouts and evaluations "
                      "(world/backend.py): any of these shards the rollouts per map, each map seeded by its own stream, "
                      "equal bytes for every backend and worker count; without them the rollouts draw from one stream "

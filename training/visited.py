@@ -42,9 +42,9 @@ VISITED_TAG = 0xCA1B  # seed tag of the calibration maps (parity's tier 3 uses 0
 
 
 def visited_states(model, maps: int = 20, starts: int = 10, seed: int = 0, progress: bool = False,
-                   shield=None) -> np.ndarray:
+                   shield=None, goal_input: str = "goal") -> np.ndarray:
     """(N, 18 + 3k) float64 network inputs the model meets driving itself (TorchPolicy argmax,
-    through `shield` if given: a world.shield.Shield or its parameters)."""
+    through `shield` if given: a world.shield.Shield or its parameters; phi toward goal_input's point)."""
     pol = TorchPolicy(model, "argmax", shield=shield)
     k, ns = pol.k, pol.layout.n_inputs
     robot = RobotConfig()
@@ -57,7 +57,7 @@ def visited_states(model, maps: int = 20, starts: int = 10, seed: int = 0, progr
     for w in it:
         world = generate_world(np.random.SeedSequence([seed, VISITED_TAG, w]), robot=robot)
         st = episode_starts(world, np.random.default_rng([seed, VISITED_TAG, w]), starts, robot)
-        sim = BatchSim(world, st, robot, layout=pol.layout)
+        sim = BatchSim(world, st, robot, layout=pol.layout, goal_input=goal_input)
         pol.reset(len(st))
         obs = sim.observe()
         seen: set[tuple] = set()
@@ -76,10 +76,10 @@ def visited_states(model, maps: int = 20, starts: int = 10, seed: int = 0, progr
 
 
 def write_visited(model, out: Path, maps: int = 20, starts: int = 10, seed: int = 0, shield=None,
-                  progress: bool = False, source: str = "") -> dict:
+                  progress: bool = False, source: str = "", goal_input: str = "goal") -> dict:
     """visited_states -> a dataset CSV at out (+ sidecar). -> {"path", "rows", "seconds"}."""
     t = time.perf_counter()
-    X = visited_states(model, maps, starts, seed, progress=progress, shield=shield)
+    X = visited_states(model, maps, starts, seed, progress=progress, shield=shield, goal_input=goal_input)
     lay = model.config.layout
     if lay.phi:
         p = lay.phi_index

@@ -9,6 +9,11 @@ order: collision (its disc touches an obstacle or a wall: clearance <= radius), 
 (centre within epsilon of the goal, eq. 4), truncation (max_steps decisions taken).
 The sensors follow `layout` (world.config.SensorLayout; default the paper's 17 x 180 deg + phi:
 (B, 18) d1..d17, phi).
+
+goal_input (GOAL_INPUTS): what phi and goal_dist point at. "goal": the map's goal (the paper's task).
+"route": each robot's look-ahead point on the global route of the known map
+(world.planner.GeodesicField.for_world(world, robot).subgoal, taken at every observation): a global
+planner feeding the policy its next waypoint. Success is the map's goal in both.
 """
 from __future__ import annotations
 
@@ -17,22 +22,27 @@ from typing import Callable
 import numpy as np
 
 from world.config import PAPER_LAYOUT, SensorLayout
+from world.planner import GeodesicField
 from world.sensors import observe
 from world.world import RobotConfig, World, apply_actions, clearance
 
 RUNNING, SUCCESS, COLLISION, TIMEOUT = 0, 1, 2, 3
 STATUS_NAMES: tuple[str, ...] = ("running", "success", "collision", "timeout")
 
+GOAL_INPUTS = ("goal", "route")
 Policy = Callable[[np.ndarray, np.ndarray | None], np.ndarray]  # (poses (B,3), obs (B, n_inputs) or None) -> actions (B,)
 
 
 class BatchSim:
     def __init__(self, world: World, poses: np.ndarray, robot: RobotConfig = RobotConfig(),
                  goal: np.ndarray | None = None, d_max: float | None = None,
-                 layout: SensorLayout = PAPER_LAYOUT) -> None:
+                 layout: SensorLayout = PAPER_LAYOUT, goal_input: str = "goal") -> None:
+        if goal_input not in GOAL_INPUTS:
+            raise ValueError(f"goal_input {goal_input!r}: must be one of {', '.join(GOAL_INPUTS)}")
         self.world, self.robot, self.layout = world, robot, layout
         self.d_max = layout.d_max_px if d_max is None else d_max
         self.goal = np.asarray(world.goal if goal is None else goal, dtype=np.float64).reshape(2)
+        self.route = GeodesicField.for_world(world, robot, goal=self.goal) if goal_input == "route" else None
         self.poses = np.array(poses, dtype=np.float64).reshape(-1, 3)
         B = self.poses.shape[0]
         self.steps = np.zeros(B, dtype=np.int64)
@@ -56,8 +66,10 @@ class BatchSim:
         return self.status == RUNNING
 
     def observe(self) -> np.ndarray:
-        """(B, layout.n_inputs): d1..dN (px) [, phi (deg)] [, goal_dist (px)] of every robot (running or not)."""
-        return observe(self.world, self.poses, self.goal, self.d_max, self.layout)
+        """(B, layout.n_inputs): d1..dN (px) [, phi (deg)] [, goal_dist (px)] of every robot (running or not);
+        phi / goal_dist toward the goal, or with goal_input "route" toward each robot's route subgoal."""
+        g = self.goal if self.route is None else self.route.subgoal(self.poses[:, :2])
+        return observe(self.world, self.poses, g, self.d_max, self.layout)
 
     def step(self, actions: np.ndarray, sense: bool = True) -> tuple[np.ndarray | None, np.ndarray]:
         """Apply eq. 18 to the running robots; returns (obs (B, 18) or None, status (B,))."""
@@ -82,9 +94,10 @@ def rollout(world: World, policy: Policy, robot: RobotConfig = RobotConfig(), st
 
 
 def rollout_batch(world: World, policy: Policy, starts: np.ndarray, robot: RobotConfig = RobotConfig(),
-                  sense: bool = True, layout: SensorLayout = PAPER_LAYOUT) -> dict:
-    """Drive B robots at once (sensors of `layout`); returns paths (list of (T_i+1, 3)), actions, status names, steps (B,)."""
-    sim = BatchSim(world, starts, robot, layout=layout)
+                  sense: bool = True, layout: SensorLayout = PAPER_LAYOUT, goal_input: str = "goal") -> dict:
+    """Drive B robots at once (sensors of `layout`, goal input `goal_input`); returns paths (list of (T_i+1, 3)),
+    actions, status names, steps (B,)."""
+    sim = BatchSim(world, starts, robot, layout=layout, goal_input=goal_input)
     B = sim.poses.shape[0]
     hist = [sim.poses.copy()]
     acts = []
