@@ -146,10 +146,10 @@ eval: setup $(call esc,$(MODEL)) $(call fw_lib,int8) ## the shipped policy as in
 	  $(if $(FAMILIES),--families $(FAMILIES) --family-n $(or $(FAMILY_N),100)) $(if $(GOAL_INPUT),--goal-input $(GOAL_INPUT))
 
 # leave-one-family-out (host_sim/generalize.py): one training per held-out map family; long (see host_sim/README.md)
-eval-generalize: setup $(DATA) ## train without each map family, evaluate on it (GEN_FAMILIES=all GEN_N=100 maps, GEN_WORKERS=2, GEN_GOAL_INPUT=goal|route: re-evaluates trained folds) -> build/generalize/ table + pictures (long: one training per family)
+eval-generalize: setup $(DATA) ## train without each map family, evaluate on it (GEN_FAMILIES=all GEN_N=100 maps, GEN_WORKERS=2, GEN_GOAL_INPUT=goal|route: re-evaluates trained folds; GEN_ARGS= more options, e.g. --train-arg=--goal-input --train-arg=route) -> build/generalize/ table + pictures (long: one training per family)
 	$(PY) -m host_sim.generalize --families $(or $(GEN_FAMILIES),all) --n $(or $(GEN_N),100) --seed $(SEED) \
 	  --preset $(PRESET) --data $(DATA) --workers $(or $(GEN_WORKERS),2) --out-dir $(BUILD)/generalize \
-	  $(if $(GEN_GOAL_INPUT),--goal-input $(GEN_GOAL_INPUT))
+	  $(if $(GEN_GOAL_INPUT),--goal-input $(GEN_GOAL_INPUT)) $(GEN_ARGS)
 
 results: setup    ## RESULTS.md from build/*.json, stamped with the machine, the commit and the model hashes
 	$(PY) -m host_sim.results --build $(BUILD) --out RESULTS.md
