@@ -268,7 +268,8 @@ def main(argv: list[str] | None = None) -> int:
     tables = {f: fold_table(results[f]["eval"], f) for f in fams}
     wall = time.perf_counter() - t0
     doc = {"format": GEN_FORMAT, "version": GEN_VERSION, "families": fams, "n": a.n, "seed": a.seed, "preset": a.preset,
-           "map_mix": a.map_mix, "policies": a.policies.split(","), "goal_input": a.goal_input, "wall_seconds": wall,
+           "map_mix": a.map_mix, "policies": a.policies.split(","), "goal_input": a.goal_input,
+           "train_args": list(a.train_arg), "wall_seconds": wall,
            "folds": {f: {"train": folds[f]["train"], "seconds": results[f]["seconds"], "reused": results[f]["reused"],
                          "model_sha256": results[f]["model_sha256"], "header_sha256": results[f]["header_sha256"],
                          "table": tables[f]} for f in fams}}

@@ -258,21 +258,39 @@ def _generalize_lines(g: dict, title: str, goal_input: str) -> list[str]:
                          f"{_pct(r.get('collision'))} [{_pct(cc[0])}, {_pct(cc[1])}]", _pct(r.get("timeout")),
                          _pct(r.get("spinning")), _num(r.get("spl"), 3),
                          f"{100 * v['diff']:+.1f} [{100 * v['low']:+.1f}, {100 * v['high']:+.1f}]" if v else "-"])
+    targs = train_args(g)
     gi = "" if goal_input == "goal" else f" --goal-input {goal_input}"
+    gi += "".join(f" --train-arg={t}" for t in targs)
     mk = "" if goal_input == "goal" else f" GEN_GOAL_INPUT={goal_input}"
+    mk += f" GEN_ARGS='{' '.join(f'--train-arg={t}' for t in targs)}'" if targs else ""
+    trained = f" trained with `{' '.join(targs)}`;" if targs else ""
     what = ("" if goal_input == "goal" else
             " phi points at a global route's look-ahead point on the known map (`host_sim.evaluate --goal-input route`), "
-            "for every policy alike; the same trained folds;")
+            "for every policy alike;" + ("" if targs else " the same trained folds;"))
     return [title, "",
             f"`python -m host_sim.generalize --families {','.join(g.get('families') or [])} --n {g.get('n')} "
             f"--seed {g.get('seed')} --preset {g.get('preset')}{gi}` (`make eval-generalize{mk}`): each family evaluated by "
-            f"the model trained without it;{what} {_num(g.get('wall_seconds'), 0)} s wall. Intervals: 95 % Clopper-Pearson; "
-            "the difference to DWA on the same maps, 95 % paired bootstrap.", "",
+            f"the model trained without it;{trained}{what} {_num(g.get('wall_seconds'), 0)} s wall. Intervals: 95 % "
+            "Clopper-Pearson; the difference to DWA on the same maps, 95 % paired bootstrap.", "",
             *table(["held-out family", "policy", "maps", "success [CI]", "collision [CI]", "timeout", "spinning", "SPL",
                     "success - DWA, pts [CI]"], rows), ""]
 
 
+def train_args(g: dict) -> list[str]:
+    """The extra training.train options of a generalize report (its train_args, else what its first fold's
+    training command has after generalize's own options, which end with --no-progress)."""
+    if g.get("train_args") is not None:
+        return list(g["train_args"])
+    for fold in (g.get("folds") or {}).values():
+        t = list(fold.get("train") or [])
+        if "--no-progress" in t:
+            return t[t.index("--no-progress") + 1:]
+    return []
+
+
 def section_generalize(build: Path) -> tuple[list[str], list[str]]:
+    """build/generalize/generalize.json (+ generalize-route.json: the same folds, route goal input), then every
+    other leave-one-family-out report build/generalize-*/generalize*.json (other training options), by name."""
     f = build / "generalize" / "generalize.json"
     if not f.is_file():
         return [], [f"{build.name}/generalize/generalize.json: leave-one-family-out (`make eval-generalize`)"]
@@ -280,6 +298,13 @@ def section_generalize(build: Path) -> tuple[list[str], list[str]]:
     r = build / "generalize" / "generalize-route.json"
     if r.is_file():  # optional: the same folds with the route goal input
         lines += _generalize_lines(read_json(r), "### Leave-one-family-out, goal input route", "route")
+    for o in sorted(build.glob("generalize-*/generalize*.json")):
+        g = read_json(o)
+        gi = g.get("goal_input", "goal")
+        targs = train_args(g)
+        title = (f"### Leave-one-family-out ({o.parent.name}): trained with `{' '.join(targs) or 'the preset'}`, "
+                 f"goal input {gi}")
+        lines += _generalize_lines(g, title, gi)
     return lines, []
 
 

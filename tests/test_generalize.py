@@ -97,6 +97,18 @@ def test_results_section_lists_every_fold_row(tmp_path):
     assert sum(ln.startswith("| maze |") for ln in lines) == 4
     assert any(ln.startswith("### Leave-one-family-out, goal input route") for ln in lines)
     assert any("--goal-input route" in ln and "GEN_GOAL_INPUT=route" in ln for ln in lines)
+    # another run (route-trained folds) in its own folder: its own table, titled by its training options, read
+    # from its folds' training commands when the report predates train_args
+    (tmp_path / "generalize-rt").mkdir()
+    fold = {"table": fold_table(ev, "maze"), "train": ["--preset", "default", "--no-progress", "--goal-input", "route"]}
+    (tmp_path / "generalize-rt" / "generalize-route.json").write_text(
+        json.dumps(dict(doc, goal_input="route", folds={"maze": fold})))
+    lines, _ = section_generalize(tmp_path)
+    assert sum(ln.startswith("| maze |") for ln in lines) == 6
+    assert any(ln.startswith("### Leave-one-family-out (generalize-rt): trained with `--goal-input route`, goal input route")
+               for ln in lines)
+    assert any("--train-arg=--goal-input --train-arg=route" in ln and "trained with `--goal-input route`;" in ln
+               and "the same trained folds" not in ln for ln in lines)
 
 
 def test_fold_stages_are_reused_apart_train_export_evaluate(tmp_path, monkeypatch):
