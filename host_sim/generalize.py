@@ -229,8 +229,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="folds in parallel (processes)")
     ap.add_argument("--goal-input", default="goal", choices=GOAL_INPUTS,
                     help="what phi points at in the evaluations (host_sim.evaluate --goal-input): goal = the map's goal "
-                         "(the paper's task); route = a global route's look-ahead point on the known map. Training is "
-                         "the same; a fold trained before is reused, only evaluated again; route writes *-route files")
+                         "(the paper's task); route = a global route's look-ahead point on the known map. Training "
+                         "is not changed by it (train with a route too: --train-arg=--goal-input --train-arg=route); "
+                         "a fold trained before is reused, only evaluated again; route writes *-route files")
     ap.add_argument("--out-dir", type=Path, default=Path("build/generalize"))
     a = ap.parse_args(argv)
     try:
@@ -267,7 +268,8 @@ def main(argv: list[str] | None = None) -> int:
     tables = {f: fold_table(results[f]["eval"], f) for f in fams}
     wall = time.perf_counter() - t0
     doc = {"format": GEN_FORMAT, "version": GEN_VERSION, "families": fams, "n": a.n, "seed": a.seed, "preset": a.preset,
-           "map_mix": a.map_mix, "policies": a.policies.split(","), "goal_input": a.goal_input, "wall_seconds": wall,
+           "map_mix": a.map_mix, "policies": a.policies.split(","), "goal_input": a.goal_input,
+           "train_args": list(a.train_arg), "wall_seconds": wall,
            "folds": {f: {"train": folds[f]["train"], "seconds": results[f]["seconds"], "reused": results[f]["reused"],
                          "model_sha256": results[f]["model_sha256"], "header_sha256": results[f]["header_sha256"],
                          "table": tables[f]} for f in fams}}
