@@ -806,19 +806,161 @@ policy_pk_tile_avx512vnni(const policy_pk_net_t *net, const int16_t *q, int32_t 
  * a time). */
 #define POLICY_PK_TILE_MIN 8
 
-/* The AVX2 batch kernel on a tile of nr (1..POLICY_WIDE_ROWS) rows, rows in lanes: policy_net_avx2's
- * blocks on the pairs packed once per process (no widening per tile) and, on the layers that
- * qualify, the 16-bit requantization (policy_avx2_requant_rq). q (nr, ldq) int16 layer-0 inputs (no
- * padding) -> out (nr, ldo). */
+/* ---- AVX2 tile of 32 rows: blocks of 2 outputs x 4 vectors of 8 rows -------------------------------------
+ * Per input pair: 2 weight broadcasts and 8 vpmaddwd + vpaddd, the 4 row vectors of x memory operands
+ * of the multiplies (8 accumulators, 2 broadcasts, 1 product: 11 ymm, no spills). The 2 outputs are one
+ * pair of the next layer: requantized (policy_pk256t_rq: the 16-bit form without its clamp, the 6
+ * constants broadcast once for the 4 vectors) and packed with vpackssdw + vpshufb, then clamped to
+ * [QMIN, QMAX] as int16 words (saturation to int16 first changes no value that the clamp keeps). */
+
+/* vpackssdw(y0, y1) gives y0 rows 0..3, y1 rows 0..3 (per 128-bit half, int16 saturated): interleave
+ * them into pairs (y0 low word, y1 high word) of the 4 rows of each half. */
+#define POLICY_PK256T_SHUF \
+    _mm256_setr_epi8(0, 1, 8, 9, 2, 3, 10, 11, 4, 5, 12, 13, 6, 7, 14, 15, 0, 1, 8, 9, 2, 3, 10, 11, 4, 5, 12, 13, 6, 7, 14, 15)
+
+POLICY_AVX2 static inline __m256i policy_pk256t_pack(__m256i y0, __m256i y1)
+{
+    const __m256i w = _mm256_shuffle_epi8(_mm256_packs_epi32(y0, y1), POLICY_PK256T_SHUF);
+    return _mm256_min_epi16(_mm256_max_epi16(w, _mm256_set1_epi16(POLICY_QMIN)), _mm256_set1_epi16(POLICY_QMAX));
+}
+
+/* policy_avx2_requant_rq without the clamp (policy_pk256t_pack clamps): m, nz, r the broadcast constants. */
+POLICY_AVX2 static inline __m256i policy_pk256t_rq(__m256i a, __m256i mp, __m256i mn, __m256i nzp, __m256i nzn,
+                                                  __m256i rp, __m256i rn)
+{
+    const __m256i m = policy_avx2_sel(mp, mn, a);
+#if POLICY_ROUNDING_SINGLE
+    const __m256i hi = _mm256_madd_epi16(_mm256_srai_epi32(a, 16), m);
+    const __m256i lo = _mm256_mulhi_epu16(_mm256_and_si256(a, _mm256_set1_epi32(0xFFFF)), m);
+#else
+    const __m256i hi = _mm256_madd_epi16(_mm256_srai_epi32(a, 15), m);
+    const __m256i lo = _mm256_mulhrs_epi16(_mm256_and_si256(a, _mm256_set1_epi32(0x7FFF)), m);
+#endif
+    const __m256i t = _mm256_add_epi32(_mm256_add_epi32(hi, lo), policy_avx2_sel(nzp, nzn, a));
+    return _mm256_srav_epi32(t, policy_avx2_sel(rp, rn, a));
+}
+
+#define POLICY_PK256T_X(v) _mm256_load_si256((const __m256i *)(const void *)(x + 8 * (v)))
+#define POLICY_PK256T_MAC(k, v) a##k##v = _mm256_add_epi32(a##k##v, _mm256_madd_epi16(POLICY_PK256T_X(v), w##k))
+#define POLICY_PK256T_REP4(M, k) M(k, 0) M(k, 1) M(k, 2) M(k, 3)
+#define POLICY_PK256T_DECL(k, v) __m256i a##k##v = b##k;
+#define POLICY_PK256T_SEMI(k, v) POLICY_PK256T_MAC(k, v);
+
+/* y[v] = the requantized r[v] (v < 4) of the output of constants c (policy_avx2_rq_t *) */
+#define POLICY_PK256T_RQ4(y, r, c)                                                                                \
+    {                                                                                                             \
+        const __m256i mp = _mm256_set1_epi32((c)->mp), mn = _mm256_set1_epi32((c)->mn);                           \
+        const __m256i zp = _mm256_set1_epi32((c)->nzp), zn = _mm256_set1_epi32((c)->nzn);                         \
+        const __m256i rp = _mm256_set1_epi32((c)->rp), rn = _mm256_set1_epi32((c)->rn);                           \
+        for (int32_t v = 0; v < 4; v++) {                                                                         \
+            y[v] = policy_pk256t_rq(r[v], mp, mn, zp, zn, rp, rn);                                                \
+        }                                                                                                         \
+    }
+
+/* The last layer's K (1, 2) outputs from o0: int32 sums of rows < nr to out (nr, ldo). */
+POLICY_AVX2 static inline __attribute__((always_inline)) void policy_pk256t_store(__m256i a, int32_t o, int32_t v,
+                                                                                 int32_t nr, int32_t *out, int32_t ldo)
+{
+    __attribute__((aligned(32))) int32_t tmp[8];
+    _mm256_store_si256((__m256i *)(void *)tmp, a);
+    for (int32_t r = 0; r < 8 && 8 * v + r < nr; r++) {
+        out[(8 * v + r) * ldo + o] = tmp[r];
+    }
+}
+
+/* Outputs o0, o0 + 1 (K = 2) or o0 alone (K = 1, the last odd output: the pair's high half 0) on the
+ * 32 rows of cur (pairs, act[p * 32 + r]) -> nxt (pairs) or, on the last layer (nxt NULL), out. */
+#define POLICY_PK256T_BLOCK(K)                                                                                    \
+    POLICY_AVX2 static inline __attribute__((always_inline)) void policy_pk256t_b##K(                            \
+        const policy_fc_q_params_t *p, const int32_t *wp, int32_t np, const policy_avx2_rq_t *rq,                 \
+        const int32_t *cur, int32_t o0, int32_t *nxt, int32_t *out, int32_t ldo, int32_t nr)                      \
+    {                                                                                                             \
+        const __m256i b0 = _mm256_set1_epi32(p->bias[o0]);                                                      \
+        const __m256i b1 = _mm256_set1_epi32((K) > 1 ? p->bias[o0 + (K) - 1] : 0);                               \
+        POLICY_PK256T_REP4(POLICY_PK256T_DECL, 0)                                                                 \
+        POLICY_PK256T_REP4(POLICY_PK256T_DECL, 1)                                                                 \
+        const int32_t *w0p = wp + o0 * np, *w1p = wp + (o0 + (K) - 1) * np;                                       \
+        for (int32_t i = 0; i < np; i++) {                                                                        \
+            const int32_t *x = cur + i * POLICY_WIDE_ROWS;                                                        \
+            const __m256i w0 = _mm256_set1_epi32(w0p[i]);                                                         \
+            POLICY_PK256T_REP4(POLICY_PK256T_SEMI, 0)                                                             \
+            if ((K) > 1) {                                                                                        \
+                const __m256i w1 = _mm256_set1_epi32(w1p[i]);                                                     \
+                POLICY_PK256T_REP4(POLICY_PK256T_SEMI, 1)                                                         \
+            }                                                                                                     \
+        }                                                                                                         \
+        const __m256i r0[4] = {a00, a01, a02, a03}, r1[4] = {a10, a11, a12, a13};                                 \
+        if (!nxt) {                                                                                               \
+            for (int32_t v = 0; v < 4; v++) {                                                                     \
+                policy_pk256t_store(r0[v], o0, v, nr, out, ldo);                                                  \
+                if ((K) > 1) {                                                                                    \
+                    policy_pk256t_store(r1[v], o0 + 1, v, nr, out, ldo);                                          \
+                }                                                                                                 \
+            }                                                                                                     \
+            return;                                                                                               \
+        }                                                                                                         \
+        int32_t *d = nxt + (o0 / 2) * POLICY_WIDE_ROWS;                                                           \
+        if (rq) { /* one output at a time: its 6 constants, then the next output's (no spills) */               \
+            __m256i y0[4], y1[4];                                                                                 \
+            const policy_avx2_rq_t *c = rq + o0;                                                                  \
+            POLICY_PK256T_RQ4(y0, r0, c)                                                                          \
+            if ((K) > 1) {                                                                                        \
+                c = rq + o0 + 1;                                                                                  \
+                POLICY_PK256T_RQ4(y1, r1, c)                                                                      \
+            } else { /* the odd last output: the pair's high half 0 (the clamp keeps 0) */                       \
+                y1[0] = y1[1] = y1[2] = y1[3] = _mm256_setzero_si256();                                           \
+            }                                                                                                     \
+            for (int32_t v = 0; v < 4; v++) {                                                                     \
+                _mm256_store_si256((__m256i *)(void *)(d + 8 * v), policy_pk256t_pack(y0[v], y1[v]));             \
+            }                                                                                                     \
+            return;                                                                                               \
+        }                                                                                                         \
+        const int32_t mp0 = policy_mult(p->m_pos[o0]), mn0 = policy_mult(p->m_neg[o0]);                          \
+        const int32_t o1 = o0 + (K) - 1;                                                                          \
+        const int32_t mp1 = policy_mult(p->m_pos[o1]), mn1 = policy_mult(p->m_neg[o1]);                          \
+        for (int32_t v = 0; v < 4; v++) {                                                                         \
+            const __m256i y0 = policy_avx2_requant(r0[v], mp0, p->e_pos[o0], mn0, p->e_neg[o0], p->z_out);        \
+            const __m256i y1 = (K) > 1 ? policy_avx2_requant(r1[v], mp1, p->e_pos[o1], mn1, p->e_neg[o1], p->z_out) \
+                                       : _mm256_setzero_si256();                                                  \
+            _mm256_store_si256((__m256i *)(void *)(d + 8 * v), POLICY_AVX2_PACK(y0, y1));                        \
+        }                                                                                                         \
+    }
+
+POLICY_PK256T_BLOCK(2)
+POLICY_PK256T_BLOCK(1)
+
+/* One layer on a tile of 17..32 rows (rows past nr: zero inputs, their results never stored to out). */
+POLICY_AVX2 static inline __attribute__((always_inline)) void
+policy_pk256t_layer(const policy_fc_q_params_t *p, const int32_t *wp, const policy_avx2_rq_t *rq, const int32_t *cur,
+                    int32_t *nxt, int32_t nr, int32_t *out, int32_t ldo)
+{
+    const int32_t np = (p->n_in + 1) / 2;
+    int32_t o = 0;
+    for (; o + 2 <= p->n_out; o += 2) {
+        policy_pk256t_b2(p, wp, np, rq, cur, o, nxt, out, ldo, nr);
+    }
+    if (o < p->n_out) {
+        policy_pk256t_b1(p, wp, np, rq, cur, o, nxt, out, ldo, nr);
+    }
+}
+
+/* The AVX2 batch kernel on a tile of nr (1..POLICY_WIDE_ROWS) rows, rows in lanes, on the pairs packed
+ * once per process (no widening per tile) and, on the layers that qualify, the 16-bit requantization:
+ * more than 16 rows the 32-row blocks above, else policy_net_avx2's blocks of 16 rows. q (nr, ldq) int16
+ * layer-0 inputs (no padding) -> out (nr, ldo). */
 POLICY_AVX2 static void policy_pk_tile_avx2(const policy_pk_net_t *net, const int16_t *q, int32_t ldq, int32_t nr,
                                             int32_t *out, int32_t ldo)
 {
-    int32_t act[2][POLICY_AVX2_WIDE_PAIRS * POLICY_WIDE_ROWS];
+    __attribute__((aligned(32))) int32_t act[2][POLICY_AVX2_WIDE_PAIRS * POLICY_WIDE_ROWS];
     policy_avx2_rows_to_pairs(q, ldq, nr, net->l[0].n_in, act[0]);
     for (int32_t l = 0; l < net->n_layers; l++) {
         const policy_pk_layer_t *L = &net->l[l];
-        policy_avx2_tile_layers(&net->src[l], L->wp, L->rq, act[l & 1], l == net->n_layers - 1 ? 0 : act[(l + 1) & 1],
-                                nr, out, ldo);
+        int32_t *nxt = l == net->n_layers - 1 ? 0 : act[(l + 1) & 1];
+        if (nr > 16) {
+            policy_pk256t_layer(&net->src[l], L->wp, L->rq, act[l & 1], nxt, nr, out, ldo);
+        } else {
+            policy_avx2_tile_layers(&net->src[l], L->wp, L->rq, act[l & 1], nxt, nr, out, ldo);
+        }
     }
 }
 
