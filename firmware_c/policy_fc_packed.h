@@ -42,10 +42,12 @@
     (2 * ((POLICY_WEIGHT_BYTES) + 18 * (POLICY_MAX_WIDTH) * (POLICY_N_LAYERS) + 45 * (POLICY_N_LAYERS)) +       \
      20 * ((POLICY_MAX_WIDTH) + 15) * (POLICY_N_LAYERS) + 6 * 64 * (POLICY_N_LAYERS))
 /* + the AVX2 tile form: int32 pairs, n_out (n_in + 1) / 2 per layer (<= 2 (weights + n_out) bytes),
- * and 24 bytes of policy_avx2_rq_t per output, each array 64-byte aligned */
+ * 24 bytes of policy_avx2_rq_t per output, and the same by lanes (24 bytes per lane, AVX2), each array
+ * 64-byte aligned */
 #define POLICY_PK_CAP_TILE                                                                                      \
     (2 * ((POLICY_WEIGHT_BYTES) + (POLICY_MAX_WIDTH) * (POLICY_N_LAYERS)) +                                     \
-     24 * (POLICY_MAX_WIDTH) * (POLICY_N_LAYERS) + 2 * 64 * (POLICY_N_LAYERS))
+     24 * (POLICY_MAX_WIDTH) * (POLICY_N_LAYERS) + 2 * 64 * (POLICY_N_LAYERS) +                                 \
+     24 * ((POLICY_MAX_WIDTH) + 15) * (POLICY_N_LAYERS) + 64 * (POLICY_N_LAYERS))
 #define POLICY_PK_CAP ((POLICY_PK_CAP_GROUPS + POLICY_PK_CAP_TILE + 63) / 64 * 64)
 
 typedef struct policy_pk_layer {
@@ -63,6 +65,8 @@ typedef struct policy_pk_layer {
     const int32_t *wp;           /* words: int32 pairs [n_out][(n_in + 1) / 2] (policy_net_avx2's layout) */
     const int8_t *wq;            /* bytes (avx512vnni): int8 rows [n_out][(n_in + 3) & ~3], zero padded */
     const policy_avx2_rq_t *rq;  /* [n_out] 16-bit requantization constants, or NULL: the generic one */
+    const int32_t *rqv;          /* avx2 with rq: the same by lanes, [6][groups * 8] (mp mn nzp nzn rp rn; past
+                                  * n_out m 0, nz z_out, r 0: z_out), for the one-row / four-row kernels */
 } policy_pk_layer_t;
 
 typedef struct policy_pk_net {
@@ -258,6 +262,24 @@ static int policy_pk_build(policy_pk_net_t *net, unsigned char *buf, size_t cap,
                 }
                 q->rq = policy_pk_rq_build(p, rq) ? rq : 0;
             }
+        }
+        q->rqv = 0;
+        if (q->rq && V == 8) { /* the AVX2 group form of the 16-bit requantization */
+            int32_t *rv = policy_pk_take(buf, cap, &at, 6 * lanes * sizeof(int32_t));
+            if (!rv) {
+                return 0;
+            }
+            for (size_t o = 0; o < lanes; o++) {
+                const int in = (int32_t)o < p->n_out;
+                const policy_avx2_rq_t *c = &q->rq[in ? o : 0];
+                rv[o] = in ? c->mp : 0;
+                rv[lanes + o] = in ? c->mn : 0;
+                rv[2 * lanes + o] = in ? c->nzp : p->z_out;
+                rv[3 * lanes + o] = in ? c->nzn : p->z_out;
+                rv[4 * lanes + o] = in ? c->rp : 0;
+                rv[5 * lanes + o] = in ? c->rn : 0;
+            }
+            q->rqv = rv;
         }
         q->w = w;
         q->bias = bias;
@@ -548,6 +570,13 @@ POLICY_PK512R_NET(policy_pk_four_avx512vnni, POLICY_AVX512_VNNI_TARGET, policy_p
 /* clamp(z + mbqm(a, M, e)) of 8 lanes, M and e chosen per lane by the sign of a. */
 POLICY_AVX2 static inline __m256i policy_pk256_requant(const policy_pk_layer_t *L, __m256i a, int32_t o)
 {
+    if (L->rqv) { /* policy_avx2_requant_rq, the constants of 8 outputs by lanes */
+        const size_t n = (size_t)L->groups * 8u;
+#define POLICY_PK256_RQV(t) _mm256_load_si256((const __m256i *)(const void *)(L->rqv + (t) * n + o))
+        return policy_avx2_requant_rqv(a, POLICY_PK256_RQV(0), POLICY_PK256_RQV(1), POLICY_PK256_RQV(2),
+                                       POLICY_PK256_RQV(3), POLICY_PK256_RQV(4), POLICY_PK256_RQV(5));
+#undef POLICY_PK256_RQV
+    }
     const __m256i neg = _mm256_cmpgt_epi32(_mm256_setzero_si256(), a);
     const __m256i m = _mm256_blendv_epi8(_mm256_load_si256((const __m256i *)(const void *)(L->mp + o)),
                                          _mm256_load_si256((const __m256i *)(const void *)(L->mn + o)), neg);
