@@ -37,8 +37,12 @@ row chunks for every batched path), each call one sample; all --repeats times af
 figure is the median (and p99) ns per decision over those samples. Chunked batches keep every
 sample short (~0.1-0.3 ms): a whole 10,000-row call (~10 ms) is often preempted on a loaded
 machine and then reads ~2x slow, and a median over many short samples is robust to that. Every ratio is against torch_single / torch_batch / ort_single / ort_batch of the same run (the machine is
-shared). The acceptance lines (printed and in the JSON, never a reason to fail) take the same run's ratios:
-native int8 batched vs onnxruntime batched, one row per call in ns, float32 C batched vs onnxruntime batched.
+shared). The acceptance lines (printed and in the JSON, never a reason to fail) come from --rounds (default 7)
+interleaved rounds after the table: each round times ort_batch, the ctypes batches and the natives
+(policy_bench --passes --round-passes) one after the other on the same rows (every other round in reverse order), each goal's figure is computed
+per round (native int8 batched / onnxruntime batched, one row per call in ns, float32 C batched /
+onnxruntime batched) and reported as the median over the rounds with their range (min - max), so that a
+slow minute of a shared VM moves one round, not the ratio; --rounds 0: the table's figures instead.
 
 Agreement (the only reasons for exit 1, never speed):
     C int8 (ctypes single, ctypes batch, native checksum, _fast too) == emulator int8, bit for bit; same
@@ -127,6 +131,25 @@ def _stats(ns_per_decision: list[float]) -> dict:
             "ns_best": float(v.min()), "samples": int(v.size)}
 
 
+def round_values(rounds_ns: dict[str, list[float]], key: str, unit: str) -> list[float]:
+    """One goal's figure per interleaved round: ort_batch / path ("x faster"), path / ort_batch ("x slower")
+    or the path's ns ("ns"), round by round (each ratio of two figures measured side by side)."""
+    ort, ns = rounds_ns["ort_batch"], rounds_ns[key]
+    if len(ort) != len(ns):
+        raise ValueError(f"rounds of {key} ({len(ns)}) and ort_batch ({len(ort)}) differ")
+    if unit == "x faster":
+        return [o / v for o, v in zip(ort, ns)]
+    if unit == "x slower":
+        return [v / o for o, v in zip(ort, ns)]
+    return list(ns)
+
+
+def round_summary(values: list[float]) -> dict:
+    """The median of per-round figures and their range."""
+    v = np.asarray(values, dtype=np.float64)
+    return {"median": float(np.median(v)), "lo": float(v.min()), "hi": float(v.max()), "rounds": int(v.size)}
+
+
 def time_single(fn, rows: list, chunk: int, repeats: int) -> tuple[dict, np.ndarray]:
     """fn(row) -> action, over all rows (warm-up on the first chunk), then `repeats` timed passes in chunks."""
     n = len(rows)
@@ -193,6 +216,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch-chunk", type=int, default=256,
                     help="rows per timed call of the batched paths (default 256; the same chunks for all)")
     ap.add_argument("--native-passes", type=int, default=20, help="--passes of policy_bench (default 20)")
+    ap.add_argument("--rounds", type=int, default=7,
+                    help="interleaved rounds of ort_batch, the C batches and the natives for the goal ratios "
+                    "(default 7; 0: the table's figures)")
+    ap.add_argument("--round-passes", type=int, default=5, help="--passes of policy_bench per round (default 5)")
     ap.add_argument("--out", default=None, help="JSON output (default <build>/bench.json)")
     ap.add_argument("--simd", default=os.environ.get("POLICY_SIMD") or None,
                     help="host SIMD path of every C entry: " + " | ".join(SIMD_PATHS)
@@ -203,9 +230,11 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"--simd / POLICY_SIMD {a.simd!r}: must be one of {', '.join(SIMD_PATHS)} or auto")
     if a.simd is not None:
         os.environ["POLICY_SIMD"] = a.simd  # the natives read it at their first call
-    if a.n < 1 or a.repeats < 1 or a.chunk < 1 or a.batch_chunk < 1:
-        raise SystemExit(f"--n {a.n}, --repeats {a.repeats}, --chunk {a.chunk}, --batch-chunk {a.batch_chunk}: "
-                         "all must be >= 1")
+    if a.n < 1 or a.repeats < 1 or a.chunk < 1 or a.batch_chunk < 1 or a.round_passes < 1:
+        raise SystemExit(f"--n {a.n}, --repeats {a.repeats}, --chunk {a.chunk}, --batch-chunk {a.batch_chunk}, "
+                         f"--round-passes {a.round_passes}: all must be >= 1")
+    if a.rounds < 0:
+        raise SystemExit(f"--rounds {a.rounds}: must be >= 0")
     build = Path(a.build)
     out_path = Path(a.out) if a.out else build / "bench.json"
     onnx_path = Path(a.model)
@@ -325,6 +354,7 @@ def main(argv: list[str] | None = None) -> int:
 
     # native C, one binary per dtype (make policy_bench), reference kernels and _fast
     natives = {}
+    native_runs: dict[str, tuple[Path, int | None]] = {}
     for dt, suffix in [(d, x) for d in DTYPES for x in ("", "_fast")]:
         name = f"c_native_{dt}{suffix}"
         exe = build / "bench" / f"policy_bench_{dt}{suffix}"
@@ -336,6 +366,7 @@ def main(argv: list[str] | None = None) -> int:
         expect = checksum(emu_acts[dt]) if dt in emu_acts else natives.get(dt, {}).get("checksum")
         j = run_native(exe, obs_file, expect, a.native_passes, a.batch_chunk)
         natives[dt + suffix] = j
+        native_runs[name] = (exe, expect)
         check(f"{name} built from {onnx_path.name}", j["model_sha256"] == pol.model_sha256,
               f"model sha256 {j['model_sha256'][:12]} vs {pol.model_sha256[:12]} (make policy_bench)")
         simd = j.get("simd_path", "?")
@@ -369,6 +400,32 @@ def main(argv: list[str] | None = None) -> int:
     quant_agree = {"c int8 vs ort": float(np.mean(a_cb == a_ort))}
     if "int16" in emu_acts:
         quant_agree["c int16 vs ort"] = float(np.mean(emu_acts["int16"] == a_ort))
+
+    # interleaved rounds: the goal paths side by side, round after round (ratios per round)
+    ort_fn = lambda x: sess.run([lname], {iname: x})[0].argmax(1)  # noqa: E731
+    round_fns = {"ort_batch": (ort_fn, obs), "c_ctypes_batch": (pol.decide_raw, raw)}
+    if "float32" in pols:
+        round_fns["c_ctypes_batch_f32"] = (pols["float32"].decide_f32, obs)
+    round_natives = {k: v for k, v in native_runs.items() if k in ("c_native_int8", "c_native_float32")}
+    rounds_ns: dict[str, list[float]] = {k: [] for k in round_fns}
+    for k in round_natives:
+        rounds_ns[k], rounds_ns[k + "_batch"] = [], []
+    rounds_ok = True
+    steps = [(k, None) for k in round_fns] + [(k, True) for k in round_natives]
+    for rnd in range(a.rounds):
+        for k, native in (steps if rnd % 2 == 0 else steps[::-1]):  # every other round in reverse order
+            if native is None:
+                fn, x = round_fns[k]
+                rounds_ns[k].append(time_batch(fn, x, n, 1, a.batch_chunk)[0]["ns_median"])
+                continue
+            exe, expect = round_natives[k]
+            j = run_native(exe, obs_file, expect, a.round_passes, a.batch_chunk)
+            rounds_ok &= bool(j["ok"])
+            rounds_ns[k].append(j["ns_per_decision_median"])
+            rounds_ns[k + "_batch"].append(j["batch_ns_per_decision_median"])
+    if a.rounds and round_natives:
+        check("interleaved rounds: every native run == its reference", rounds_ok,
+              f"{a.rounds} rounds of {', '.join(round_natives)} (checksums and reference checks)")
 
     base_t, base_o = paths["torch_single"]["ns_median"], paths["ort_single"]["ns_median"]
     base_ob, base_tb = paths["ort_batch"]["ns_median"], paths["torch_batch"]["ns_median"]
@@ -404,15 +461,23 @@ def main(argv: list[str] | None = None) -> int:
         if key not in paths:
             continue
         ns = paths[key]["ns_median"]
-        v = base_ob / ns if unit == "x faster" else (ns / base_ob if unit == "x slower" else ns)
+        row = {"goal": label, "path": key, "simd": paths[key].get("simd"), "unit": unit, "bound": bound}
+        if rounds_ns.get(key):
+            summ = round_summary(round_values(rounds_ns, key, unit))
+            v = summ["median"]
+            row.update(source="interleaved rounds", lo=summ["lo"], hi=summ["hi"], rounds=summ["rounds"])
+        else:
+            v = base_ob / ns if unit == "x faster" else (ns / base_ob if unit == "x slower" else ns)
+            row.update(source="table", rounds=0)
         met = None if bound is None else (v >= bound if unit == "x faster" else v <= bound)
-        goal_rows.append({"goal": label, "path": key, "simd": paths[key].get("simd"), "value": v, "unit": unit,
-                          "bound": bound, "met": met})
+        row.update(value=v, met=met)
+        goal_rows.append(row)
         acceptance[key + ("_ns" if unit == "ns" else "_vs_ort_batch")] = v
     report = {"bench": "host_sim.bench", "n": n, "seed": a.seed, "n_prev": n_prev, "n_inputs": width, "repeats": a.repeats, "chunk": a.chunk,
               "batch_chunk": a.batch_chunk,
               "model": str(onnx_path), "model_sha256": pol.model_sha256, "inputs_file": str(obs_file),
               "cpu": cpu, "simd_request": a.simd or "auto", "goals": goal_rows,
+              "rounds": {"n": a.rounds, "passes": a.round_passes, "ns_median": rounds_ns},
               "host": {"machine": platform.machine(), "python": platform.python_version(),
                        "torch": torch.__version__, "onnxruntime": ort.__version__, "cpus": os.cpu_count(),
                        "loadavg": list(os.getloadavg())},
@@ -440,7 +505,9 @@ def main(argv: list[str] | None = None) -> int:
         mark = "-     " if g["met"] is None else ("met   " if g["met"] else "missed")
         bound = "" if g["bound"] is None else (f" (goal >= {g['bound']})" if g["unit"] == "x faster"
                                               else f" (goal <= {g['bound']})")
-        print(f"  goal {mark} {g['goal']} [{g['simd']}]: {g['value']:.2f} {g['unit']}{bound}")
+        spread = (f", median of {g['rounds']} interleaved rounds, range {g['lo']:.2f}-{g['hi']:.2f}"
+                  if g["rounds"] else ", this run's table")
+        print(f"  goal {mark} {g['goal']} [{g['simd']}]: {g['value']:.2f} {g['unit']}{bound}{spread}")
     for c in checks:
         print(f"  {'OK    ' if c['ok'] else 'NOT OK'} {c['check']}: {c['detail']}")
     print("  quantized vs ort argmax (not checked): " + ", ".join(f"{k} {v:.4%}" for k, v in quant_agree.items()))

@@ -86,6 +86,14 @@ def test_bench_tiny(art, bench_build, tmp_path):
     for k, p in j["paths"].items():
         assert p["speedup_vs_torch_batch"] == pytest.approx(j["paths"]["torch_batch"]["ns_median"] / p["ns_median"])
     assert {g["path"] for g in j["goals"]} >= {"c_native_int8_batch", "c_native_int8", "c_native_float32_batch"}
+    # the goal figures of the interleaved rounds (default 7): each a median with its range, from 7 figures a path
+    rounds = j["rounds"]["ns_median"]
+    for g in j["goals"]:
+        if g["path"] in ("c_native_int8_batch", "c_native_int8", "c_native_float32_batch", "c_ctypes_batch"):
+            assert g["source"] == "interleaved rounds" and g["rounds"] == 7 and g["lo"] <= g["value"] <= g["hi"]
+            assert len(rounds[g["path"]]) == 7 and len(rounds["ort_batch"]) == 7
+    assert any(c["check"].startswith("interleaved rounds") and c["ok"] for c in j["checks"])
+    assert "median of 7 interleaved rounds" in r.stdout
     assert "goal " in r.stdout and "native int8 batched vs onnxruntime batched" in r.stdout
 
 
@@ -126,6 +134,21 @@ def test_bench_rejects_an_unknown_simd_path(art, bench_build, tmp_path):
     r = subprocess.run([str(exe), "--passes", "1", "--n", "8", "--simd", "scalar", "--json"], capture_output=True,
                        text=True, check=True)
     assert json.loads(r.stdout)["simd_path"] == "scalar"
+
+
+def test_goal_figures_are_per_round_ratios():
+    """The goals take each round's ratio (two figures measured side by side), then the median: not the
+    ratio of two medians taken at different minutes."""
+    from host_sim.bench import round_summary, round_values
+
+    rounds = {"ort_batch": [100.0, 400.0, 300.0], "c": [50.0, 100.0, 300.0]}
+    assert round_values(rounds, "c", "x faster") == [2.0, 4.0, 1.0]
+    assert round_values(rounds, "c", "x slower") == [0.5, 0.25, 1.0]
+    assert round_values(rounds, "c", "ns") == [50.0, 100.0, 300.0]
+    s = round_summary(round_values(rounds, "c", "x faster"))
+    assert s == {"median": 2.0, "lo": 1.0, "hi": 4.0, "rounds": 3}  # the ratio of the medians would be 3.0
+    with pytest.raises(ValueError, match="rounds of c"):
+        round_values({"ort_batch": [1.0], "c": [1.0, 2.0]}, "c", "x faster")
 
 
 def test_bench_agreement_helpers():
