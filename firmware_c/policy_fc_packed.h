@@ -890,7 +890,7 @@ POLICY_AVX2 static inline __m256i policy_pk256t_rq(__m256i a, __m256i mp, __m256
 POLICY_AVX2 static inline __attribute__((always_inline)) void policy_pk256t_store(__m256i a, int32_t o, int32_t v,
                                                                                  int32_t nr, int32_t *out, int32_t ldo)
 {
-    __attribute__((aligned(32))) int32_t tmp[8];
+    __attribute__((aligned(32))) int32_t tmp[8] = {0}; /* (zeroed for the static checker, which cannot see the store) */
     _mm256_store_si256((__m256i *)(void *)tmp, a);
     for (int32_t r = 0; r < 8 && 8 * v + r < nr; r++) {
         out[(8 * v + r) * ldo + o] = tmp[r];
@@ -905,7 +905,7 @@ POLICY_AVX2 static inline __attribute__((always_inline)) void policy_pk256t_stor
         const int32_t *cur, int32_t o0, int32_t *nxt, int32_t *out, int32_t ldo, int32_t nr)                      \
     {                                                                                                             \
         const __m256i b0 = _mm256_set1_epi32(p->bias[o0]);                                                      \
-        const __m256i b1 = _mm256_set1_epi32((K) > 1 ? p->bias[o0 + (K) - 1] : 0);                               \
+        const __m256i b1 = _mm256_set1_epi32(p->bias[o0 + (K) - 1]); /* (K = 1: unused) */                          \
         POLICY_PK256T_REP4(POLICY_PK256T_DECL, 0)                                                                 \
         POLICY_PK256T_REP4(POLICY_PK256T_DECL, 1)                                                                 \
         const int32_t *w0p = wp + o0 * np, *w1p = wp + (o0 + (K) - 1) * np;                                       \
