@@ -199,26 +199,50 @@ def test_trainer_memory_path_end_to_end_small(tmp_path, syn_csv, capsys):
     assert "'cave'" in capsys.readouterr().err and not (tmp_path / "bad").exists()
 
 
-def test_trainer_route_goal_input_is_recorded_and_read_back(tmp_path, syn_csv, capsys):
-    """--goal-input route: the config, the checkpoint and the ONNX metadata say so, host_sim.evaluate takes it as
-    its default goal input; the goal-input default records no key (the shipped recipe's bytes stay)."""
+def test_trainer_route_goal_input_reaches_the_rollouts_and_the_onnx(tmp_path, monkeypatch):
+    """--goal-input route: the config has it, the teacher's rollouts and the DAgger rounds get it, the ONNX
+    metadata says so and host_sim.evaluate reads it back as its default; the goal-input default records no
+    key (the shipped recipe's bytes stay)."""
     from host_sim.evaluate import model_goal_input
-    from training.model import load_checkpoint
-    from training.train import LOOP_PRESETS, TrainError, build_parser, config_from_args, main
+    import training.train as tt
+    from training.onnx_export import add_metadata, build_metadata, export_bytes
+    from training.model import ModelConfig, build_model
 
-    ap = build_parser()
-    assert config_from_args(ap.parse_args(["--goal-input", "route"])).goal_input == "route"
-    assert "goal_input" not in LOOP_PRESETS["default"].to_dict()
-    with pytest.raises(TrainError, match="goal_input 'map'"):
-        replace(LOOP_PRESETS["demo"], goal_input="map")
-    out = tmp_path / "route"
-    assert main(["--preset", "demo", "--data", str(syn_csv), "--seed", "0", "--out-dir", str(out), "--goal-input", "route"]
-                + TINY_LOOP) == 0
-    m = json.loads((out / "metrics.json").read_text())
-    _, ckpt = load_checkpoint(out / "policy.pt")
-    assert m["train_config"]["goal_input"] == ckpt["train_config"]["goal_input"] == "route"
-    meta = {p.key: p.value for p in onnx.load(str(out / "policy.onnx")).metadata_props}
-    assert meta["goal_input"] == "route" and model_goal_input(out / "policy.onnx") == "route"
+    ap = tt.build_parser()
+    cfg = tt.config_from_args(ap.parse_args(["--preset", "demo", "--goal-input", "route", "--maps", "1",
+                                             "--starts-per-map", "1", "--near-starts", "0", "--per-episode", "10",
+                                             "--epochs", "1", "--hidden", "8"]))
+    assert cfg.goal_input == "route" and cfg.to_dict()["goal_input"] == "route"
+    assert "goal_input" not in tt.LOOP_PRESETS["default"].to_dict()
+    with pytest.raises(tt.TrainError, match="goal_input 'map'"):
+        replace(tt.LOOP_PRESETS["demo"], goal_input="map")
+    seen = {}
+    real = tt.dg.noisy_expert_rollouts
+
+    def rollouts(*args, **kw):
+        seen["rollouts"] = kw.get("goal_input")
+        return real(*args, **kw)
+
+    class Stop(Exception):
+        pass
+
+    def rounds(model, data, test, st, *args, **kw):
+        seen["rounds"] = st.goal_input
+        raise Stop
+
+    monkeypatch.setattr(tt.dg, "noisy_expert_rollouts", rollouts)
+    monkeypatch.setattr(tt.dg, "dagger_rounds", rounds)
+    with pytest.raises(Stop):
+        tt.train_closed_loop(cfg, seed=0, log=lambda m: None)
+    assert seen == {"rollouts": "route", "rounds": "route"}
+    net = build_model(ModelConfig(n_prev=1, hidden=(8,)), seed=0)
+    for train_config, want in (({"goal_input": "route"}, "route"), ({}, "goal")):
+        meta = build_metadata(net, {"train_config": train_config})
+        assert meta.get("goal_input", "goal") == want
+        path = tmp_path / f"{want}.onnx"
+        path.write_bytes(add_metadata(export_bytes(net), meta, "test").SerializeToString())
+        assert model_goal_input(path) == want
+    assert "goal_input" not in build_metadata(net, {"train_config": {}})
     assert model_goal_input(None) == "goal" and model_goal_input(tmp_path / "none.onnx") == "goal"
 
 
