@@ -292,20 +292,26 @@ def section_generalize(build: Path) -> tuple[list[str], list[str]]:
     """build/generalize/generalize.json (+ generalize-route.json: the same folds, route goal input), then every
     other leave-one-family-out report build/generalize-*/generalize*.json (other training options), by name."""
     f = build / "generalize" / "generalize.json"
+    others = sorted(build.glob("generalize-*/generalize*.json"))
     if not f.is_file():
-        return [], [f"{build.name}/generalize/generalize.json: leave-one-family-out (`make eval-generalize`)"]
-    lines = _generalize_lines(read_json(f), "## Leave-one-family-out", "goal")
-    r = build / "generalize" / "generalize-route.json"
-    if r.is_file():  # optional: the same folds with the route goal input
-        lines += _generalize_lines(read_json(r), "### Leave-one-family-out, goal input route", "route")
-    for o in sorted(build.glob("generalize-*/generalize*.json")):
+        missing = [f"{build.name}/generalize/generalize.json: leave-one-family-out (`make eval-generalize`)"]
+        if not others:
+            return [], missing
+        lines = ["## Leave-one-family-out", ""]
+    else:
+        missing = []
+        lines = _generalize_lines(read_json(f), "## Leave-one-family-out", "goal")
+        r = build / "generalize" / "generalize-route.json"
+        if r.is_file():  # optional: the same folds with the route goal input
+            lines += _generalize_lines(read_json(r), "### Leave-one-family-out, goal input route", "route")
+    for o in others:
         g = read_json(o)
         gi = g.get("goal_input", "goal")
         targs = train_args(g)
         title = (f"### Leave-one-family-out ({o.parent.name}): trained with `{' '.join(targs) or 'the preset'}`, "
                  f"goal input {gi}")
         lines += _generalize_lines(g, title, gi)
-    return lines, []
+    return lines, missing
 
 
 def section_bench(build: Path) -> tuple[list[str], list[str]]:

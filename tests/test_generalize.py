@@ -109,6 +109,11 @@ def test_results_section_lists_every_fold_row(tmp_path):
                for ln in lines)
     assert any("--train-arg=--goal-input --train-arg=route" in ln and "trained with `--goal-input route`;" in ln
                and "the same trained folds" not in ln for ln in lines)
+    # without the main report: the other runs' tables, and the main one listed as not measured
+    for q in (tmp_path / "generalize").iterdir():
+        q.unlink()
+    lines, missing = section_generalize(tmp_path)
+    assert sum(ln.startswith("| maze |") for ln in lines) == 2 and "eval-generalize" in missing[0]
 
 
 def test_fold_stages_are_reused_apart_train_export_evaluate(tmp_path, monkeypatch):
