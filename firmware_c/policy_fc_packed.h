@@ -838,7 +838,7 @@ policy_pk_tile_avx512vnni(const policy_pk_net_t *net, const int16_t *q, int32_t 
 /* ---- AVX2 tile of 32 rows: blocks of 2 outputs x 4 vectors of 8 rows -------------------------------------
  * Per input pair: 2 weight broadcasts and 8 vpmaddwd + vpaddd, the 4 row vectors of x memory operands
  * of the multiplies (8 accumulators, 2 broadcasts, 1 product: 11 ymm, no spills). The 2 outputs are one
- * pair of the next layer: requantized (policy_pk256t_rq: the 16-bit form without its clamp, the 6
+ * pair of the next layer: requantized (policy_avx2_requant_core: the 16-bit form without its clamp, the 6
  * constants broadcast once for the 4 vectors) and packed with vpackssdw + vpshufb, then clamped to
  * [QMIN, QMAX] as int16 words (saturation to int16 first changes no value that the clamp keeps). */
 
@@ -851,22 +851,6 @@ POLICY_AVX2 static inline __m256i policy_pk256t_pack(__m256i y0, __m256i y1)
 {
     const __m256i w = _mm256_shuffle_epi8(_mm256_packs_epi32(y0, y1), POLICY_PK256T_SHUF);
     return _mm256_min_epi16(_mm256_max_epi16(w, _mm256_set1_epi16(POLICY_QMIN)), _mm256_set1_epi16(POLICY_QMAX));
-}
-
-/* policy_avx2_requant_rq without the clamp (policy_pk256t_pack clamps): m, nz, r the broadcast constants. */
-POLICY_AVX2 static inline __m256i policy_pk256t_rq(__m256i a, __m256i mp, __m256i mn, __m256i nzp, __m256i nzn,
-                                                  __m256i rp, __m256i rn)
-{
-    const __m256i m = policy_avx2_sel(mp, mn, a);
-#if POLICY_ROUNDING_SINGLE
-    const __m256i hi = _mm256_madd_epi16(_mm256_srai_epi32(a, 16), m);
-    const __m256i lo = _mm256_mulhi_epu16(_mm256_and_si256(a, _mm256_set1_epi32(0xFFFF)), m);
-#else
-    const __m256i hi = _mm256_madd_epi16(_mm256_srai_epi32(a, 15), m);
-    const __m256i lo = _mm256_mulhrs_epi16(_mm256_and_si256(a, _mm256_set1_epi32(0x7FFF)), m);
-#endif
-    const __m256i t = _mm256_add_epi32(_mm256_add_epi32(hi, lo), policy_avx2_sel(nzp, nzn, a));
-    return _mm256_srav_epi32(t, policy_avx2_sel(rp, rn, a));
 }
 
 #define POLICY_PK256T_X(v) _mm256_load_si256((const __m256i *)(const void *)(x + 8 * (v)))
@@ -882,7 +866,7 @@ POLICY_AVX2 static inline __m256i policy_pk256t_rq(__m256i a, __m256i mp, __m256
         const __m256i zp = _mm256_set1_epi32((c)->nzp), zn = _mm256_set1_epi32((c)->nzn);                         \
         const __m256i rp = _mm256_set1_epi32((c)->rp), rn = _mm256_set1_epi32((c)->rn);                           \
         for (int32_t v = 0; v < 4; v++) {                                                                         \
-            y[v] = policy_pk256t_rq(r[v], mp, mn, zp, zn, rp, rn);                                                \
+            y[v] = policy_avx2_requant_core(r[v], mp, mn, zp, zn, rp, rn);                                        \
         }                                                                                                         \
     }
 

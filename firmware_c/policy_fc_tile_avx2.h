@@ -241,9 +241,10 @@ POLICY_AVX2 static inline __m256i policy_avx2_sel(__m256i pos, __m256i neg, __m2
         _mm256_blendv_ps(_mm256_castsi256_ps(pos), _mm256_castsi256_ps(neg), _mm256_castsi256_ps(a)));
 }
 
-/* The same with the constants as vectors (one output per lane, or one output broadcast). */
-POLICY_AVX2 static inline __m256i policy_avx2_requant_rqv(__m256i a, __m256i mp, __m256i mn, __m256i nzp, __m256i nzn,
-                                                         __m256i rp, __m256i rn)
+/* The 16-bit requantization without its clamp, the constants as vectors (one output per lane, or one output
+ * broadcast): policy_avx2_requant_rqv clamps to int32 lanes, policy_pk256t_pack (policy_fc_packed.h) to int16. */
+POLICY_AVX2 static inline __m256i policy_avx2_requant_core(__m256i a, __m256i mp, __m256i mn, __m256i nzp, __m256i nzn,
+                                                          __m256i rp, __m256i rn)
 {
     const __m256i m = policy_avx2_sel(mp, mn, a);
 #if POLICY_ROUNDING_SINGLE
@@ -254,24 +255,20 @@ POLICY_AVX2 static inline __m256i policy_avx2_requant_rqv(__m256i a, __m256i mp,
     const __m256i lo = _mm256_mulhrs_epi16(_mm256_and_si256(a, _mm256_set1_epi32(0x7FFF)), m);
 #endif
     const __m256i t = _mm256_add_epi32(_mm256_add_epi32(hi, lo), policy_avx2_sel(nzp, nzn, a));
-    const __m256i v = _mm256_srav_epi32(t, policy_avx2_sel(rp, rn, a));
+    return _mm256_srav_epi32(t, policy_avx2_sel(rp, rn, a));
+}
+
+POLICY_AVX2 static inline __m256i policy_avx2_requant_rqv(__m256i a, __m256i mp, __m256i mn, __m256i nzp, __m256i nzn,
+                                                         __m256i rp, __m256i rn)
+{
+    const __m256i v = policy_avx2_requant_core(a, mp, mn, nzp, nzn, rp, rn);
     return _mm256_min_epi32(_mm256_max_epi32(v, _mm256_set1_epi32(POLICY_QMIN)), _mm256_set1_epi32(POLICY_QMAX));
 }
 
 POLICY_AVX2 static inline __m256i policy_avx2_requant_rq(__m256i a, const policy_avx2_rq_t *c)
 {
-    const __m256i m = policy_avx2_sel(_mm256_set1_epi32(c->mp), _mm256_set1_epi32(c->mn), a);
-#if POLICY_ROUNDING_SINGLE
-    const __m256i hi = _mm256_madd_epi16(_mm256_srai_epi32(a, 16), m);
-    const __m256i lo = _mm256_mulhi_epu16(_mm256_and_si256(a, _mm256_set1_epi32(0xFFFF)), m);
-#else
-    const __m256i hi = _mm256_madd_epi16(_mm256_srai_epi32(a, 15), m);
-    const __m256i lo = _mm256_mulhrs_epi16(_mm256_and_si256(a, _mm256_set1_epi32(0x7FFF)), m);
-#endif
-    const __m256i t = _mm256_add_epi32(_mm256_add_epi32(hi, lo),
-                                       policy_avx2_sel(_mm256_set1_epi32(c->nzp), _mm256_set1_epi32(c->nzn), a));
-    const __m256i v = _mm256_srav_epi32(t, policy_avx2_sel(_mm256_set1_epi32(c->rp), _mm256_set1_epi32(c->rn), a));
-    return _mm256_min_epi32(_mm256_max_epi32(v, _mm256_set1_epi32(POLICY_QMIN)), _mm256_set1_epi32(POLICY_QMAX));
+    return policy_avx2_requant_rqv(a, _mm256_set1_epi32(c->mp), _mm256_set1_epi32(c->mn), _mm256_set1_epi32(c->nzp),
+                                   _mm256_set1_epi32(c->nzn), _mm256_set1_epi32(c->rp), _mm256_set1_epi32(c->rn));
 }
 
 #define POLICY_AVX2_WIDE_PAIRS ((POLICY_MAX_WIDTH + 1) / 2)
