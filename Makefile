@@ -95,7 +95,7 @@ demo: setup       ## the main line at demo size in build/demo/: data -> train ->
 	@echo "demo: dataset $(DEMO_BUILD)/data/expert.csv, model $(DEMO_BUILD)/model/policy.onnx, firmware $(DEMO_BUILD)/firmware/,"
 	@echo "      parity $(DEMO_BUILD)/parity.json, paths $(DEMO_BUILD)/eval/paths.png, success $(DEMO_BUILD)/eval/success.png"
 
-test: setup-ray sysdeps ## the test suite without the slow-marked tests (490-650 s on two cores in the fresh-clone CI; make test-slow runs those too); installs what it needs first
+test: setup-ray sysdeps ## the test suite without the slow-marked tests (490-650 s on two cores in the fresh-clone CI of an AVX-512 EPYC, 836 s on a slower AVX2-only EPYC; make test-slow runs those too); installs what it needs first
 	$(PY) -m pytest -q -n 2
 
 test-slow: setup-ray sysdeps ## the long tests too (marker `slow`)

@@ -394,26 +394,28 @@ class PolicyArgs:
     goal_input: str = "goal"  # what phi / goal_dist point at: GOAL_INPUTS (run_policy)
 
 
-def model_layout(onnx_path: Path | None) -> SensorLayout:
-    """The sensor layout of an ONNX model (metadata sensor_layout, world.config.layout_from_metadata);
-    the paper's for a model without the key or a path that is None or no file."""
+def model_metadata(onnx_path: Path | None) -> dict[str, str]:
+    """The metadata_props of an ONNX model ({} for a path that is None or no file)."""
     if onnx_path is None or not Path(onnx_path).is_file():
-        return PAPER_LAYOUT
+        return {}
     import onnx
 
     m = onnx.load(str(onnx_path), load_external_data=False)
-    return layout_from_metadata({p.key: p.value for p in m.metadata_props}, str(onnx_path))
+    return {p.key: p.value for p in m.metadata_props}
 
 
-def model_goal_input(onnx_path: Path | None) -> str:
+def model_layout(onnx_path: Path | None, meta: dict[str, str] | None = None) -> SensorLayout:
+    """The sensor layout of an ONNX model (metadata sensor_layout, world.config.layout_from_metadata);
+    the paper's for a model without the key or a path that is None or no file. meta: its model_metadata."""
+    meta = model_metadata(onnx_path) if meta is None else meta
+    return layout_from_metadata(meta, str(onnx_path))
+
+
+def model_goal_input(onnx_path: Path | None, meta: dict[str, str] | None = None) -> str:
     """What the model was trained to read in phi / goal_dist: its ONNX metadata goal_input (training.train
     --goal-input route writes it), "goal" for a model without the key or a path that is None or no file."""
-    if onnx_path is None or not Path(onnx_path).is_file():
-        return "goal"
-    import onnx
-
-    m = onnx.load(str(onnx_path), load_external_data=False)
-    g = {p.key: p.value for p in m.metadata_props}.get("goal_input", "goal")
+    meta = model_metadata(onnx_path) if meta is None else meta
+    g = meta.get("goal_input", "goal")
     if g not in GOAL_INPUTS:
         raise ValueError(f"{onnx_path}: metadata goal_input {g!r}: must be one of {', '.join(GOAL_INPUTS)}")
     return g
@@ -985,8 +987,9 @@ def main(argv: list[str] | None = None) -> int:
                      meta={k: v for k, v in e.info.items()} | {"suite_seed": a.seed, "suite_n": a.n})
     onnx_path = a.onnx if a.onnx is not None else a.model.with_suffix(".onnx")
     try:
-        layout = model_layout(onnx_path)
-        trained_goal_input = model_goal_input(onnx_path)
+        meta = model_metadata(onnx_path)
+        layout = model_layout(onnx_path, meta)
+        trained_goal_input = model_goal_input(onnx_path, meta)
     except (LayoutError, OSError, ValueError) as e:
         print(f"evaluate: error: {e}", file=sys.stderr)
         return 2
