@@ -107,7 +107,7 @@ $(DATA): $(call args,data,$(N) $(SEED)$(if $(LAYOUT_FLAGS), $(LAYOUT_FLAGS))) | 
 	$(PY) -m training.collect --n $(N) --seed $(SEED) --out $(DATA) --workers 2 $(LAYOUT_FLAGS)
 endif
 
-train: $(TRAIN_DIR)/policy.onnx ## train the shipped policy (short memory + DAgger + shield) -> build/model/ policy.pt, policy.onnx, visited.csv, metrics.json; PRESET=paper: the paper's Algorithm 1 -> build/model-paper/; TRAIN_ARGS= more options of python -m training.train
+train: $(TRAIN_DIR)/policy.onnx ## train the shipped policy (short memory + DAgger + shield, phi toward the route subgoal) -> build/model/ policy.pt, policy.onnx, visited.csv, metrics.json; PRESET=paper: the paper's Algorithm 1 -> build/model-paper/; TRAIN_ARGS= more options of python -m training.train
 $(TRAIN_DIR)/policy.pt $(TRAIN_DIR)/policy.onnx $(TRAIN_DIR)/visited.csv &: $(DATA) $(call args,train-$(PRESET),$(strip $(PRESET) $(SEED) $(DATA) $(TRAIN_ARGS))) | setup
 	$(PY) -m training.train --preset $(PRESET) --data $(DATA) --seed $(SEED) --out-dir $(TRAIN_DIR) $(TRAIN_ARGS)
 
@@ -146,7 +146,7 @@ eval: setup $(call esc,$(MODEL)) $(call fw_lib,int8) ## the shipped policy as in
 	  $(if $(FAMILIES),--families $(FAMILIES) --family-n $(or $(FAMILY_N),100)) $(if $(GOAL_INPUT),--goal-input $(GOAL_INPUT))
 
 # leave-one-family-out (host_sim/generalize.py): one training per held-out map family; long (see host_sim/README.md)
-eval-generalize: setup $(DATA) ## train without each map family, evaluate on it (GEN_FAMILIES=all GEN_N=100 maps, GEN_WORKERS=2, GEN_GOAL_INPUT=goal|route: re-evaluates trained folds; GEN_ARGS= more options, e.g. --train-arg=--goal-input --train-arg=route) -> build/generalize/ table + pictures (long: one training per family)
+eval-generalize: setup $(DATA) ## train without each map family, evaluate on it (GEN_FAMILIES=all GEN_N=100 maps, GEN_WORKERS=2, GEN_GOAL_INPUT=goal|route, default the training's: another re-evaluates the trained folds; GEN_ARGS= more options, e.g. --train-arg=--goal-input --train-arg=goal) -> build/generalize/ table + pictures (long: one training per family)
 	$(PY) -m host_sim.generalize --families $(or $(GEN_FAMILIES),all) --n $(or $(GEN_N),100) --seed $(SEED) \
 	  --preset $(PRESET) --data $(DATA) --workers $(or $(GEN_WORKERS),2) --out-dir $(BUILD)/generalize \
 	  $(if $(GEN_GOAL_INPUT),--goal-input $(GEN_GOAL_INPUT)) $(GEN_ARGS)

@@ -17,10 +17,10 @@ Stages are reused: a fold whose fold.json records the same training arguments ke
 its firmware, unless that was made before manifests), and an evaluation folder whose fold-eval.json
 records the same maps, seed, policies and goal input keeps its figures; so a killed run continues
 with what it had not finished, and another --n, --policies or --goal-input only re-evaluates.
---goal-input route (host_sim.evaluate) evaluates in OUT/holdout-F/eval-route/ and writes the
-*-route files below instead: the same models with phi pointing at a global route's look-ahead point
-on the known map. Folds run in parallel processes (--workers), each
-with one torch thread.
+--goal-input (host_sim.evaluate) is by default the folds' training goal input (the preset's, or a
+--train-arg=--goal-input); evaluations with goal input route sit in OUT/holdout-F/eval-route/, and a
+goal input other than the training's (the same models, phi pointing elsewhere) writes *-<goal input>
+files below instead. Folds run in parallel processes (--workers), each with one torch thread.
 
 Writes OUT/generalize.json (every fold's table, the intervals, the wall time), OUT/generalize.md
 (the table: family x policy: success, collision, timeout, spinning, SPL, with 95 % Clopper-Pearson
@@ -47,7 +47,7 @@ from scipy.stats import binomtest
 from export.__main__ import main as export_main
 from host_sim.evaluate import GOAL_INPUTS, main as evaluate_main
 from training.dagger import parse_map_mix
-from training.train import LOOP_PRESETS, main as train_main
+from training.train import LOOP_PRESETS, TrainError, build_parser, config_from_args, main as train_main
 from world.families import FAMILIES, FamilyError, parse_families
 from world.fileio import atomic_write_text, sha256_file
 
@@ -65,6 +65,13 @@ def holdout_mix(mix: str, family: str) -> str:
     return ",".join(f"{k}:{w:g}" for k, w in kept.items())
 
 
+def trained_goal_input(preset: str, train_args: list[str]) -> str:
+    """The goal input the folds are trained with: the closed-loop preset's, or the --goal-input among the extra
+    training.train arguments (SystemExit / TrainError for arguments training.train would refuse)."""
+    cfg = config_from_args(build_parser().parse_args(["--preset", preset] + list(train_args)))
+    return getattr(cfg, "goal_input", "goal")
+
+
 def mix_families(mix: str) -> list[str]:
     return [k for k in parse_map_mix(mix) if k in FAMILIES]
 
@@ -74,11 +81,13 @@ def _fold_args(family: str, a: argparse.Namespace) -> dict[str, Any]:
     fams = mix_families(mix)
     train = ["--preset", a.preset, "--seed", str(a.seed), "--data", str(a.data), "--map-mix", mix,
              "--eval-families", ",".join(fams) if fams else "none", "--no-progress"] + list(a.train_arg)
-    return {"family": family, "train": train, "n": a.n, "seed": a.seed, "policies": a.policies,
-            "data": str(a.data), "version": GEN_VERSION, "goal_input": a.goal_input}
+    # the recipe those arguments resolve to (the preset's values too): a preset changed in the code retrains
+    cfg = config_from_args(build_parser().parse_args(train))
+    return {"family": family, "train": train, "config": cfg.to_dict(), "n": a.n, "seed": a.seed,
+            "policies": a.policies, "data": str(a.data), "version": GEN_VERSION, "goal_input": a.goal_input}
 
 
-TRAIN_KEYS = ("family", "train", "data", "version")  # what a fold's model and firmware depend on
+TRAIN_KEYS = ("family", "train", "config", "data", "version")  # what a fold's model and firmware depend on
 EVAL_KEYS = ("n", "seed", "policies", "goal_input")  # what its evaluation depends on besides those
 
 
@@ -227,11 +236,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--train-arg", action="append", default=[], metavar="ARG",
                     help="extra argument for training.train (repeatable, e.g. --train-arg=--rounds --train-arg=6)")
     ap.add_argument("--workers", type=int, default=2, help="folds in parallel (processes)")
-    ap.add_argument("--goal-input", default="goal", choices=GOAL_INPUTS,
+    ap.add_argument("--goal-input", default=None, choices=GOAL_INPUTS,
                     help="what phi points at in the evaluations (host_sim.evaluate --goal-input): goal = the map's goal "
-                         "(the paper's task); route = a global route's look-ahead point on the known map. Training "
-                         "is not changed by it (train with a route too: --train-arg=--goal-input --train-arg=route); "
-                         "a fold trained before is reused, only evaluated again; route writes *-route files")
+                         "(the paper's task); route = a global route's look-ahead point on the known map. Default: "
+                         "what the folds are trained with (the preset's goal input, or --train-arg=--goal-input "
+                         "--train-arg=X). Training is not changed by it: a fold trained before is reused, only "
+                         "evaluated again; a goal input other than the training's writes *-<goal input> files")
     ap.add_argument("--out-dir", type=Path, default=Path("build/generalize"))
     a = ap.parse_args(argv)
     try:
@@ -243,6 +253,11 @@ def main(argv: list[str] | None = None) -> int:
     if not a.data.is_file():
         ap.error(f"--data {a.data}: no such file (make data writes it)")
     a.map_mix = a.map_mix or LOOP_PRESETS[a.preset].map_mix
+    try:
+        a.trained_goal_input = trained_goal_input(a.preset, a.train_arg)
+    except (SystemExit, TrainError) as e:
+        ap.error(f"--train-arg {' '.join(a.train_arg)}: not options of training.train ({e})")
+    a.goal_input = a.goal_input or a.trained_goal_input
     try:
         folds = {f: _fold_args(f, a) for f in fams}
     except ValueError as e:
@@ -269,11 +284,11 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.perf_counter() - t0
     doc = {"format": GEN_FORMAT, "version": GEN_VERSION, "families": fams, "n": a.n, "seed": a.seed, "preset": a.preset,
            "map_mix": a.map_mix, "policies": a.policies.split(","), "goal_input": a.goal_input,
-           "train_args": list(a.train_arg), "wall_seconds": wall,
+           "train_args": list(a.train_arg), "trained_goal_input": a.trained_goal_input, "wall_seconds": wall,
            "folds": {f: {"train": folds[f]["train"], "seconds": results[f]["seconds"], "reused": results[f]["reused"],
                          "model_sha256": results[f]["model_sha256"], "header_sha256": results[f]["header_sha256"],
                          "table": tables[f]} for f in fams}}
-    sfx = "" if a.goal_input == "goal" else f"-{a.goal_input}"
+    sfx = "" if a.goal_input == a.trained_goal_input else f"-{a.goal_input}"
     atomic_write_text(a.out_dir / f"generalize{sfx}.json", json.dumps(doc, indent=1) + "\n")
     md = format_table(tables)
     if a.goal_input != "goal":

@@ -37,6 +37,8 @@ of tiers 2 and 3 are quantization-quality targets: printed BELOW TARGET when mis
      policy_step_shielded_raw (memory and DEFAULT_SHIELD in the C) vs
      training.model.TorchPolicy(shield=world.shield.Shield(**DEFAULT_SHIELD)); every C step is also
      recomputed from the numpy-built input + policy_forward_raw + world.shield (lockstep, tolerance 0).
+     Both sides sense phi / goal_dist toward what the model was trained with (its ONNX metadata
+     goal_input: the map's goal, or "route": each robot's route subgoal, world.sim.BatchSim).
      Figures: share of identical trajectories (a target per dtype), first divergence step, the
      float margin there, success / collision / timeout of each side. Success gate: the exact
      two-sided McNemar test on the discordant episodes (float succeeds and C not, or the reverse):
@@ -78,6 +80,7 @@ from export.build import export as export_build, read_inputs_csv
 from export.contract import D_MAX_PX, MEM_NONE, N_ACTIONS, N_RANGES, N_SENSORS, PHI_RAW_MAX, input_columns
 from export.quantize import CONTRACT_VERSION
 from host_sim.binding import BindingError, CMemoryPolicy, Policy, PRNGState, Shield as CShield
+from host_sim.evaluate import model_goal_input, model_metadata
 from world.backend import Backend, add_backend_args, backend_from_args, run_shards
 from world.config import D_MAX, PAPER_LAYOUT, SensorLayout, layout_from_metadata
 from world.sensors import observe
@@ -86,6 +89,7 @@ from world.sim import STATUS_NAMES, BatchSim, rollout_batch
 from world.suite import episode_starts
 from world.world import RobotConfig
 from world.generate import generate_world
+from world.planner import GeodesicField
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -656,19 +660,27 @@ def closed_loop_summary(ident: list, first_div: list, status: dict, steps_f: lis
                                            "kinds": {k_: div_kind.count(k_) for k_ in sorted(set(div_kind))}}}
 
 
-_LAYOUTS: dict[tuple, SensorLayout] = {}
+_META: dict[tuple, tuple[SensorLayout, str]] = {}
+
+
+def _model_inputs(onnx_path: Path) -> tuple[SensorLayout, str]:
+    key = _stamp(Path(onnx_path))
+    if key not in _META:
+        meta = model_metadata(onnx_path)
+        _META[key] = (layout_from_metadata(meta, str(onnx_path)), model_goal_input(onnx_path, meta))
+    return _META[key]
 
 
 def model_layout(onnx_path: Path) -> SensorLayout:
     """The sensor layout tier 3 senses with: the ONNX metadata sensor_layout of the model
     (world.config.layout_from_metadata; absent: the paper's 17 x 180 deg), read once per file version."""
-    key = _stamp(Path(onnx_path))
-    if key not in _LAYOUTS:
-        import onnx
+    return _model_inputs(onnx_path)[0]
 
-        meta = {p.key: p.value for p in onnx.load(str(onnx_path), load_external_data=False).metadata_props}
-        _LAYOUTS[key] = layout_from_metadata(meta, str(onnx_path))
-    return _LAYOUTS[key]
+
+def goal_input(onnx_path: Path) -> str:
+    """What tier 3's phi / goal_dist point at: the goal input the model was trained with (its ONNX metadata
+    goal_input, host_sim.evaluate.model_goal_input; absent: the map's goal), read once per file version."""
+    return _model_inputs(onnx_path)[1]
 
 
 def raw_from_layout_obs(obs: np.ndarray, layout: SensorLayout) -> np.ndarray:
@@ -700,7 +712,7 @@ def _tier3_world(pol: Policy, fm: FloatModel, seed: int, w: int, k: int, want_vi
     starts = episode_starts(world, rng, k, robot)
     k = len(starts)
 
-    sim = BatchSim(world, np.concatenate([starts, starts]), robot, layout=lay)
+    sim = BatchSim(world, np.concatenate([starts, starts]), robot, layout=lay, goal_input=goal_input(fm.onnx_path))
     obs = sim.observe()
     hist = []
     same = np.ones(k, dtype=bool)  # pair i identical so far
@@ -733,7 +745,8 @@ def _tier3_world(pol: Policy, fm: FloatModel, seed: int, w: int, k: int, want_vi
         sim.step(a, sense=False)
         still = sim.running
         if still.any():  # sense only the robots still driving (BatchSim.observe would cast for all)
-            obs[still] = observe(world, sim.poses[still], sim.goal, sim.d_max, lay)
+            g = sim.goal if sim.route is None else sim.route.subgoal(sim.poses[still, :2])
+            obs[still] = observe(world, sim.poses[still], g, sim.d_max, lay)
     H = np.stack(hist) if hist else np.zeros((0, 2 * k), dtype=np.int64)
     for i in range(k):
         af, ac = H[: sim.steps[i], i], H[: sim.steps[k + i], k + i]
@@ -813,7 +826,8 @@ def tier3(pol: Policy, fm: FloatModel, episodes: int, seed: int, visited_out: Pa
     res = closed_loop_summary(cat("ident"), cat("first_div"), status, cat("steps_f"), cat("div_margin"),
                               cat("div_kind"), n_worlds)
     res.update({"on_trajectory_agreement": float(on_traj_agree / max(1, on_traj_n)), "on_trajectory_decisions": on_traj_n,
-                "entry": "float entry (policy_decide_f32_batch), obs float64 from observe cast to float32"})
+                "entry": "float entry (policy_decide_f32_batch), obs float64 from observe cast to float32",
+                "goal_input": goal_input(fm.onnx_path)})
     visited = [p["visited"] for p in parts if len(p["visited"])]
     if visited_out is not None and visited:
         V = np.concatenate(visited).astype(np.float64)
@@ -908,9 +922,11 @@ def _tier3_memory_world(pol: Policy, fm: FloatModel, seed: int, w: int, n: int, 
     flt = (_torch_step_policy(fm, shield) if fm.kind == "torch"
            else FloatStepPolicy(fm, k, Shield(**shield, layout=lay)))
     flt.reset(len(starts))
-    rf = rollout_batch(world, flt, starts, robot, layout=lay)
+    gi = goal_input(fm.onnx_path)
+    rf = rollout_batch(world, flt, starts, robot, layout=lay, goal_input=gi)
     lock.reset(len(starts))
-    rc = rollout_batch(world, lock, starts, robot, layout=lay)
+    rc = rollout_batch(world, lock, starts, robot, layout=lay, goal_input=gi)
+    route = GeodesicField.for_world(world, robot, goal=world.goal) if gi == "route" else None
     for i in range(len(starts)):
         af, ac = np.asarray(rf["actions"][i]), np.asarray(rc["actions"][i])
         same = len(af) == len(ac) and np.array_equal(af, ac)
@@ -922,7 +938,8 @@ def _tier3_memory_world(pol: Policy, fm: FloatModel, seed: int, w: int, n: int, 
             out["first_div"].append(t)
             if t < m:  # the state both sides decided on: the float model's margin there
                 pose = rf["paths"][i][t][None, :]
-                o = observe(world, pose, world.goal, None, lay).astype(np.float32)
+                g = world.goal if route is None else route.subgoal(pose[:, :2])
+                o = observe(world, pose, g, None, lay).astype(np.float32)
                 mem = emu.memory_reset(1, k)
                 for a_prev in af[max(0, t - k):t]:
                     mem = emu.memory_shift(mem, [a_prev], k)
@@ -958,7 +975,8 @@ def tier3_memory(pol: Policy, fm: FloatModel, episodes: int, seed: int, log=prin
                              "check": "policy_step_shielded_raw vs policy_forward_raw on the numpy-built input + world.shield"},
                 "shield": shield, "float_side": "training.model.TorchPolicy" if fm.kind == "torch" else "FloatStepPolicy",
                 "entry": f"step entry policy_step_shielded_raw (memory k={k}, shield {shield}), obs rounded by "
-                         "raw_from_layout_obs", "sensor_layout": model_layout(fm.onnx_path).to_dict()})
+                         "raw_from_layout_obs", "sensor_layout": model_layout(fm.onnx_path).to_dict(),
+                "goal_input": goal_input(fm.onnx_path)})
     return res
 
 

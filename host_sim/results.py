@@ -207,6 +207,8 @@ def eval_command(e: dict) -> str:
     parts.append("--policies " + ",".join(asked))
     if e.get("sample_seed"):
         parts.append(f"--sample-seed {e['sample_seed']}")
+    if e.get("goal_input", "goal") != "goal":
+        parts.append(f"--goal-input {e['goal_input']}")
     return " ".join(parts)
 
 
@@ -225,8 +227,11 @@ def section_eval(build: Path) -> tuple[list[str], list[str]]:
     tiers = [t for t in e.get("tiers") or [] if t != "all"] or sorted(
         {t for s in summary.values() for t in s if t != "all" and not t.startswith("traps:")})
     by_tier = [[name] + [_pct((s.get(t) or {}).get("success")) for t in tiers] for name, s in summary.items()]
-    lines = ["## Closed-loop evaluation", "", f"`{eval_command(e)}` (`make eval`); metrics defined in "
-             "world/README.md (Metrics).", "",
+    gi = e.get("goal_input", "goal")
+    how = ("phi toward the map's goal" if gi == "goal" else
+           "goal input route: every policy's phi toward the route subgoal on the known map")
+    lines = ["## Closed-loop evaluation", "", f"`{eval_command(e)}` (`make eval`; {how}); metrics "
+             "defined in world/README.md (Metrics).", "",
              *table(["policy", "episodes", "success", "collision", "timeout", "spinning", "SPL", "path px",
                      "decisions", "us/decision"], rows), ""]
     if tiers:
@@ -259,14 +264,16 @@ def _generalize_lines(g: dict, title: str, goal_input: str) -> list[str]:
                          _pct(r.get("spinning")), _num(r.get("spl"), 3),
                          f"{100 * v['diff']:+.1f} [{100 * v['low']:+.1f}, {100 * v['high']:+.1f}]" if v else "-"])
     targs = train_args(g)
-    gi = "" if goal_input == "goal" else f" --goal-input {goal_input}"
+    trained_gi = g.get("trained_goal_input") or trained_goal_input(targs)
+    reeval = trained_gi != goal_input  # the same folds, phi pointing elsewhere
+    gi = f" --goal-input {goal_input}" if reeval else ""
     gi += "".join(f" --train-arg={t}" for t in targs)
-    mk = "" if goal_input == "goal" else f" GEN_GOAL_INPUT={goal_input}"
+    mk = f" GEN_GOAL_INPUT={goal_input}" if reeval else ""
     mk += f" GEN_ARGS='{' '.join(f'--train-arg={t}' for t in targs)}'" if targs else ""
     trained = f" trained with `{' '.join(targs)}`;" if targs else ""
     what = ("" if goal_input == "goal" else
             " phi points at a global route's look-ahead point on the known map (`host_sim.evaluate --goal-input route`), "
-            "for every policy alike;" + ("" if targs else " the same trained folds;"))
+            "for every policy alike;" + (" the same trained folds;" if reeval else ""))
     return [title, "",
             f"`python -m host_sim.generalize --families {','.join(g.get('families') or [])} --n {g.get('n')} "
             f"--seed {g.get('seed')} --preset {g.get('preset')}{gi}` (`make eval-generalize{mk}`): each family evaluated by "
@@ -274,6 +281,12 @@ def _generalize_lines(g: dict, title: str, goal_input: str) -> list[str]:
             "Clopper-Pearson; the difference to DWA on the same maps, 95 % paired bootstrap.", "",
             *table(["held-out family", "policy", "maps", "success [CI]", "collision [CI]", "timeout", "spinning", "SPL",
                     "success - DWA, pts [CI]"], rows), ""]
+
+
+def trained_goal_input(targs: list[str]) -> str:
+    """The folds' training goal input of a report without trained_goal_input: its --goal-input training option,
+    else goal (the presets' goal input when such reports were written)."""
+    return targs[targs.index("--goal-input") + 1] if "--goal-input" in targs[:-1] else "goal"
 
 
 def train_args(g: dict) -> list[str]:
@@ -289,7 +302,7 @@ def train_args(g: dict) -> list[str]:
 
 
 def section_generalize(build: Path) -> tuple[list[str], list[str]]:
-    """build/generalize/generalize.json (+ generalize-route.json: the same folds, route goal input), then every
+    """build/generalize/generalize.json (+ generalize-<goal input>.json: the same folds, another goal input), then every
     other leave-one-family-out report build/generalize-*/generalize*.json (other training options), by name."""
     f = build / "generalize" / "generalize.json"
     others = sorted(build.glob("generalize-*/generalize*.json"))
@@ -300,10 +313,12 @@ def section_generalize(build: Path) -> tuple[list[str], list[str]]:
         lines = ["## Leave-one-family-out", ""]
     else:
         missing = []
-        lines = _generalize_lines(read_json(f), "## Leave-one-family-out", "goal")
-        r = build / "generalize" / "generalize-route.json"
-        if r.is_file():  # optional: the same folds with the route goal input
-            lines += _generalize_lines(read_json(r), "### Leave-one-family-out, goal input route", "route")
+        g = read_json(f)
+        lines = _generalize_lines(g, "## Leave-one-family-out", g.get("goal_input", "goal"))
+        for r in sorted((build / "generalize").glob("generalize-*.json")):  # optional: the same folds, another goal input
+            gr = read_json(r)
+            gi = gr.get("goal_input", r.stem.removeprefix("generalize-"))
+            lines += _generalize_lines(gr, f"### Leave-one-family-out, goal input {gi}: the same folds", gi)
     for o in others:
         g = read_json(o)
         gi = g.get("goal_input", "goal")

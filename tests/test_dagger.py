@@ -135,6 +135,52 @@ def test_veto_loss_pushes_ahead_down_only_where_the_shield_vetoes():
         finetune(model, X, y, epochs=1, veto_weight=-1.0)
 
 
+def test_synthetic_vetoed_rows_are_vetoed_and_teach_the_veto_where_no_real_row_is():
+    from training.dagger import shield_veto, synth_vetoed, veto_limits
+    from world.config import SensorLayout
+    from world.shield import DEFAULT_SHIELD, ahead_clear
+
+    for lay in (None, SensorLayout(n_beams=9, fov_deg=270.0)):
+        kw = {} if lay is None else {"layout": lay}
+        idx, lim = veto_limits(**kw)
+        n = 17 if lay is None else lay.n_beams
+        for i, d in zip(idx, lim):  # the limit is the boundary of the beam's own veto: at it vetoed, one px more clear
+            r = np.full((2, n), 500)
+            r[:, i] = [d, d + 1]
+            assert list(ahead_clear(r, **DEFAULT_SHIELD, **kw)) == [False, True]
+        if lay is not None:
+            assert len(idx) < n  # a 270 deg laser's rear beams are not in the cone: never shortened
+    idx, lim = veto_limits()
+    assert lim[8] == 26 and lim[0] == lim[16] == 12  # straight ahead: step 10 + radius 12 + margin 4
+    rng = np.random.default_rng(3)
+    X = torch.from_numpy(np.c_[rng.uniform(100, 500, (500, 17)), rng.uniform(-180, 180, (500, 1)),
+                               np.eye(3)[rng.integers(0, 3, 500)]].astype(np.float32))
+    xs = synth_vetoed(X, idx, lim, torch.Generator().manual_seed(0))
+    assert shield_veto(xs.numpy()).all() and not shield_veto(X.numpy()).any()
+    changed = (xs != X).sum(1)
+    assert (changed <= 1).all() and torch.equal(xs[:, 17:], X[:, 17:])  # one beam per row; phi and memory kept
+    assert len(set(torch.nonzero(xs != X)[:, 1].tolist())) == 17  # every cone beam drawn
+    again = synth_vetoed(X, idx, lim, torch.Generator().manual_seed(0))
+    assert torch.equal(xs, again)  # seeded
+    # training: every real row clear and labeled ahead; the synthetic rows alone push "ahead" down in the
+    # vetoed states no real row shows, and the clear rows keep most of their label
+    torch.set_num_threads(1)
+    Xn = np.c_[rng.uniform(150, 500, (600, 17)), rng.uniform(-180, 180, (600, 1))]
+    y = np.zeros(600, dtype=np.int64)
+    model = build_model(ModelConfig(hidden=(64,)), seed=0)
+    probe = synth_vetoed(torch.from_numpy(Xn.astype(np.float32)), idx, lim, torch.Generator().manual_seed(9))
+    ahead = {}
+    for syn in (0.0, 0.5):
+        m = finetune(model, Xn, y, epochs=60, lr=3e-3, batch=20, seed=1, veto_weight=1.0, veto_synth=syn)
+        with torch.no_grad():
+            ahead[syn] = ((m(probe).argmax(1) == 0).float().mean().item(),
+                          (m(torch.from_numpy(Xn.astype(np.float32))).argmax(1) == 0).float().mean().item())
+    assert ahead[0.0] == (1.0, 1.0)  # no vetoed row at all: the veto term is 0 and every state is "ahead"
+    assert ahead[0.5][0] < 0.75 and ahead[0.5][1] > 0.85
+    with pytest.raises(DaggerError, match="veto synth -1"):
+        finetune(model, Xn, y, epochs=1, veto_weight=1.0, veto_synth=-1.0)
+
+
 def test_route_goal_input_rows_sense_the_subgoal_and_keep_the_teachers_labels():
     """goal_input "route": every row's phi points at the route subgoal of its pose (world.sim.BatchSim), the
     ranges and the teacher's labels are those of the same poses in goal mode; a wall between start and goal

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -28,6 +29,48 @@ def test_holdout_mix_drops_only_the_family_and_the_validation_follows():
     assert "office" not in t[t.index("--map-mix") + 1] and "office" not in t[t.index("--eval-families") + 1].split(",")
     assert t[t.index("--eval-families") + 1].split(",") == [f for f in FAMILIES if f != "office"]
     assert t[-2:] == ["--rounds", "1"] and t[t.index("--seed") + 1] == "3"
+
+
+def test_the_evaluations_goal_input_defaults_to_the_folds_training_one(tmp_path, monkeypatch):
+    assert gen.trained_goal_input("default", []) == gen.trained_goal_input("demo", ["--rounds", "1"]) == "route"
+    assert gen.trained_goal_input("default", ["--goal-input", "goal"]) == "goal"
+    seen = []
+
+    def fold(family, f, out):  # records the fold's goal input; a failed fold stops main before any report
+        seen.append(f["goal_input"])
+        return {"family": family, "error": "stop", "log": "-"}
+
+    monkeypatch.setattr(gen, "run_fold", fold)
+    monkeypatch.setattr(gen, "ProcessPoolExecutor", _InProcess)
+    data = tmp_path / "d.csv"
+    data.write_text("x\n")
+    for extra, want in (([], "route"), (["--train-arg=--goal-input", "--train-arg=goal"], "goal"),
+                        (["--goal-input", "goal"], "goal")):
+        assert main(["--families", "maze", "--data", str(data), "--out-dir", str(tmp_path / "g")] + extra) == 1
+        assert seen[-1] == want
+    with pytest.raises(SystemExit):  # training options training.train refuses: refused before any fold
+        main(["--families", "maze", "--data", str(data), "--out-dir", str(tmp_path / "g"), "--train-arg=--rounds",
+              "--train-arg=many"])
+    assert len(seen) == 3
+
+
+class _InProcess:
+    """concurrent.futures.ProcessPoolExecutor's interface, run in this process."""
+
+    def __init__(self, max_workers=None):
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def submit(self, fn, *args):
+        from concurrent.futures import Future
+        f = Future()
+        f.set_result(fn(*args))
+        return f
 
 
 def test_paired_difference_and_its_interval():
@@ -176,6 +219,10 @@ def test_fold_stages_are_reused_apart_train_export_evaluate(tmp_path, monkeypatc
     c, r = run(n=7)
     assert c == ["eval:goal"] and r["eval"]["n"] == "7"
     c, _ = run(train_arg=["--rounds", "1"])  # other training arguments: everything again
+    assert c == ["train", "export", "eval:goal"]
+    import training.train as tt
+    monkeypatch.setitem(tt.LOOP_PRESETS, "demo", replace(tt.LOOP_PRESETS["demo"], ft_epochs=3))
+    c, _ = run(train_arg=["--rounds", "1"])  # the same arguments, the preset changed in the code: again
     assert c == ["train", "export", "eval:goal"]
     # a record from before the goal input, and a firmware set from before manifests
     d = tmp_path / "g" / "holdout-maze"

@@ -213,7 +213,10 @@ def test_trainer_route_goal_input_reaches_the_rollouts_and_the_onnx(tmp_path, mo
                                              "--starts-per-map", "1", "--near-starts", "0", "--per-episode", "10",
                                              "--epochs", "1", "--hidden", "8"]))
     assert cfg.goal_input == "route" and cfg.to_dict()["goal_input"] == "route"
-    assert "goal_input" not in tt.LOOP_PRESETS["default"].to_dict()
+    # the shipped presets are route models; the goal input goal records no key
+    assert tt.LOOP_PRESETS["default"].goal_input == tt.LOOP_PRESETS["demo"].goal_input == "route"
+    goal = tt.config_from_args(ap.parse_args(["--preset", "default", "--goal-input", "goal"]))
+    assert goal.goal_input == "goal" and "goal_input" not in goal.to_dict()
     with pytest.raises(tt.TrainError, match="goal_input 'map'"):
         replace(tt.LOOP_PRESETS["demo"], goal_input="map")
     seen = {}
@@ -244,6 +247,40 @@ def test_trainer_route_goal_input_reaches_the_rollouts_and_the_onnx(tmp_path, mo
         assert model_goal_input(path) == want
     assert "goal_input" not in build_metadata(net, {"train_config": {}})
     assert model_goal_input(None) == "goal" and model_goal_input(tmp_path / "none.onnx") == "goal"
+
+
+def test_veto_synth_option_is_checked_recorded_only_when_set_and_reaches_every_finetune(monkeypatch):
+    import training.train as tt
+
+    ap = tt.build_parser()
+    with pytest.raises(tt.TrainError, match="veto_synth=0.5 needs veto_weight > 0"):
+        tt.config_from_args(ap.parse_args(["--preset", "demo", "--veto-weight", "0", "--veto-synth", "0.5"]))
+    with pytest.raises(tt.TrainError, match="veto_synth=-1"):
+        tt.config_from_args(ap.parse_args(["--preset", "demo", "--veto-weight", "1", "--veto-synth", "-1"]))
+    plain = tt.config_from_args(ap.parse_args(["--preset", "demo", "--veto-weight", "0", "--veto-synth", "0"]))
+    assert "veto_synth" not in plain.to_dict()  # none records no key
+    cfg = tt.config_from_args(ap.parse_args(["--preset", "demo", "--veto-weight", "2", "--veto-synth", "0.5", "--maps", "1",
+                                             "--starts-per-map", "1", "--near-starts", "0", "--per-episode", "10",
+                                             "--epochs", "1", "--hidden", "8"]))
+    assert cfg.to_dict()["veto_synth"] == 0.5
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def finetune(model, *args, **kw):
+        seen["start"] = (kw["veto_weight"], kw["veto_synth"])
+        return model
+
+    def rounds(model, data, test, st, *args, **kw):
+        seen["rounds"] = (st.veto_weight, st.veto_synth)
+        raise Stop
+
+    monkeypatch.setattr(tt.dg, "finetune", finetune)
+    monkeypatch.setattr(tt.dg, "dagger_rounds", rounds)
+    with pytest.raises(Stop):
+        tt.train_closed_loop(cfg, seed=0, log=lambda m: None)
+    assert seen == {"start": (2.0, 0.5), "rounds": (2.0, 0.5)}
 
 
 @pytest.mark.slow  # two trainings, about a minute: .ci/run runs it after make test (tests/test_sensor_layout.py's

@@ -110,6 +110,37 @@ def test_tier3_float32_c_drives_exactly_like_torch_and_writes_visited_states(art
     assert r["float_model"].startswith("torch")
 
 
+def test_tier3_senses_toward_what_the_model_was_trained_with(art, monkeypatch, tmp_path):
+    """The goal input comes from the ONNX metadata (absent: the map's goal); with route, both sides' phi
+    point at the route subgoal at every decision, and the figures record it."""
+    import onnx
+
+    assert parity.goal_input(art["model"]) == "goal"
+    m = onnx.load(str(art["model"]))
+    onnx.helper.set_model_props(m, {**{p.key: p.value for p in m.metadata_props}, "goal_input": "route"})
+    route_model = tmp_path / "route.onnx"
+    onnx.save(m, str(route_model))
+    assert parity.goal_input(route_model) == "route"
+    sims, targets = [], []
+    real_sim, real_observe = parity.BatchSim, parity.observe
+
+    def sim(*a, **kw):
+        sims.append(real_sim(*a, **kw))
+        return sims[-1]
+
+    def observe(world, poses, goal, *a, **kw):
+        targets.append((np.asarray(goal, dtype=float).reshape(-1, 2), sims[-1].route.subgoal(poses[:, :2])))
+        return real_observe(world, poses, goal, *a, **kw)
+
+    monkeypatch.setattr(parity, "BatchSim", sim)
+    monkeypatch.setattr(parity, "observe", observe)
+    monkeypatch.setattr(parity, "goal_input", lambda path: "route")  # the art build's model, read as a route model
+    t3 = _run(art, "float32", n=2000, episodes=4)["tiers"]["3"]
+    assert t3["goal_input"] == "route" and t3["episodes"] == 4
+    assert sims and all(s.route is not None for s in sims) and targets
+    assert all(np.array_equal(g, want) for g, want in targets)
+
+
 def test_tier1_failure_names_vector_layer_expected_actual_and_next_step(art, monkeypatch, capsys):
     """Inject an emulator fault in layer 1: the report must localize it there."""
     real = emu.requantize

@@ -85,7 +85,11 @@ def test_results_md_holds_the_figures_commands_and_stamp(tmp_path, capsys):
     assert "| int8 | 3 | OK | identical 95.0%; \\|d success\\| pts 1.5 |" in text
     assert "| int8 | 4 | - | skipped: no float32 build |" in text
     # evaluation: the command line rebuilt from eval.json, requested policies included
-    assert "`python -m host_sim.evaluate --n 30 --seed 2 --policies c-int8+shield,torch` (`make eval`)" in text
+    assert ("`python -m host_sim.evaluate --n 30 --seed 2 --policies c-int8+shield,torch` (`make eval`; phi toward "
+            "the map's goal)") in text
+    from host_sim.results import eval_command
+    route = {"n_suite": 30, "seed": 2, "policies": ["dwa"], "goal_input": "route"}
+    assert eval_command(route) == "python -m host_sim.evaluate --n 30 --seed 2 --policies dwa --goal-input route"
     assert "| c-int8+shield | 30 | 90.0% | 0.0% | 10.0% | 3.3% | 0.812 | 640.2 | 120.0 | 1.5 |" in text
     assert "| c-int8+shield | 100.0% | 80.0% |" in text
     assert "- skipped `torch`: FileNotFoundError" in text

@@ -269,9 +269,9 @@ def test_a_dataset_of_another_layout_without_or_against_its_sidecar_is_refused(t
 # /work/main/.venv): `python -m training.collect --n 300 --seed 5 --per-map 150` and, on that CSV,
 # `python -m training.train --preset paper --epochs 2 --n-samples 300 --hidden 8 --visited-maps 1
 # --visited-starts 1 --checkpoint-every 0` (metrics.json weights_sha256) and the closed-loop
-# `--preset demo --maps 2 --dagger-maps 1 --rounds 1 --epochs 2 --ft-epochs 1 --eval-maps 2
+# `--preset demo --goal-input goal --no-shield-rollouts --veto-weight 0 --veto-synth 0 --maps 2 --dagger-maps 1 --rounds 1 --epochs 2 --ft-epochs 1 --eval-maps 2
 # --eval-family-maps 1 --eval-families none --starts-per-map 1 --near-starts 0 --per-episode 50
-# --hidden 8 --visited-maps 1 --visited-starts 1`. (The full `make data` CSV, sha256 4d25279fdc43...,
+# --hidden 8 --visited-maps 1 --visited-starts 1` (goal input, rollouts and loss: the recipe of when they were recorded). (The full `make data` CSV, sha256 4d25279fdc43...,
 # was checked the same way by hand; it takes longer than a test should.)
 GOLDEN_CSV = "111ada977c88b1dd611ac0563f061c64e2b63112e08a740d5f889e8562efe6e0"
 GOLDEN_PAPER_WEIGHTS = "a7b0676fbc25d58e35fae270fb21adabc5a8ebf1cbcfc657fe689a5e62176616"
@@ -295,7 +295,8 @@ def test_paper_layout_products_are_those_of_before(tmp_path):
              "--no-progress", "--checkpoint-every", "0", *common)
     assert r.returncode == 0, r.stderr
     assert json.loads((tmp_path / "p" / "metrics.json").read_text())["weights_sha256"] == GOLDEN_PAPER_WEIGHTS
-    r = _run("training.train", "--preset", "demo", "--out-dir", str(tmp_path / "l"), "--maps", "2", "--dagger-maps", "1",
+    r = _run("training.train", "--preset", "demo", "--goal-input", "goal", "--no-shield-rollouts", "--veto-weight", "0",
+             "--veto-synth", "0", "--out-dir", str(tmp_path / "l"), "--maps", "2", "--dagger-maps", "1",
              "--rounds", "1", "--ft-epochs", "1", "--eval-maps", "2", "--eval-family-maps", "1", "--eval-families", "none",
              "--starts-per-map", "1", "--near-starts", "0", "--per-episode", "50", *common)
     assert r.returncode == 0, r.stderr

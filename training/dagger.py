@@ -59,7 +59,7 @@ from world.backend import Backend, run_shards
 from world.config import LEFT, N_ACTIONS, PAPER_LAYOUT, RIGHT, SensorLayout
 from world.expert import Expert
 from world.metrics import MetricConfig, geodesic_field, spins
-from world.shield import DEFAULT_SHIELD, ahead_clear, ranges_px
+from world.shield import DEFAULT_SHIELD, ahead_clear, cone, ranges_px
 from world.sim import STATUS_NAMES, BatchSim, rollout_batch
 from world.families import FAMILIES, make_family_suite, make_kind_world
 from world.suite import make_suite
@@ -435,15 +435,50 @@ def veto_loss(logits: torch.Tensor, veto: torch.Tensor) -> torch.Tensor:
     return (veto * nll).mean()
 
 
+def veto_limits(layout: SensorLayout = PAPER_LAYOUT) -> tuple[np.ndarray, np.ndarray]:
+    """The shield's cone beams of `layout` (0-based indices) and, for each, the largest whole-px range at
+    which that beam alone makes the deployed shield veto ahead (-1: never), the others at d_max."""
+    idx = cone(layout)[0]
+    d = np.arange(0, int(layout.d_max_px) + 1, dtype=np.int64)
+    lim = np.full(len(idx), -1, dtype=np.int64)
+    for n, i in enumerate(idx):
+        r = np.full((len(d), layout.n_beams), int(layout.d_max_px), dtype=np.int64)
+        r[:, i] = d
+        vetoed = d[~ahead_clear(r, **DEFAULT_SHIELD, layout=layout)]
+        lim[n] = int(vetoed.max()) if len(vetoed) else -1
+    return np.asarray(idx, dtype=np.int64), lim
+
+
+def synth_vetoed(X: torch.Tensor, idx: np.ndarray, lim: np.ndarray, gen: torch.Generator) -> torch.Tensor:
+    """Copies of the rows X (raw network inputs) with one cone beam each, drawn uniformly among the beams that
+    can veto alone, shortened to a whole px drawn uniformly in [0, its limit] (veto_limits): states in which
+    the deployed shield vetoes ahead, whatever the rest of the row (phi, the other beams, the memory) is."""
+    ok = lim >= 0
+    beams = torch.from_numpy(idx[ok])
+    top = torch.from_numpy(lim[ok] + 1).to(torch.float32)
+    pick = torch.randint(len(beams), (len(X),), generator=gen)
+    d = torch.floor(torch.rand(len(X), generator=gen) * top[pick])
+    out = X.clone()
+    out[torch.arange(len(X)), beams[pick]] = d
+    return out
+
+
 def finetune(model: PolicyNet, X: np.ndarray, y: np.ndarray, epochs: int, lr: float = 1e-3, batch: int = 64,
-             seed: int = 0, class_weight: np.ndarray | None = None, veto_weight: float = 0.0) -> PolicyNet:
+             seed: int = 0, class_weight: np.ndarray | None = None, veto_weight: float = 0.0,
+             veto_synth: float = 0.0) -> PolicyNet:
     """Continue training `model` (a copy) on inputs X (N, 18 + 3k) and labels y: Adam, cosine lr,
     mean cross entropy, batches reshuffled each epoch (a remainder smaller than a batch is left out).
     class_weight (3,): per-class weights of the cross entropy (None: plain mean).
     veto_weight > 0 adds veto_weight * veto_loss: the shield's veto distilled into the network (the rows where
-    shield_veto holds are pushed away from "ahead", whatever rotation their label is); 0: plain cross entropy."""
+    shield_veto holds are pushed away from "ahead", whatever rotation their label is); 0: plain cross entropy.
+    veto_synth > 0 (with veto_weight > 0) adds round(veto_synth * batch) synthetic vetoed rows to every batch's
+    veto term (synth_vetoed of rows of the batch; each weighs as one real vetoed row): the veto is a function of
+    the inputs alone, so it is taught on states the rollouts seldom reach, not only on those they do."""
     if veto_weight < 0:
         raise DaggerError(f"veto weight {veto_weight}: must be >= 0")
+    if veto_synth < 0:
+        raise DaggerError(f"veto synth {veto_synth}: must be >= 0")
+    n_syn = int(round(veto_synth * batch)) if veto_weight > 0 else 0
     torch.manual_seed(seed)  # RReLU's random slopes
     m = copy.deepcopy(model)
     Xt = torch.from_numpy(np.asarray(X, dtype=np.float32))
@@ -452,6 +487,9 @@ def finetune(model: PolicyNet, X: np.ndarray, y: np.ndarray, epochs: int, lr: fl
     opt = torch.optim.Adam(m.parameters(), lr=lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, epochs))
     gen = torch.Generator().manual_seed(seed + 1)
+    if n_syn:
+        syn_idx, syn_lim = veto_limits(model.config.layout)
+        syn_gen = torch.Generator().manual_seed(seed + 2)
     n = len(yt)
     cw = None if class_weight is None else torch.tensor(np.asarray(class_weight), dtype=torch.float32)
     for _ in range(epochs):
@@ -459,14 +497,26 @@ def finetune(model: PolicyNet, X: np.ndarray, y: np.ndarray, epochs: int, lr: fl
         order = torch.randperm(n, generator=gen)
         for j in range(0, n - batch + 1, batch):
             bi = order[j:j + batch]
-            z = m(Xt[bi])
+            if n_syn:
+                xs = synth_vetoed(Xt[bi[torch.randint(len(bi), (n_syn,), generator=syn_gen)]], syn_idx, syn_lim,
+                                  syn_gen)
+                z_all = m(torch.cat([Xt[bi], xs]))
+                z = z_all[:len(bi)]
+            else:
+                z = m(Xt[bi])
             loss = F.cross_entropy(z, yt[bi], weight=cw)
-            if vt is not None:
+            if n_syn:  # the real rows' and the synthetic rows' veto terms, each row weighing 1 / batch
+                v = torch.cat([vt[bi], torch.ones(n_syn)])
+                turns = z_all[:, [LEFT, RIGHT]]
+                nll = torch.logsumexp(z_all, dim=1) - torch.logsumexp(turns, dim=1)
+                loss = loss + veto_weight * (v * nll).sum() / len(bi)
+            elif vt is not None:
                 loss = loss + veto_weight * veto_loss(z, vt[bi])
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-        sched.step()
+        if n >= batch:  # fewer rows than a batch: no step was taken, nothing to schedule
+            sched.step()
     return m.eval()
 
 
@@ -499,6 +549,7 @@ class LoopSettings:
     shield_eval: dict[str, int] | None = None  # the rounds are evaluated / selected through this shield
     select: str = "best"  # "best" on the evaluation suite, or "last"
     veto_weight: float = 0.0  # finetune's weight of the shield-veto loss (0: off)
+    veto_synth: float = 0.0  # finetune's synthetic vetoed rows per real row of a batch (0: none)
     goal_input: str = "goal"  # what the rollouts' and evaluations' phi / goal_dist point at (world.sim.GOAL_INPUTS)
     # None: the rounds' rollouts draw from the loop's one rng stream, map after map, in this process; a
     # world/backend.py Backend: one shard per map (sharded_rows, map j seeded [round seed, j], the round seed
@@ -554,7 +605,7 @@ def dagger_rounds(model: PolicyNet, data: OnPolicyData, test: np.ndarray, s: Loo
         test = np.concatenate([test, rng.random(len(d.y)) < 0.1])
         Xf = data.features(k)
         model = finetune(model, Xf[~test], data.y[~test], s.ft_epochs, s.ft_lr, s.batch, s.seed + it,
-                         veto_weight=s.veto_weight)
+                         veto_weight=s.veto_weight, veto_synth=s.veto_synth)
         record(it, int(len(d.y)), {st: d.status.count(st) for st in ("success", "collision", "timeout")})
         score = (hist[-1]["eval"]["success"], -hist[-1]["eval"]["collision"])
         if score >= best[0]:  # ties -> the later round (more data)

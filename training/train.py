@@ -12,8 +12,10 @@ Presets (`--help` lists every value; an explicit option overrides one):
              drives, the teacher labels, aggregate, fine-tune), each round evaluated on the validation
              suite make_suite(eval_maps, eval_seed) + eval_family_maps maps of each family of the
              mix (seed eval_seed) with the deployed shield (world.shield.DEFAULT_SHIELD),
-             the best round kept. The dataset (--data) is not trained on; the model's accuracy on
-             it (no history) is reported.
+             the best round kept. phi / goal_dist of every rollout point at the route subgoal
+             on the known map (goal_input "route": the robot has a map and a global planner that
+             feeds it its next waypoint; --goal-input goal: toward the map's goal, the paper's task).
+             The dataset (--data) is not trained on; the model's accuracy on it (no history) is reported.
     demo     the same at demo size (few maps, 2 rounds): about a minute on one core.
     paper    Algorithm 1 exactly (section 5.1): k = 0, 800 rows drawn from --data, 640 train /
              160 test, Adam lr 8e-4, batch 10 cut once, loss summed over the batch, 1000 epochs.
@@ -499,6 +501,7 @@ class LoopConfig:
     shield: bool = True  # ship the policy with world.shield.DEFAULT_SHIELD: rounds evaluated, states visited through it
     shield_rollouts: bool = False  # the DAgger learner drives through the shield too
     veto_weight: float = 0.0  # the shield's veto distilled into the net (training.dagger.veto_loss; 0: off)
+    veto_synth: float = 0.0  # + synthetic vetoed rows per real row of a batch (training.dagger.synth_vetoed; 0: none)
     goal_input: str = "goal"  # what phi / goal_dist of every rollout point at (world.sim.GOAL_INPUTS): the map's goal,
     # or "route": the route subgoal on the known map (the deployment of host_sim.evaluate --goal-input route)
     visited_maps: int = 20
@@ -532,6 +535,10 @@ class LoopConfig:
             raise TrainError(f"goal_input {self.goal_input!r}: use one of {', '.join(GOAL_INPUTS)}")
         if not self.veto_weight >= 0.0:
             raise TrainError(f"veto_weight={self.veto_weight} must be >= 0")
+        if not self.veto_synth >= 0.0:
+            raise TrainError(f"veto_synth={self.veto_synth} must be >= 0")
+        if self.veto_synth > 0 and self.veto_weight == 0:
+            raise TrainError(f"veto_synth={self.veto_synth} needs veto_weight > 0 (the synthetic rows only enter the veto loss)")
         if self.select not in ("best", "last"):
             raise TrainError(f"select {self.select!r}: use 'best' or 'last'")
         if self.activation not in ACTIVATIONS:
@@ -550,15 +557,21 @@ class LoopConfig:
         d["hidden"] = list(self.hidden)
         if d["goal_input"] == "goal":  # the default is the absent key: a goal-input recipe's records keep their bytes
             del d["goal_input"]
+        if d["veto_synth"] == 0.0:  # likewise
+            del d["veto_synth"]
         return d
 
 
 LOOP_PRESETS: dict[str, LoopConfig] = {
-    "default": LoopConfig(),
+    # the shipped recipe: phi / goal_dist toward the route subgoal on the known map (a robot with a map and a
+    # global planner; --goal-input goal trains the paper's task, phi toward the map's goal, instead), and the
+    # shield's veto taught to the network (the learner drives through the shield; the veto loss on the real
+    # rows and on synthetic vetoed rows)
+    "default": LoopConfig(goal_input="route", shield_rollouts=True, veto_weight=2.0, veto_synth=0.5),
     # the same recipe at demo size (about a minute on one core)
     "demo": LoopConfig(preset="demo", maps=12, dagger_maps=16, rounds=2, starts_per_map=3, near_starts=2,
                        per_episode=150, epochs=20, ft_epochs=8, eval_maps=20, eval_family_maps=3, visited_maps=6,
-                       visited_starts=6),
+                       visited_starts=6, goal_input="route", shield_rollouts=True, veto_weight=2.0, veto_synth=0.5),
 }
 
 
@@ -591,13 +604,15 @@ def train_closed_loop(cfg: LoopConfig, seed: int = 0, log=print,
         f"on {cfg.maps} maps [{time.perf_counter() - t0:.0f} s]")
     model = build_model(ModelConfig(n_prev=k, hidden=cfg.hidden, activation=cfg.activation, layout=layout), seed=seed)
     Xf = d.features(k)
-    model = dg.finetune(model, Xf[~test], d.y[~test], cfg.epochs, cfg.lr, cfg.batch_size, seed, veto_weight=cfg.veto_weight)
+    model = dg.finetune(model, Xf[~test], d.y[~test], cfg.epochs, cfg.lr, cfg.batch_size, seed, veto_weight=cfg.veto_weight,
+                          veto_synth=cfg.veto_synth)
     shield = DEFAULT_SHIELD if cfg.shield else None
     st = dg.LoopSettings(rounds=cfg.rounds, maps_per_round=cfg.dagger_maps, map_mix=mix, map_seed=seed * 1000 + 600,
                          starts_per_map=cfg.starts_per_map, near_starts=cfg.near_starts, per_episode=cfg.per_episode,
                          teacher=cfg.teacher, ft_epochs=cfg.ft_epochs, ft_lr=cfg.ft_lr, batch=cfg.batch_size, seed=seed,
                          shield_rollouts=shield if cfg.shield_rollouts else None, shield_eval=shield, select=cfg.select,
-                         backend=backend, veto_weight=cfg.veto_weight, goal_input=cfg.goal_input)
+                         backend=backend, veto_weight=cfg.veto_weight, veto_synth=cfg.veto_synth,
+                         goal_input=cfg.goal_input)
     res = dg.dagger_rounds(model, d, test, st, rng, ev, robot, log=log)
     log(f"train[{cfg.preset}] k={k}: final model = round {res.selected} ({cfg.select}: success, then fewest "
         f"collisions, on the {cfg.eval_maps} maps of seed {cfg.eval_seed}, a validation suite: quote make eval's)")
@@ -711,7 +726,7 @@ SUPERVISED_OPTS = ("subset", "train_fraction", "val_fraction", "lr_schedule", "p
 LOOP_OPTS = ("n_prev", "maps", "dagger_maps", "rounds", "map_mix", "starts_per_map", "near_starts", "per_episode",
              "noise", "band", "stop_band", "safety", "ft_epochs", "ft_lr", "eval_maps", "eval_seed", "eval_families",
              "eval_family_maps", "select",
-             "shield", "shield_rollouts", "veto_weight", "goal_input")
+             "shield", "shield_rollouts", "veto_weight", "veto_synth", "goal_input")
 SHARED_OPTS = ("epochs", "lr", "batch_size", "hidden", "activation")
 
 
@@ -783,9 +798,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="weight of the shield-veto loss (training.dagger.veto_loss): in every training row where the "
                         "deployed shield would veto ahead, -log(1 - p_ahead) is added, so the bare network learns the "
                         "veto itself (0 = off)")
+    g.add_argument("--veto-synth", type=float,
+                   help="with --veto-weight: add this many synthetic vetoed rows per real row to every batch's veto "
+                        "term (a row of the batch with one front-cone beam shortened until the shield vetoes; "
+                        "training.dagger.synth_vetoed), so the veto is learned beyond the states the rollouts reach "
+                        "(0 = none)")
     g.add_argument("--goal-input", choices=GOAL_INPUTS,
-                   help="what phi / goal_dist point at in every rollout and validation episode: goal (the map's goal, "
-                        "the paper's task) or route (the look-ahead point of the global route on the known map, "
+                   help="what phi / goal_dist point at in every rollout and validation episode (default, demo: route): "
+                        "goal (the map's goal, the paper's task) or route (the look-ahead point of the global route on the known map, "
                         "world.planner.GeodesicField.subgoal; deploy with host_sim.evaluate --goal-input route); the "
                         "teacher's labels are the same either way; the ONNX records it (metadata goal_input)")
     add_backend_args(ap, optional=True, title="parallel backend of the closed-loop presets' rollouts and evaluations "
