@@ -46,8 +46,9 @@ def test_default_preset_is_the_deployable_memory_recipe():
     assert set(FAMILIES) < set(parse_map_mix(d.map_mix)) and d.eval_families == "mix"
     assert d.shield and d.teacher.memory and d.hidden == (64, 128, 64, 32, 8)
     assert demo.n_prev == 1 and demo.rounds < d.rounds and demo.maps < d.maps and demo.dagger_maps < d.dagger_maps
-    for p in (d, demo):  # the shipped recipe: the route input and the shield's veto taught to the network
-        assert (p.goal_input, p.shield_rollouts, p.veto_weight > 0, p.veto_synth > 0) == ("route", True, True, True)
+    # the shipped recipe: the route input and the shield's veto taught to the network; the demo: the route input
+    assert (d.goal_input, d.shield_rollouts, d.veto_weight > 0, d.veto_synth > 0) == ("route", True, True, True)
+    assert (demo.goal_input, demo.shield_rollouts, demo.veto_weight, demo.veto_synth) == ("route", False, 0.0, 0.0)
     ap = build_parser()
     assert config_from_args(ap.parse_args([])) == d  # python -m training.train = the default preset
     c = config_from_args(ap.parse_args(["--preset", "demo", "--rounds", "3", "--no-shield", "--hidden", "8"]))

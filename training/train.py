@@ -15,8 +15,11 @@ Presets (`--help` lists every value; an explicit option overrides one):
              the best round kept. phi / goal_dist of every rollout point at the route subgoal
              on the known map (goal_input "route": the robot has a map and a global planner that
              feeds it its next waypoint; --goal-input goal: toward the map's goal, the paper's task).
+             The learner drives through the shield, and the shield's veto is taught to the network
+             (veto_weight 2 on the real rows, veto_synth 0.5 synthetic vetoed rows per real row).
              The dataset (--data) is not trained on; the model's accuracy on it (no history) is reported.
-    demo     the same at demo size (few maps, 2 rounds): about a minute on one core.
+    demo     the same at demo size (few maps, 2 rounds), without the veto lever (--veto-weight,
+             --veto-synth, --shield-rollouts): minutes on one core.
     paper    Algorithm 1 exactly (section 5.1): k = 0, 800 rows drawn from --data, 640 train /
              160 test, Adam lr 8e-4, batch 10 cut once, loss summed over the batch, 1000 epochs.
     bc       Algorithm 1 on all rows of --data (k = 0; 80/20 train/test, 10 % of train for early
@@ -568,10 +571,11 @@ LOOP_PRESETS: dict[str, LoopConfig] = {
     # shield's veto taught to the network (the learner drives through the shield; the veto loss on the real
     # rows and on synthetic vetoed rows)
     "default": LoopConfig(goal_input="route", shield_rollouts=True, veto_weight=2.0, veto_synth=0.5),
-    # the same recipe at demo size (about a minute on one core)
+    # the same recipe at demo size (minutes on one core), without the veto lever: on 12 + 2 x 16 maps the network
+    # does not learn the veto's edge and refuses most narrow passages (training/README.md)
     "demo": LoopConfig(preset="demo", maps=12, dagger_maps=16, rounds=2, starts_per_map=3, near_starts=2,
                        per_episode=150, epochs=20, ft_epochs=8, eval_maps=20, eval_family_maps=3, visited_maps=6,
-                       visited_starts=6, goal_input="route", shield_rollouts=True, veto_weight=2.0, veto_synth=0.5),
+                       visited_starts=6, goal_input="route"),
 }
 
 
