@@ -284,20 +284,38 @@ static int policy_forward_one(const int16_t obs[POLICY_N_INPUTS], policy_out_t o
 }
 
 #else
+#if POLICY_TILE_SIMD
+#include "policy_prep_avx2.h"
+#endif
+
+/* nr rows of obs sanitized and quantized into q (nr, ldq): on the SIMD paths eight inputs at a time
+ * (policy_prep_avx2.h), else row by row. Returns 1 if any row was sanitized. */
+static int policy_prep_rows(const int16_t *obs, int32_t nr, int16_t *q, int32_t ldq)
+{
+#if POLICY_TILE_SIMD
+    if (policy_simd_path() >= POLICY_SIMD_AVX2) {
+        return policy_prep_rows_avx2(obs, nr, q, ldq);
+    }
+#endif
+    int changed = 0;
+    for (int32_t r = 0; r < nr; r++) {
+        int32_t raw[POLICY_N_INPUTS];
+        changed |= policy_sanitize_raw(obs + r * POLICY_N_INPUTS, raw);
+        policy_quantize_input(raw, q + r * ldq);
+    }
+    return changed;
+}
+
 /* The host path: nr (1..POLICY_TILE_ROWS) rows per pass over each layer's weights
  * (policy_fc_tile.c, the same integers as the POLICY_TILE_ROWS == 1 reference path); out (nr, POLICY_N_OUTPUTS).
  * Returns nonzero if any row was sanitized. */
 static int policy_forward_rows(const int16_t *obs, int32_t nr, policy_out_t *out)
 {
     int16_t buf[2][POLICY_TILE_ROWS * POLICY_TILE_LD];
-    int changed = 0;
+    const int changed = policy_prep_rows(obs, nr, buf[0], POLICY_TILE_LD);
     for (int32_t r = 0; r < nr; r++) {
-        int32_t raw[POLICY_N_INPUTS];
-        int16_t *q = &buf[0][r * POLICY_TILE_LD];
-        changed |= policy_sanitize_raw(obs + r * POLICY_N_INPUTS, raw);
-        policy_quantize_input(raw, q);
         for (int32_t i = POLICY_N_INPUTS; i < (POLICY_N_INPUTS + 15) / 16 * 16; i++) {
-            q[i] = 0; /* padding: the kernels read inputs in chunks of 16 */
+            buf[0][r * POLICY_TILE_LD + i] = 0; /* padding: the kernels read inputs in chunks of 16 */
         }
     }
     const int16_t *cur = buf[0];
@@ -314,10 +332,8 @@ static int policy_forward_rows(const int16_t *obs, int32_t nr, policy_out_t *out
  * one row. */
 static int policy_forward_one(const int16_t obs[POLICY_N_INPUTS], policy_out_t out[POLICY_N_OUTPUTS])
 {
-    int32_t raw[POLICY_N_INPUTS];
     int16_t q[POLICY_N_INPUTS];
-    const int changed = policy_sanitize_raw(obs, raw);
-    policy_quantize_input(raw, q);
+    const int changed = policy_prep_rows(obs, 1, q, POLICY_N_INPUTS);
     if (policy_net_one(policy_layers, POLICY_N_LAYERS, q, out)) {
         return changed;
     }
@@ -330,11 +346,8 @@ static int policy_forward_one(const int16_t obs[POLICY_N_INPUTS], policy_out_t o
 static int policy_forward_rows_wide(const int16_t *obs, int32_t nr, policy_out_t *out)
 {
     int16_t q[POLICY_WIDE_ROWS * POLICY_WIDE_LDQ];
-    int changed = 0;
+    const int changed = policy_prep_rows(obs, nr, q, POLICY_WIDE_LDQ);
     for (int32_t r = 0; r < nr; r++) {
-        int32_t raw[POLICY_N_INPUTS];
-        changed |= policy_sanitize_raw(obs + r * POLICY_N_INPUTS, raw);
-        policy_quantize_input(raw, q + r * POLICY_WIDE_LDQ);
         for (int32_t i = POLICY_N_INPUTS; i < POLICY_WIDE_LDQ; i++) {
             q[r * POLICY_WIDE_LDQ + i] = 0;
         }
@@ -348,12 +361,7 @@ static int policy_forward_rows_wide(const int16_t *obs, int32_t nr, policy_out_t
 static int policy_forward_rows_packed(const int16_t *obs, int32_t nr, policy_out_t *out)
 {
     int16_t q[POLICY_WIDE_ROWS * POLICY_N_INPUTS];
-    int changed = 0;
-    for (int32_t r = 0; r < nr; r++) {
-        int32_t raw[POLICY_N_INPUTS];
-        changed |= policy_sanitize_raw(obs + r * POLICY_N_INPUTS, raw);
-        policy_quantize_input(raw, q + r * POLICY_N_INPUTS);
-    }
+    int changed = policy_prep_rows(obs, nr, q, POLICY_N_INPUTS);
     if (policy_net_packed_rows(policy_layers, POLICY_N_LAYERS, q, POLICY_N_INPUTS, nr, out, POLICY_N_OUTPUTS)) {
         return changed;
     }

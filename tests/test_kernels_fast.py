@@ -178,10 +178,13 @@ def test_every_path_equals_reference_and_emulator(request, builds, model, dtype,
             assert st == want, f"path {path} (chunk {chunk}): statuses {st[:8]}... vs {want[:8]}..."
     one = np.zeros(qm["n_out"], np.int32)
     act = C.c_uint8()
+    sanitized = emulator.sanitize_raw(raw16.astype(np.int64), qm)[1]
+    assert 0 < int(np.sum(sanitized)) < len(raw16), "the vectors must hold sanitized and clean rows"
     for r in range(0, len(raw16), 3):
         st = lib.policy_forward_raw(raw16[r].ctypes.data, C.addressof(act), one.ctypes.data)
-        assert np.array_equal(one, ref[1][r]) and act.value == ref[0][r] and st in (0, 1), (
-            f"path {path} single row {r} {raw16[r].tolist()}: {one.tolist()} vs reference {ref[1][r].tolist()}")
+        assert np.array_equal(one, ref[1][r]) and act.value == ref[0][r] and st == int(bool(sanitized[r])), (
+            f"path {path} single row {r} {raw16[r].tolist()}: {one.tolist()} vs reference {ref[1][r].tolist()}, "
+            f"status {st} (sanitized: {bool(sanitized[r])})")
     assert lib.policy_simd_path() == PATHS.index(path), "the path changed during the calls"
 
 
