@@ -427,12 +427,15 @@ def shield_veto(X: np.ndarray, layout: SensorLayout = PAPER_LAYOUT) -> np.ndarra
     return ~ahead_clear(ranges_px(X, layout=layout), **DEFAULT_SHIELD, layout=layout)
 
 
+def veto_nll(logits: torch.Tensor) -> torch.Tensor:
+    """-log(1 - p_ahead) = logsumexp(z) - logsumexp(z_left, z_right) per row: the cost of "ahead" in a vetoed state."""
+    return torch.logsumexp(logits, dim=1) - torch.logsumexp(logits[:, [LEFT, RIGHT]], dim=1)
+
+
 def veto_loss(logits: torch.Tensor, veto: torch.Tensor) -> torch.Tensor:
-    """mean over the batch of veto * -log(1 - p_ahead) = veto * (logsumexp(z) - logsumexp(z_left, z_right)):
-    in a state where the shield would veto "ahead", any rotation is right and "ahead" is the one wrong answer."""
-    turns = logits[:, [LEFT, RIGHT]]
-    nll = torch.logsumexp(logits, dim=1) - torch.logsumexp(turns, dim=1)
-    return (veto * nll).mean()
+    """mean over the batch of veto * veto_nll: in a state where the shield would veto "ahead", any rotation is
+    right and "ahead" is the one wrong answer."""
+    return (veto * veto_nll(logits)).mean()
 
 
 def veto_limits(layout: SensorLayout = PAPER_LAYOUT) -> tuple[np.ndarray, np.ndarray]:
@@ -507,9 +510,7 @@ def finetune(model: PolicyNet, X: np.ndarray, y: np.ndarray, epochs: int, lr: fl
             loss = F.cross_entropy(z, yt[bi], weight=cw)
             if n_syn:  # the real rows' and the synthetic rows' veto terms, each row weighing 1 / batch
                 v = torch.cat([vt[bi], torch.ones(n_syn)])
-                turns = z_all[:, [LEFT, RIGHT]]
-                nll = torch.logsumexp(z_all, dim=1) - torch.logsumexp(turns, dim=1)
-                loss = loss + veto_weight * (v * nll).sum() / len(bi)
+                loss = loss + veto_weight * (v * veto_nll(z_all)).sum() / len(bi)
             elif vt is not None:
                 loss = loss + veto_weight * veto_loss(z, vt[bi])
             opt.zero_grad(set_to_none=True)
