@@ -926,7 +926,7 @@ def _tier3_memory_world(pol: Policy, fm: FloatModel, seed: int, w: int, n: int, 
     rf = rollout_batch(world, flt, starts, robot, layout=lay, goal_input=gi)
     lock.reset(len(starts))
     rc = rollout_batch(world, lock, starts, robot, layout=lay, goal_input=gi)
-    route = GeodesicField.for_world(world, robot, goal=world.goal) if gi == "route" else None
+    route = None  # the route input's field, built at the first divergence that needs it
     for i in range(len(starts)):
         af, ac = np.asarray(rf["actions"][i]), np.asarray(rc["actions"][i])
         same = len(af) == len(ac) and np.array_equal(af, ac)
@@ -938,7 +938,9 @@ def _tier3_memory_world(pol: Policy, fm: FloatModel, seed: int, w: int, n: int, 
             out["first_div"].append(t)
             if t < m:  # the state both sides decided on: the float model's margin there
                 pose = rf["paths"][i][t][None, :]
-                g = world.goal if route is None else route.subgoal(pose[:, :2])
+                if gi == "route" and route is None:
+                    route = GeodesicField.for_world(world, robot, goal=world.goal)
+                g = world.goal if gi != "route" else route.subgoal(pose[:, :2])
                 o = observe(world, pose, g, None, lay).astype(np.float32)
                 mem = emu.memory_reset(1, k)
                 for a_prev in af[max(0, t - k):t]:
