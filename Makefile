@@ -8,6 +8,9 @@ PYTHON3    ?= python3
 VENV       := .venv
 PY         := $(VENV)/bin/python
 BUILD      ?= build
+# the defaults a build directory keeps for itself: make demo writes $(BUILD)/demo/settings.mk (the demo's preset and
+# sizes), so make BUILD=build/demo eval / bench / target ... work on the demo's files (an explicit VAR= still wins)
+-include $(BUILD)/settings.mk
 SEED       ?= 0
 N          ?= 20000
 PRESET     ?= default
@@ -89,9 +92,14 @@ $(VENV)/.stamp-ray: $(VENV)/.stamp
 
 # ------------------------------------------------------------------ the main line
 DEMO_BUILD := $(BUILD)/demo
-demo: setup       ## the main line at demo size in build/demo/: data -> train -> ONNX -> firmware -> parity -> paths + closed-loop table (minutes)
-	$(MAKE) --no-print-directory BUILD=$(DEMO_BUILD) PRESET=demo TRAIN_DIR=$(DEMO_BUILD)/model N=$(or $(DEMO_N),6000) \
-	  EPISODES=$(or $(DEMO_EPISODES),60) EVAL_N=$(or $(DEMO_EVAL_N),30) PARITY_N=20000 SUCCESS_GATE=report export-all test-parity eval
+DEMO_SETTINGS = PRESET=demo TRAIN_DIR=$(DEMO_BUILD)/model N=$(or $(DEMO_N),6000) EPISODES=$(or $(DEMO_EPISODES),60) \
+  EVAL_N=$(or $(DEMO_EVAL_N),30) PARITY_N=20000 SUCCESS_GATE=report
+$(DEMO_BUILD)/settings.mk: FORCE
+	@mkdir -p $(@D) && printf '%s\n' '# written by make demo: the defaults of make BUILD=$(DEMO_BUILD) (an explicit VAR= wins)' \
+	  $(foreach v,$(DEMO_SETTINGS),'$(subst =, ?= ,$(v))') > $@
+FORCE:
+demo: setup $(DEMO_BUILD)/settings.mk ## the main line at demo size in build/demo/: data -> train -> ONNX -> firmware -> parity -> paths + closed-loop table (minutes); its settings -> build/demo/settings.mk (make BUILD=build/demo <target> reuses them)
+	$(MAKE) --no-print-directory BUILD=$(DEMO_BUILD) $(DEMO_SETTINGS) export-all test-parity eval
 	@echo "demo: dataset $(DEMO_BUILD)/data/expert.csv, model $(DEMO_BUILD)/model/policy.onnx, firmware $(DEMO_BUILD)/firmware/,"
 	@echo "      parity $(DEMO_BUILD)/parity.json, paths $(DEMO_BUILD)/eval/paths.png, success $(DEMO_BUILD)/eval/success.png"
 

@@ -292,6 +292,29 @@ def test_a_significant_success_difference_fails_only_with_the_fail_gate(art, mon
     assert line.rstrip().endswith("SIGNIFICANT") and "95% score interval" in out and "success differs" in out
 
 
+def test_make_demo_settings_are_the_defaults_of_its_build_directory(tmp_path):
+    """make demo writes build/demo/settings.mk; a later make BUILD=build/demo <target> runs on the demo's preset,
+    model directory and sizes (not a full-size retraining), an explicit VAR= still wins, other builds keep theirs."""
+    mk = lambda *a: subprocess.run(["make", "--no-print-directory", "-C", str(REPO), *a], capture_output=True,  # noqa: E731
+                                   text=True, timeout=300)
+    demo = tmp_path / "demo"
+    w = mk(f"BUILD={tmp_path}", f"{demo}/settings.mk")
+    assert w.returncode == 0 and (demo / "settings.mk").is_file(), w.stderr
+
+    def commands(*a):
+        r = mk("-n", *a)
+        assert r.returncode == 0, r.stderr[-2000:]
+        return [x for x in r.stdout.replace("\\\n", " ").splitlines() if "training." in x]
+
+    cmds = commands(f"BUILD={demo}", "bench")
+    train = next(x for x in cmds if "training.train" in x)
+    collect = next(x for x in cmds if "training.collect" in x)
+    assert "--preset demo" in train and f"--out-dir {demo}/model" in train and "--n 6000" in collect, cmds
+    assert "--preset paper" in next(x for x in commands(f"BUILD={demo}", "train", "PRESET=paper") if "training.train" in x)
+    other = next(x for x in commands(f"BUILD={tmp_path / 'other'}", "train") if "training.train" in x)
+    assert "--preset default" in other, other
+
+
 def test_make_demo_reports_the_success_statistic_and_test_parity_gates_on_it(tmp_path):
     """The commands make runs: demo passes --success-gate report to parity, test-parity fail by default."""
     demo = subprocess.run(["make", "-n", "--no-print-directory", "-C", str(REPO), "demo", f"BUILD={tmp_path}"],
