@@ -16,7 +16,8 @@ Presets (`--help` lists every value; an explicit option overrides one):
              on the known map (goal_input "route": the robot has a map and a global planner that
              feeds it its next waypoint; --goal-input goal: toward the map's goal, the paper's task).
              The learner drives through the shield, and the shield's veto is taught to the network
-             (veto_weight 2 on the real rows, veto_synth 0.5 synthetic vetoed rows per real row).
+             (veto_weight 2 on the real rows, veto_synth 0.5 synthetic vetoed rows per real row);
+             8 DAgger rounds.
              The dataset (--data) is not trained on; the model's accuracy on it (no history) is reported.
     demo     the same at demo size (few maps, 2 rounds), without the veto lever (--veto-weight,
              --veto-synth, --shield-rollouts): minutes on one core.
@@ -569,8 +570,8 @@ LOOP_PRESETS: dict[str, LoopConfig] = {
     # the shipped recipe: phi / goal_dist toward the route subgoal on the known map (a robot with a map and a
     # global planner; --goal-input goal trains the paper's task, phi toward the map's goal, instead), and the
     # shield's veto taught to the network (the learner drives through the shield; the veto loss on the real
-    # rows and on synthetic vetoed rows)
-    "default": LoopConfig(goal_input="route", shield_rollouts=True, veto_weight=2.0, veto_synth=0.5),
+    # rows and on synthetic vetoed rows), 8 DAgger rounds
+    "default": LoopConfig(goal_input="route", shield_rollouts=True, veto_weight=2.0, veto_synth=0.5, rounds=8),
     # the same recipe at demo size (minutes on one core), without the veto lever: on 12 + 2 x 16 maps the network
     # does not learn the veto's edge and refuses most narrow passages (training/README.md)
     "demo": LoopConfig(preset="demo", maps=12, dagger_maps=16, rounds=2, starts_per_map=3, near_starts=2,
