@@ -271,13 +271,21 @@ def _generalize_lines(g: dict, title: str, goal_input: str) -> list[str]:
     mk = f" GEN_GOAL_INPUT={goal_input}" if reeval else ""
     mk += f" GEN_ARGS='{' '.join(f'--train-arg={t}' for t in targs)}'" if targs else ""
     trained = f" trained with `{' '.join(targs)}`;" if targs else ""
+    folds = g.get("folds") or {}
+    wall = f"{_num(g.get('wall_seconds'), 0)} s wall"
+    reused = [f for f, v in folds.items() if v.get("reused")]
+    if reused:  # this run's wall time leaves out the folds it took from earlier runs: their own training time
+        took = {f: v["seconds"] for f, v in folds.items() if v.get("seconds") is not None}
+        wall += (f" ({len(reused)} of {len(folds)} folds reused from earlier runs"
+                 + (f"; training and export per fold: {', '.join(f'{f} {t:.0f} s' for f, t in took.items())}, "
+                    f"{sum(took.values()):.0f} s in all" if took else "") + ")")
     what = ("" if goal_input == "goal" else
             " phi points at a global route's look-ahead point on the known map (`host_sim.evaluate --goal-input route`), "
             "for every policy alike;" + (" the same trained folds;" if reeval else ""))
     return [title, "",
             f"`python -m host_sim.generalize --families {','.join(g.get('families') or [])} --n {g.get('n')} "
             f"--seed {g.get('seed')} --preset {g.get('preset')}{gi}` (`make eval-generalize{mk}`): each family evaluated by "
-            f"the model trained without it;{trained}{what} {_num(g.get('wall_seconds'), 0)} s wall. Intervals: 95 % "
+            f"the model trained without it;{trained}{what} {wall}. Intervals: 95 % "
             "Clopper-Pearson; the difference to DWA on the same maps, 95 % paired bootstrap.", "",
             *table(["held-out family", "policy", "maps", "success [CI]", "collision [CI]", "timeout", "spinning", "SPL",
                     "success - DWA, pts [CI]"], rows), ""]

@@ -135,6 +135,15 @@ def test_results_section_lists_every_fold_row(tmp_path):
     assert not missing and any(ln.startswith("| maze | c-int8+shield | 4 | 75.0% [") and "+25.0 [" in ln for ln in lines)
     assert sum(ln.startswith("| maze |") for ln in lines) == 2
     assert not any("goal input route" in ln for ln in lines)
+    assert any("12 s wall." in ln for ln in lines) and not any("reused" in ln for ln in lines)
+    # folds taken from earlier runs: this run's wall time, and their own training time beside it
+    reused = dict(doc, folds={"maze": dict(doc["folds"]["maze"], reused=True, seconds=1500.4),
+                              "office": dict(doc["folds"]["maze"], reused=False, seconds=1200.0)})
+    (tmp_path / "generalize" / "generalize.json").write_text(json.dumps(reused))
+    lines, _ = section_generalize(tmp_path)
+    assert any("12 s wall (1 of 2 folds reused from earlier runs; training and export per fold: maze 1500 s, "
+               "office 1200 s, 2700 s in all)." in ln for ln in lines)
+    (tmp_path / "generalize" / "generalize.json").write_text(json.dumps(doc))
     (tmp_path / "generalize" / "generalize-route.json").write_text(json.dumps(dict(doc, goal_input="route")))
     lines, _ = section_generalize(tmp_path)
     assert sum(ln.startswith("| maze |") for ln in lines) == 4
