@@ -47,19 +47,22 @@ def test_short_fuzz_run_finds_nothing(headers, tmp_path, dtype):
 
 @pytest.mark.slow  # a libFuzzer build per mutation, 1-2 min each: .ci/run runs it after make test
 @pytest.mark.parametrize("mutation,expect", [
+    # each bug planted in both forms of the input step, the scalar one (policy.c) and the SIMD one
+    # (policy_prep_avx2.h, on avx2 and up), so the harness meets it whichever path this CPU runs
     # the phi wrap dropped: the sanitized-equivalent invariant (I4) or the domain status (I3) breaks
-    (("phi -= 2 * POLICY_PHI_RAW_MAX;", "phi -= 0;"), "invariant violated"),
+    ((("policy.c", "phi -= 2 * POLICY_PHI_RAW_MAX;", "phi -= 0;"),
+      ("policy_prep_avx2.h", "_mm256_set1_epi32(2 * POLICY_PHI_RAW_MAX)", "_mm256_setzero_si256()")), "invariant violated"),
     # the range clamp widened past d_max: an out-of-domain input reaches the network unchanged
-    (("out[i] = policy_clamp_i32(d, 0, POLICY_D_MAX_PX);", "out[i] = policy_clamp_i32(d, 0, 32767);"),
-     "invariant violated"),
+    ((("policy.c", "out[i] = policy_clamp_i32(d, 0, POLICY_D_MAX_PX);", "out[i] = policy_clamp_i32(d, 0, 32767);"),
+      ("policy_prep_avx2.h", "hi = POLICY_D_MAX_PX;", "hi = 32767;")), "invariant violated"),
 ])
 def test_harness_catches_a_planted_bug(headers, tmp_path, mutation, expect):
     src = tmp_path / "firmware_c"
     shutil.copytree(REPO / "firmware_c", src, ignore=shutil.ignore_patterns("fuzz", "target"))
-    text = (src / "policy.c").read_text()
-    old, new = mutation
-    assert old in text, f"policy.c no longer contains {old!r}: update this test's mutation"
-    (src / "policy.c").write_text(text.replace(old, new))
+    for name, old, new in mutation:
+        text = (src / name).read_text()
+        assert text.count(old) == 1, f"{name} no longer contains {old!r} once: update this test's mutation"
+        (src / name).write_text(text.replace(old, new))
     out = tmp_path / "mut"
     exe = run_fuzz.build("clang", headers / "int8", out, src)
     r = run_fuzz.run_one(exe, out, 20)
