@@ -115,8 +115,13 @@ $(DATA): $(call args,data,$(N) $(SEED)$(if $(LAYOUT_FLAGS), $(LAYOUT_FLAGS))) | 
 	$(PY) -m training.collect --n $(N) --seed $(SEED) --out $(DATA) --workers 2 $(LAYOUT_FLAGS)
 endif
 
+# the resolved recipe (the preset as the code defines it + TRAIN_ARGS): rewritten only when it changes, dated like the
+# model when the model's metrics.json records it, so a preset changed in the code retrains and an unchanged one does not
+TRAIN_RECIPE = $(BUILD)/.args/recipe-$(PRESET)
+$(TRAIN_RECIPE): FORCE | setup
+	@mkdir -p $(@D) && $(PY) -m training.train --preset $(PRESET) --out-dir $(TRAIN_DIR) $(TRAIN_ARGS) --recipe-stamp $@
 train: $(TRAIN_DIR)/policy.onnx ## train the shipped policy (short memory + DAgger + shield, phi toward the route subgoal) -> build/model/ policy.pt, policy.onnx, visited.csv, metrics.json; PRESET=paper: the paper's Algorithm 1 -> build/model-paper/; TRAIN_ARGS= more options of python -m training.train
-$(TRAIN_DIR)/policy.pt $(TRAIN_DIR)/policy.onnx $(TRAIN_DIR)/visited.csv &: $(DATA) $(call args,train-$(PRESET),$(strip $(PRESET) $(SEED) $(DATA) $(TRAIN_ARGS))) | setup
+$(TRAIN_DIR)/policy.pt $(TRAIN_DIR)/policy.onnx $(TRAIN_DIR)/visited.csv &: $(DATA) $(call args,train-$(PRESET),$(strip $(PRESET) $(SEED) $(DATA) $(TRAIN_ARGS))) $(TRAIN_RECIPE) | setup
 	$(PY) -m training.train --preset $(PRESET) --data $(DATA) --seed $(SEED) --out-dir $(TRAIN_DIR) $(TRAIN_ARGS)
 
 # firmware generator (export/ -> firmware_c/): ONNX -> bit-exact fixed-point C; see export/README.md

@@ -304,7 +304,7 @@ def test_make_demo_settings_are_the_defaults_of_its_build_directory(tmp_path):
     def commands(*a):
         r = mk("-n", *a)
         assert r.returncode == 0, r.stderr[-2000:]
-        return [x for x in r.stdout.replace("\\\n", " ").splitlines() if "training." in x]
+        return [x for x in r.stdout.replace("\\\n", " ").splitlines() if "training." in x and "--recipe-stamp" not in x]
 
     cmds = commands(f"BUILD={demo}", "bench")
     train = next(x for x in cmds if "training.train" in x)

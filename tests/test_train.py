@@ -2,9 +2,11 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -154,3 +156,62 @@ def test_cli_help_and_bad_input(tmp_path, capsys):
     assert e.value.code == 0 and "--preset" in out and "paper: n_samples=800" in out and "default: n_prev=1" in out
     assert main(["--data", str(tmp_path / "none.csv"), "--no-progress"]) == 2
     assert "none.csv" in capsys.readouterr().err
+
+
+def _model_dir(path, recipe: dict, mtime_ns: int):
+    """A model folder as make train leaves it: the three products + metrics.json recording recipe."""
+    from training.train import MODEL_FILES
+    path.mkdir(parents=True, exist_ok=True)
+    (path / "metrics.json").write_text(json.dumps({"train_config": recipe}))
+    for i, name in enumerate(MODEL_FILES):
+        (path / name).write_bytes(b"x")
+        os.utime(path / name, ns=(mtime_ns + i, mtime_ns + i))
+
+
+def test_recipe_stamp_is_dated_like_the_model_of_its_recipe_and_new_otherwise(tmp_path):
+    """write_recipe_stamp: the model's own recipe -> the stamp is not newer than the model (no retraining);
+    the same stamp again -> untouched; a recipe the model was not trained with -> a new stamp (retraining)."""
+    from training.train import LOOP_PRESETS, recipe_text, write_recipe_stamp
+    cfg = LOOP_PRESETS["demo"]
+    old = 1_700_000_000 * 10**9
+    _model_dir(tmp_path / "m", cfg.to_dict(), old)
+    stamp = tmp_path / "stamp"
+    assert write_recipe_stamp(cfg, stamp, tmp_path / "m") == "model"
+    assert stamp.read_text() == recipe_text(cfg) + "\n" and stamp.stat().st_mtime_ns == old
+    assert write_recipe_stamp(cfg, stamp, tmp_path / "m") == "same" and stamp.stat().st_mtime_ns == old
+    other = replace(cfg, rounds=cfg.rounds + 1)
+    assert write_recipe_stamp(other, stamp, tmp_path / "m") == "new"
+    assert json.loads(stamp.read_text())["rounds"] == cfg.rounds + 1 and stamp.stat().st_mtime_ns > old
+    assert write_recipe_stamp(cfg, tmp_path / "s2", tmp_path / "none") == "new"  # no model there
+
+
+def test_make_train_retrains_when_the_presets_recipe_changes_and_not_otherwise(tmp_path):
+    """make's view: a model whose metrics.json records the preset's recipe is up to date (no training
+    command runs); a stamp of an older recipe (the code's preset changed since) makes make train run training.
+    PY is a wrapper that runs the recipe step for real and reports (instead of running) any training."""
+    from training.train import LOOP_PRESETS
+    repo = Path(__file__).resolve().parents[1]
+    build, data = tmp_path / "b", tmp_path / "rows.csv"
+    data.write_text("x\n")
+    old = 1_700_000_000 * 10**9
+    os.utime(data, ns=(old - 10**9, old - 10**9))
+    (build / ".args").mkdir(parents=True)
+    args = build / ".args" / "train-demo"
+    args.write_text(f"demo 0 {data}")
+    os.utime(args, ns=(old - 10**9, old - 10**9))
+    _model_dir(build / "model-demo", LOOP_PRESETS["demo"].to_dict(), old)
+    py = tmp_path / "py"
+    py.write_text(f'#!/bin/bash\nfor a in "$@"; do [ "$a" = --recipe-stamp ] && exec {sys.executable} "$@"; done\n'
+                  'echo WOULD-TRAIN "$@"; exit 3\n')
+    py.chmod(0o755)
+    mk = lambda: subprocess.run(["make", "--no-print-directory", "-C", str(repo), "train", f"BUILD={build}",  # noqa: E731
+                                 "PRESET=demo", f"DATA={data}", f"PY={py}"], capture_output=True, text=True, timeout=300)
+    for _ in range(2):  # the stamp written, then unchanged
+        r = mk()
+        assert r.returncode == 0 and "WOULD-TRAIN" not in r.stdout, r.stdout + r.stderr
+    stamp = build / ".args" / "recipe-demo"
+    older = dict(LOOP_PRESETS["demo"].to_dict(), rounds=LOOP_PRESETS["demo"].rounds + 1)
+    stamp.write_text(json.dumps(older, sort_keys=True) + "\n")
+    _model_dir(build / "model-demo", older, old)  # the model of that older recipe
+    r = mk()
+    assert r.returncode != 0 and "WOULD-TRAIN" in r.stdout and "--preset demo" in r.stdout, r.stdout + r.stderr

@@ -755,6 +755,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="paper/bc: write <out-dir>/train_state.pt every N epochs (0 = never); removed when training ends")
     ap.add_argument("--resume", action="store_true",
                     help="paper/bc: continue from <out-dir>/train_state.pt if present (same result as an uninterrupted run)")
+    ap.add_argument("--recipe-stamp", metavar="PATH", default=None,
+                    help="train nothing: write the resolved recipe (the preset with the options given, as JSON) to PATH, "
+                         "only if PATH holds another one; dated like --out-dir's model when that model's metrics.json "
+                         "records the same recipe (make train's prerequisite: a recipe changed in the code retrains)")
     ap.add_argument("--visited-maps", type=int, default=None, help="maps of visited.csv (default 20; demo 6)")
     ap.add_argument("--visited-starts", type=int, default=None, help="episodes per map of visited.csv (default 10; demo 6)")
     g = ap.add_argument_group("overrides of the preset, every preset (default: the preset's value, listed below)")
@@ -841,6 +845,33 @@ def config_from_args(a: argparse.Namespace) -> TrainConfig | LoopConfig:
     return replace(cfg, **over) if over else cfg
 
 
+def recipe_text(cfg: TrainConfig | LoopConfig) -> str:
+    """The resolved recipe as one canonical JSON line (what metrics.json records as train_config)."""
+    return json.dumps(cfg.to_dict(), sort_keys=True, default=float)
+
+
+MODEL_FILES = ("policy.pt", "policy.onnx", "visited.csv")  # the products of one training (make train's targets)
+
+
+def write_recipe_stamp(cfg: TrainConfig | LoopConfig, stamp: Path, out_dir: Path) -> str:
+    """make train's recipe prerequisite: stamp holds recipe_text(cfg). Left alone when it already does
+    ("same"); else written, and dated like the oldest model file of out_dir when that model's metrics.json
+    records this recipe ("model": make keeps the model), else dated now ("new": make retrains)."""
+    text = recipe_text(cfg) + "\n"
+    if stamp.is_file() and stamp.read_text() == text:
+        return "same"
+    atomic_write_text(stamp, text)
+    try:
+        recorded = json.loads((out_dir / "metrics.json").read_text()).get("train_config")
+        times = [(out_dir / f).stat().st_mtime_ns for f in MODEL_FILES]
+    except (OSError, ValueError, AttributeError):
+        return "new"
+    if recorded is None or json.dumps(recorded, sort_keys=True, default=float) != text.strip():
+        return "new"
+    os.utime(stamp, ns=(min(times), min(times)))
+    return "model"
+
+
 def warn_missing_classes(data: Dataset, path: Path) -> list[str]:
     """A dataset without some action trains a model that never takes it: say so on stderr (the run
     goes on; a one-class set is legal input, only a useless one). Returns the missing labels."""
@@ -859,6 +890,12 @@ def main(argv: list[str] | None = None) -> int:
     out_dir = Path(a.out_dir)
     try:
         cfg = config_from_args(a)
+        if a.recipe_stamp is not None:
+            how = write_recipe_stamp(cfg, Path(a.recipe_stamp), out_dir)
+            said = {"same": "unchanged", "model": f"the recipe of the model in {out_dir}",
+                    "new": f"not the recipe of a model in {out_dir}: make train retrains"}[how]
+            print(f"training.train: recipe of preset {a.preset} -> {a.recipe_stamp} ({said})")
+            return 0
         data_path = Path(a.data)
         data = read_csv(data_path)  # its sensor layout: the sidecar's (training.dataset.read_csv), checked on the header
         warn_missing_classes(data, data_path)
