@@ -845,9 +845,9 @@ def config_from_args(a: argparse.Namespace) -> TrainConfig | LoopConfig:
     return replace(cfg, **over) if over else cfg
 
 
-def recipe_text(cfg: TrainConfig | LoopConfig) -> str:
-    """The resolved recipe as one canonical JSON line (what metrics.json records as train_config)."""
-    return json.dumps(cfg.to_dict(), sort_keys=True, default=float)
+def recipe_text(recipe: TrainConfig | LoopConfig | dict[str, Any]) -> str:
+    """A resolved recipe (a config, or the train_config dict metrics.json records) as one canonical JSON line."""
+    return json.dumps(recipe if isinstance(recipe, dict) else recipe.to_dict(), sort_keys=True, default=float)
 
 
 MODEL_FILES = ("policy.pt", "policy.onnx", "visited.csv")  # the products of one training (make train's targets)
@@ -866,7 +866,7 @@ def write_recipe_stamp(cfg: TrainConfig | LoopConfig, stamp: Path, out_dir: Path
         times = [(out_dir / f).stat().st_mtime_ns for f in MODEL_FILES]
     except (OSError, ValueError, AttributeError):
         return "new"
-    if recorded is None or json.dumps(recorded, sort_keys=True, default=float) != text.strip():
+    if not isinstance(recorded, dict) or recipe_text(recorded) + "\n" != text:
         return "new"
     os.utime(stamp, ns=(min(times), min(times)))
     return "model"
