@@ -13,7 +13,8 @@ One fold per held-out family F (world.families.FAMILIES):
   3. evaluate: `python -m host_sim.evaluate --n 0 --families F --family-n N --seed SEED` with POLICIES
      (default: the int8 C argmax / sampled, with and without the shield, expert, DWA, APF) ->
      OUT/holdout-F/eval/ (eval.json, paths.png).
-Stages are reused: a fold whose fold.json records the same training arguments keeps its model (and
+Stages are reused: a fold whose fold.json records the same training recipe (the training arguments
+resolved with the preset: --train-arg=--rounds --train-arg=8 is the default preset's recipe) keeps its model (and
 its firmware, unless that was made before manifests), and an evaluation folder whose fold-eval.json
 records the same maps, seed, policies and goal input keeps its figures; so a killed run continues
 with what it had not finished, and another --n, --policies or --goal-input only re-evaluates.
@@ -87,7 +88,8 @@ def _fold_args(family: str, a: argparse.Namespace) -> dict[str, Any]:
             "policies": a.policies, "data": str(a.data), "version": GEN_VERSION, "goal_input": a.goal_input}
 
 
-TRAIN_KEYS = ("family", "train", "config", "data", "version")  # what a fold's model and firmware depend on
+# what a fold's model and firmware depend on: the resolved recipe (config), not how the arguments spelled it
+TRAIN_KEYS = ("family", "config", "seed", "data", "version")
 EVAL_KEYS = ("n", "seed", "policies", "goal_input")  # what its evaluation depends on besides those
 
 

@@ -227,9 +227,11 @@ def test_fold_stages_are_reused_apart_train_export_evaluate(tmp_path, monkeypatc
     assert c == [] and r["eval"]["goal_input"] == "route"
     c, r = run(n=7)
     assert c == ["eval:goal"] and r["eval"]["n"] == "7"
+    import training.train as tt
+    c, _ = run(n=7, train_arg=["--rounds", str(tt.LOOP_PRESETS["demo"].rounds)])  # the preset's value spelled out
+    assert c == []
     c, _ = run(train_arg=["--rounds", "1"])  # other training arguments: everything again
     assert c == ["train", "export", "eval:goal"]
-    import training.train as tt
     monkeypatch.setitem(tt.LOOP_PRESETS, "demo", replace(tt.LOOP_PRESETS["demo"], ft_epochs=3))
     c, _ = run(train_arg=["--rounds", "1"])  # the same arguments, the preset changed in the code: again
     assert c == ["train", "export", "eval:goal"]
