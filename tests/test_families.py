@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from world.expert import Expert
-from world.families import (FAMILIES, KINDS, FamilyError, family_config, make_family_suite, make_family_world,
-                            make_kind_world, parse_families)
+from world.families import (FAMILIES, KINDS, TRAINING_KINDS, DenseConfig, FamilyError, family_config,
+                            make_family_suite, make_family_world, make_kind_world, make_training_world, parse_families)
 from world.maps import load_map, save_map
 from world.sim import rollout
 from world.world import RobotConfig, clearance
@@ -71,6 +71,29 @@ def test_family_suite_is_not_a_training_map():
     assert all(not _same(e, t) for _, e, _ in ev for _, t in tr)
 
 
+def test_dense_kind_packs_narrow_gaps_and_the_expert_solves_it():
+    cfg = DenseConfig()
+    for i in range(3):
+        w, info = make_kind_world("dense", np.random.default_rng([8, i]))
+        assert info["kind"] == "dense" and cfg.gap_diameters[0] * 24 <= info["gap_px"] <= cfg.gap_diameters[1] * 24
+        assert info["n_obstacles"] == len(w.circles) + len(w.polygons) > 80
+        # circles keep the drawn gap between their surfaces, and some pair is within 20 % of it (a packed field)
+        c = w.circles
+        d = np.hypot(*(c[:, None, :2] - c[None, :, :2]).transpose(2, 0, 1)) - c[:, None, 2] - c[None, :, 2]
+        d = d[~np.eye(len(c), dtype=bool)]
+        assert d.min() >= info["gap_px"] - 1e-9 and d.min() <= 1.2 * info["gap_px"], (i, d.min(), info)
+        assert np.hypot(*(w.start[:2] - w.goal)) >= cfg.min_start_goal
+        assert np.all(clearance(w, np.stack([w.start[:2], w.goal])) > ROBOT.radius + cfg.clear / 2)
+        assert rollout(w, Expert(w, ROBOT, safety=3.0), ROBOT)["status"] == "success", info
+    a, b = (make_training_world("dense", np.random.default_rng(4))[0] for _ in range(2))
+    assert _same(a, b) and not _same(a, make_training_world("dense", np.random.default_rng(5))[0])
+    with pytest.raises(FamilyError, match="'pillars'.*dense"):
+        make_training_world("pillars", np.random.default_rng(0))
+    # a training kind: in the mixes, never an evaluation family
+    assert set(TRAINING_KINDS) <= set(MAP_KINDS) and not set(TRAINING_KINDS) & set(FAMILIES)
+    assert [k for k, _ in mixed_worlds(3, 0, parse_map_mix("dense:1,maze:2"), ROBOT)] == ["dense", "maze", "maze"]
+
+
 def test_family_maps_round_trip_through_map_files(tmp_path):
     for f in FAMILIES:
         w, info = make_family_world(f, np.random.default_rng(3))
@@ -88,6 +111,7 @@ def test_names_and_errors():
     assert set(FAMILIES) <= set(MAP_KINDS) and set(KINDS) == set(MAP_KINDS)
     # the seed stream of the kinds that existed before the families did not move
     assert MAP_KINDS[:7] == ("random", "open", "cluttered", "traps", "U", "L", "passage")
+    assert MAP_KINDS[7:12] == FAMILIES and MAP_KINDS[12:] == TRAINING_KINDS
 
 
 @pytest.mark.parametrize("family", FAMILIES)

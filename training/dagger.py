@@ -17,7 +17,8 @@ soon as |e| <= stop_band. A memoryless net (n_prev = 0) is taught the stateless 
 
 Training maps (mixed_worlds, parse_map_mix): n maps split over kinds by weight, kinds
 random (world.generate.generate_world), a suite tier (open, cluttered, traps), a trap kind (U, L,
-passage) or a map family (world.families: pillars, maze, office, zigzag, warehouse); never the
+passage), a map family (world.families: pillars, maze, office, zigzag, warehouse) or the training-only
+kind dense (world.families.TRAINING_KINDS); never the
 evaluation seeds. Episodes per map: its start, near_per_map poses around it
 (+-40 px, +-45 deg: a trap map's start faces its trap), starts_per_map - 1 random free poses.
 
@@ -61,13 +62,13 @@ from world.expert import Expert
 from world.metrics import MetricConfig, geodesic_field, spins
 from world.shield import DEFAULT_SHIELD, ahead_clear, cone, ranges_px
 from world.sim import STATUS_NAMES, BatchSim, rollout_batch
-from world.families import FAMILIES, make_family_suite, make_kind_world
+from world.families import FAMILIES, TRAINING_KINDS, make_family_suite, make_kind_world
 from world.suite import make_suite
 from world.world import RobotConfig, World, clearance, sample_free_points, wrap_deg
 from training.model import PolicyNet, TorchPolicy, memory_features
 
 DAGGER_VERSION = 1
-MAP_KINDS = ("random", "open", "cluttered", "traps", "U", "L", "passage") + FAMILIES  # index = seed stream
+MAP_KINDS = ("random", "open", "cluttered", "traps", "U", "L", "passage") + FAMILIES + TRAINING_KINDS  # index = seed stream
 TIER_MAP_MIX = "random:1,cluttered:1,traps:1,U:1"  # the tiers only (the mix before the map families)
 DEFAULT_MAP_MIX = TIER_MAP_MIX + "," + ",".join(f"{f}:1" for f in FAMILIES)
 Policy = Callable[[np.ndarray, np.ndarray], np.ndarray]

@@ -27,6 +27,13 @@ uniform in (-180, 180]. Sizes in px (1 px = 1 cm); the robot radius is 12 px (di
                1..2 cross aisles per row, pallets (20..40 px) in the aisles with probability 0..0.3 per
                aisle; horizontal or vertical rows; start and goal in different aisles
 
+Training-only kind (in training map mixes, not a family: no suite, no leave-one-out fold):
+
+    dense      the whole map packed with small obstacles (60 % circles, 20 % rectangles, 20 % convex
+               polygons, 14..40 px) by dart throwing until saturated, every gap between bounding
+               circles >= one drawn width of 1.45..2.1 robot diameters, so that the open gaps are mostly that
+               narrow; start and goal anywhere (>= 500 px apart), cleared of obstacles around them
+
 Suites: make_family_suite draws family f's maps from SeedSequence([FAMILY_SUITE_TAG, seed,
 FAMILIES.index(f)]).spawn(n); training maps (training.dagger.mixed_worlds) come from other
 SeedSequence entropy, so an evaluation map never appears in training.
@@ -41,10 +48,11 @@ import numpy as np
 from world.generate import generate_world
 from world.planner import GeodesicField, PlannerConfig
 from world.suite import TIERS, TRAP_KINDS, make_tier_world
-from world.world import RobotConfig, World, WorldGenerationError, clearance, wrap_deg
+from world.world import RobotConfig, World, WorldGenerationError, _random_obstacle, clearance, wrap_deg
 
 FAMILIES: tuple[str, ...] = ("pillars", "maze", "office", "zigzag", "warehouse")
-KINDS: tuple[str, ...] = ("random",) + TIERS + TRAP_KINDS + FAMILIES
+TRAINING_KINDS: tuple[str, ...] = ("dense",)  # map kinds for training mixes only (no evaluation suite)
+KINDS: tuple[str, ...] = ("random",) + TIERS + TRAP_KINDS + FAMILIES + TRAINING_KINDS
 FAMILY_SUITE_TAG = 0xFA317
 
 
@@ -425,6 +433,78 @@ def _warehouse(rng: np.random.Generator, robot: RobotConfig, cfg: WarehouseConfi
                "aisles": len(aisles), "pallet_p": round(pp, 2)}
 
 
+# --------------------------------------------------------------------------- dense (training only)
+
+@dataclass(frozen=True)
+class DenseConfig:
+    width: float = 1000.0
+    height: float = 800.0
+    gap_diameters: tuple[float, float] = (1.45, 2.1)  # least gap between bounding circles, robot diameters
+    size: tuple[float, float] = (14.0, 40.0)  # obstacle extent (diameter / long side)
+    shapes: tuple[str, ...] = ("circle", "rect", "convex")
+    shape_weights: tuple[float, ...] = (0.6, 0.2, 0.2)
+    darts: int = 6000  # placement attempts (saturates the packing at these sizes)
+    min_start_goal: float = 500.0
+    clear: float = 40.0  # obstacle-free radius around start and goal (px, beyond the gap)
+
+
+def _dense(rng: np.random.Generator, robot: RobotConfig, cfg: DenseConfig) -> tuple[World, dict[str, Any]]:
+    W, H = cfg.width, cfg.height
+    gap = _u(rng, cfg.gap_diameters) * 2 * robot.radius
+    edge = robot.radius + 10.0
+    while True:
+        s = rng.uniform([edge, edge], [W - edge, H - edge])
+        g = rng.uniform([edge, edge], [W - edge, H - edge])
+        if np.hypot(*(s - g)) >= cfg.min_start_goal:
+            break
+    cx = rng.uniform(0.0, W, cfg.darts)
+    cy = rng.uniform(0.0, H, cfg.darts)
+    size = rng.uniform(cfg.size[0], cfg.size[1], cfg.darts)
+    pw = np.asarray(cfg.shape_weights, dtype=np.float64)
+    kind = rng.choice(len(cfg.shapes), size=cfg.darts, p=pw / pw.sum())
+    keep_c: list[list[float]] = []
+    keep_p: list[np.ndarray] = []
+    pshape: list[str] = []
+    placed = np.zeros((0, 3))  # bounding circles (x, y, r)
+    ends = np.stack([s, g])
+    for i in range(cfg.darts):
+        q = np.array([cx[i], cy[i]])
+        shape = cfg.shapes[int(kind[i])]
+        if shape == "circle":
+            poly, r = None, 0.5 * size[i]
+        else:
+            poly = _random_obstacle(rng, shape, float(size[i]), q)
+            r = float(np.max(np.hypot(*(poly - q).T)))
+        if np.min(np.hypot(*(ends - q).T)) < r + cfg.clear + robot.radius:
+            continue
+        if len(placed) and np.min(np.hypot(*(placed[:, :2] - q).T) - placed[:, 2]) < r + gap:
+            continue
+        placed = np.vstack([placed, [q[0], q[1], r]])
+        if poly is None:
+            keep_c.append([q[0], q[1], r])
+        else:
+            keep_p.append(poly)
+            pshape.append(shape)
+    C = np.array(keep_c, dtype=np.float64).reshape(-1, 3)
+    w = World(W, H, C, keep_p, ["circle"] * len(C) + pshape, np.array([s[0], s[1], _heading(rng)]), g)
+    return w, {"gap_px": round(gap, 1), "n_obstacles": int(len(placed))}
+
+
+def make_training_world(kind: str, rng: np.random.Generator, robot: RobotConfig = RobotConfig(),
+                        planner_cfg: PlannerConfig = PlannerConfig(), cfg: Any = None,
+                        max_tries: int = 100) -> tuple[World, dict[str, Any]]:
+    """One solvable map of a training-only kind (TRAINING_KINDS) -> (world, info: drawn parameters + "kind")."""
+    if kind not in TRAINING_KINDS:
+        raise FamilyError(f"unknown training kind {kind!r}; supported: {', '.join(TRAINING_KINDS)}")
+    cfg = cfg or DenseConfig()
+    need = robot.radius + 6.0
+    for _ in range(max_tries):
+        w, info = _dense(rng, robot, cfg)
+        if _solvable(w, robot, planner_cfg, need):
+            return w, dict(info, kind=kind)
+    raise WorldGenerationError(f"no solvable {kind} map in {max_tries} draws with {cfg}")
+
+
 # --------------------------------------------------------------------------- registry
 
 _GENERATORS: dict[str, tuple[Callable, Any]] = {
@@ -475,13 +555,16 @@ def make_family_world(family: str, rng: np.random.Generator, robot: RobotConfig 
 
 def make_kind_world(kind: str, rng: np.random.Generator, robot: RobotConfig = RobotConfig(),
                     planner_cfg: PlannerConfig = PlannerConfig()) -> tuple[World, dict[str, Any]]:
-    """One map of any kind: 'random' (world.generate), a suite tier or trap kind, or a family."""
+    """One map of any kind: 'random' (world.generate), a suite tier or trap kind, a family, or a
+    training-only kind."""
     if kind == "random":
         return generate_world(rng, robot=robot, planner_cfg=planner_cfg), {}
     if kind in FAMILIES:
         return make_family_world(kind, rng, robot, planner_cfg)
     if kind in TIERS or kind in TRAP_KINDS:
         return make_tier_world(kind, rng, robot, planner_cfg)
+    if kind in TRAINING_KINDS:
+        return make_training_world(kind, rng, robot, planner_cfg)
     raise FamilyError(f"unknown map kind {kind!r}; supported: {', '.join(KINDS)}")
 
 
