@@ -702,5 +702,28 @@ policy_status_t policy_step_sample_raw(policy_memory_t *mem, const policy_shield
     *action = policy_step_commit(mem, shield, sensors, a, out);
     return st;
 }
+
+policy_status_t policy_step_escape_raw(policy_memory_t *mem, const policy_shield_t *shield,
+                                       const policy_escape_t *escape, policy_escape_state_t *state,
+                                       const int16_t sensors[POLICY_N_SENSORS], uint8_t *action)
+{
+    if (!escape || !state) {
+        return POLICY_ERR_NULL;
+    }
+    const policy_status_t e = policy_step_sample_args(mem, sensors, &state->rng, action);
+    if (e != POLICY_OK) {
+        return e;
+    }
+    uint8_t a = 0;
+    policy_out_t out[POLICY_N_OUTPUTS];
+    const policy_status_t st = policy_step_raw_forward(mem, sensors, &a, out);
+    const int drew = state->left != 0;
+    if (drew) {
+        a = policy_sample_head(out, &state->rng, 0);
+    }
+    *action = policy_step_commit(mem, shield, sensors, a, out);
+    policy_escape_next(escape, state, drew, *action);
+    return st;
+}
 #endif
 #endif /* !POLICY_KIND_GENERIC */

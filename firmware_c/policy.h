@@ -105,6 +105,7 @@
 
 #if !POLICY_KIND_GENERIC
 #include "policy_shield.h"  /* the ahead shield (header-only, integer) of policy_step_shielded_* / _sample_* */
+#include "policy_escape.h"  /* the stall escape (header-only, integer) of policy_step_escape_* */
 
 /* Caller-held memory of the step API: prev[j] = a_{t-1-j} (0..2) or POLICY_MEM_NONE.
  * One per robot / episode; no global state (reentrant). Memoryless builds keep one byte (the
@@ -205,6 +206,17 @@ policy_status_t policy_step_shielded_raw(policy_memory_t *mem, const policy_shie
 policy_status_t policy_step_sample_raw(policy_memory_t *mem, const policy_shield_t *shield,
                                        const int16_t sensors[POLICY_N_SENSORS], uint32_t *rng_state,
                                        uint8_t *action, uint32_t probs_q16[POLICY_N_OUTPUTS]);
+
+/* Escape step (3-output builds): the argmax step (policy_step_shielded_raw with a shield,
+ * policy_step_raw with NULL), except inside a window of the stall escape (policy_escape.h:
+ * `escape->span` decisions drawn as policy_step_sample_raw draws them, with state->rng, once
+ * `escape->after` executed actions in a row were not "ahead"); then state advances
+ * (policy_escape_next). One state per robot, reset with policy_escape_reset at the start of an
+ * episode. NULL mem / escape / state / sensors / action -> POLICY_ERR_NULL, state->rng == 0 ->
+ * POLICY_ERR_RNG_STATE; nothing written in either case. Integer arithmetic only on this path. */
+policy_status_t policy_step_escape_raw(policy_memory_t *mem, const policy_shield_t *shield,
+                                       const policy_escape_t *escape, policy_escape_state_t *state,
+                                       const int16_t sensors[POLICY_N_SENSORS], uint8_t *action);
 #endif
 #endif /* !POLICY_KIND_GENERIC */
 
@@ -248,6 +260,14 @@ policy_status_t policy_step_sample_f32(policy_memory_t *mem, const policy_shield
 policy_status_t policy_step_sample_f32_batch(policy_memory_t *mem, const policy_shield_t *shield,
                                              const float *sensors, size_t n, uint32_t *rng_states,
                                              uint8_t *actions, uint32_t *probs_q16);
+/* The escape step of the float units for n independent robots (as policy_step_escape_raw; the
+ * argmax and the draws those of policy_step_shielded_f32 / policy_step_sample_f32): mem (n,),
+ * states (n,), sensors (n, POLICY_N_SENSORS), actions (n,); shield NULL or one for all rows. Any
+ * states[r].rng == 0 -> POLICY_ERR_RNG_STATE before any row is computed (nothing written).
+ * POLICY_OK_SANITIZED if any row was. n == 0 is a no-op returning POLICY_OK. */
+policy_status_t policy_step_escape_f32_batch(policy_memory_t *mem, const policy_shield_t *shield,
+                                             const policy_escape_t *escape, policy_escape_state_t *states,
+                                             const float *sensors, size_t n, uint8_t *actions);
 #endif
 #endif /* !POLICY_KIND_GENERIC */
 #endif /* POLICY_NO_FLOAT_API */

@@ -466,5 +466,39 @@ policy_status_t policy_step_sample_f32_batch(policy_memory_t *mem, const policy_
     }
     return st;
 }
+
+policy_status_t policy_step_escape_f32_batch(policy_memory_t *mem, const policy_shield_t *shield,
+                                             const policy_escape_t *escape, policy_escape_state_t *states,
+                                             const float *sensors, size_t n, uint8_t *actions)
+{
+    if (n == 0) {
+        return POLICY_OK;
+    }
+    if (!mem || !escape || !states || !sensors || !actions) {
+        return POLICY_ERR_NULL;
+    }
+    for (size_t r = 0; r < n; r++) { /* every state first: on a zero one nothing is written */
+        if (states[r].rng == 0) {
+            return POLICY_ERR_RNG_STATE;
+        }
+    }
+    policy_status_t st = POLICY_OK;
+    for (size_t r = 0; r < n; r++) {
+        const float *x = sensors + r * POLICY_N_SENSORS;
+        uint8_t a = 0;
+        policy_out_t out[POLICY_N_OUTPUTS];
+        const policy_status_t s = policy_step_f32_forward(mem + r, x, &a, out);
+        const int drew = states[r].left != 0;
+        if (drew) {
+            a = policy_sample_head(out, &states[r].rng, 0);
+        }
+        actions[r] = policy_step_f32_commit(mem + r, shield, x, a, out);
+        policy_escape_next(escape, states + r, drew, actions[r]);
+        if (s != POLICY_OK) {
+            st = s;
+        }
+    }
+    return st;
+}
 #endif
 #endif /* !POLICY_KIND_GENERIC */

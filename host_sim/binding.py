@@ -142,6 +142,18 @@ def prng_states(seed: int, indices) -> np.ndarray:
     return np.array([prng_seed(seed, i) for i in indices], dtype=np.uint32)
 
 
+ESCAPE_STATE = np.dtype([("rng", "<u4"), ("stall", "<u2"), ("left", "<u2")])  # policy_escape_state_t
+
+
+def escape_states(seed: int, indices) -> np.ndarray:
+    """policy_escape_state_t (len(indices),) at the start of an episode: rng prng_seed(seed, i), no stall,
+    no window (policy_escape_reset); the states of the step_escape_* entries (a structured ESCAPE_STATE array)."""
+    idx = list(indices)
+    st = np.zeros(len(idx), dtype=ESCAPE_STATE)
+    st["rng"] = prng_states(seed, idx)
+    return st
+
+
 def parse_header(path: str | Path) -> dict[str, int | float | str]:
     """The `#define POLICY_* value` constants of a generated policy_weights.h (declarations part only)."""
     text = Path(path).read_text()
@@ -339,6 +351,14 @@ class Policy:
         }
         self._missing = [name for name in newer if not hasattr(L, name)] if (self.n_outputs == 3 and nav) \
             else list(newer)
+        escape = {  # the escape step (firmware_c/policy_escape.h): newer still
+            "policy_step_escape_raw": ([_U8P, C.POINTER(Shield), C.POINTER(EscapeParams), C.c_void_p, _I16P, _U8P], st),
+            "policy_step_escape_f32_batch": ([_U8P, C.POINTER(Shield), C.POINTER(EscapeParams), C.c_void_p, _F32P, sz,
+                                              _U8P], st),
+        }
+        self._missing_escape = [name for name in escape if not hasattr(L, name)] if (self.n_outputs == 3 and nav) \
+            else list(escape)
+        newer.update({k: v for k, v in escape.items() if k not in self._missing_escape})
         for name, (args, res) in {**protos, **{k: v for k, v in newer.items() if k not in self._missing}}.items():
             try:
                 fn = getattr(L, name)
@@ -368,6 +388,9 @@ class Policy:
         if not self._missing:
             self._step_smp_raw_v = C.CFUNCTYPE(C.c_int, V, V, V, V, V, V)(("policy_step_sample_raw", L))
             self._step_smp_f32_v = C.CFUNCTYPE(C.c_int, V, V, V, Z, V, V, V)(("policy_step_sample_f32_batch", L))
+        if not self._missing_escape:
+            self._step_esc_raw_v = C.CFUNCTYPE(C.c_int, V, V, V, V, V, V)(("policy_step_escape_raw", L))
+            self._step_esc_f32_v = C.CFUNCTYPE(C.c_int, V, V, V, V, V, Z, V)(("policy_step_escape_f32_batch", L))
         names = [L.policy_status_str(i).decode() for i in range(len(STATUS_NAMES) + 1)]
         if tuple(names[:-1]) != STATUS_NAMES or names[-1] != "POLICY_STATUS_UNKNOWN":
             raise BindingError(f"{self.so_path}: policy_status_str gives {names}, this binding expects "
@@ -645,6 +668,64 @@ class Policy:
         self._check("policy_step_sample_raw", worst)
         return (act.astype(np.int64), pq.astype(np.int64)) if probs else act.astype(np.int64)
 
+    # --- escape step (sensors + memory + one policy_escape_state_t per robot) ------------------
+    def check_step_escape(self) -> None:
+        """BindingError unless the library has the escape step (policy_step_escape_*)."""
+        self.check_step_sample()
+        if self._missing_escape:
+            raise BindingError(f"{self.so_path} predates the escape step ({', '.join(self._missing_escape)} missing): "
+                               "rebuild it with `make export`")
+
+    def _escape_args(self, states, escape, n: int) -> tuple[np.ndarray, "EscapeParams"]:
+        self.check_step_escape()
+        if not isinstance(states, np.ndarray) or states.dtype != ESCAPE_STATE:
+            raise TypeError("states must be a numpy ESCAPE_STATE array (B,) (advanced in place; host_sim.binding."
+                            f"escape_states makes one), not {type(states).__name__} {getattr(states, 'dtype', '')}".rstrip())
+        if states.shape != (n,) or not states.flags.c_contiguous or not states.flags.writeable:
+            raise ValueError(f"states: shape {states.shape}, expected a writeable C-contiguous ({n},): one "
+                             "policy_escape_state_t per sensor row")
+        if not isinstance(escape, EscapeParams):
+            raise TypeError(f"escape must be a host_sim.binding.EscapeParams, not {type(escape).__name__}")
+        if n and not states["rng"].all():  # as the batch entry: a zero state anywhere -> nothing computed
+            raise PolicyStatusError("policy_step_escape", POLICY_ERR_RNG_STATE, self.status_str(POLICY_ERR_RNG_STATE))
+        return states, escape
+
+    def step_escape_f32_batch(self, mem: PolicyMemory, obs_sensors, states: np.ndarray, escape: "EscapeParams",
+                              shield: "Shield | None" = None) -> np.ndarray:
+        """The escape step (policy_step_escape_f32_batch; world/escape.py): robot i decides as
+        step_f32_batch (with a Shield: shielded) unless states[i] is in a window of draws, where it draws as
+        step_sample_f32_batch with states[i]["rng"]; states and mem advance in place. -> actions (B,) int64."""
+        x = np.ascontiguousarray(self._sensors(obs_sensors, "obs_sensors"), dtype=np.float32)
+        n = x.shape[0]
+        m = self._mem_arg(mem, n)
+        st, esc = self._escape_args(states, escape, n)
+        act = np.empty(n, np.uint8)
+        s = self._step_esc_f32_v(m.prev.ctypes.data, None if shield is None else C.addressof(shield),
+                                 C.addressof(esc), st.ctypes.data, x.ctypes.data, n, act.ctypes.data)
+        self._check("policy_step_escape_f32_batch", s)
+        return act.astype(np.int64)
+
+    def step_escape_raw(self, mem: PolicyMemory, raw_sensors, states: np.ndarray, escape: "EscapeParams",
+                        shield: "Shield | None" = None) -> np.ndarray:
+        """As step_escape_f32_batch on raw sensors (B, 18) int16: policy_step_escape_raw, one C call per robot
+        (the entry firmware calls)."""
+        r = self._raw_arg_w(raw_sensors, self.n_sensors)
+        n = r.shape[0]
+        m = self._mem_arg(mem, n)
+        st, esc = self._escape_args(states, escape, n)
+        act = np.empty(n, np.uint8)
+        fn, sh, ea = self._step_esc_raw_v, None if shield is None else C.addressof(shield), C.addressof(esc)
+        ma, ms, ra, rs, sa, aa = m.prev.ctypes.data, m.prev.strides[0], r.ctypes.data, r.strides[0], st.ctypes.data, \
+            act.ctypes.data
+        worst = POLICY_OK
+        for i in range(n):
+            s = fn(ma + i * ms, sh, ea, sa + ESCAPE_STATE.itemsize * i, ra + i * rs, aa + i)
+            if s > POLICY_OK_SANITIZED:
+                raise PolicyStatusError("policy_step_escape_raw", s, self.status_str(s))
+            worst = max(worst, s)
+        self._check("policy_step_escape_raw", worst)
+        return act.astype(np.int64)
+
     def memory_inputs(self, mem: PolicyMemory) -> np.ndarray:
         """The one-hot inputs (B, 3 n_prev) float32 the step entries add for mem (export.emulator.memory_onehot)."""
         return emu.memory_onehot(mem.prev, self.n_prev)[0].astype(np.float32)
@@ -888,6 +969,22 @@ class Shield(C.Structure):
         return {"step_px": self.step_px, "radius_px": self.radius_px, "margin_px": self.margin_px}
 
 
+class EscapeParams(C.Structure):
+    """policy_escape_t (firmware_c/policy_escape.h): EscapeParams(after=18, span=30) (world.escape.Escape)."""
+
+    _fields_ = [("after", C.c_uint16), ("span", C.c_uint16)]
+
+    def __init__(self, after: int = 18, span: int = 30) -> None:
+        vals = {"after": after, "span": span}
+        for k, v in vals.items():
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= int(v) <= 0xFFFF:
+                raise ValueError(f"EscapeParams {k}={v!r}: must be an integer in 0..65535 (uint16_t in policy_escape_t)")
+        super().__init__(*(int(v) for v in vals.values()))
+
+    def as_dict(self) -> dict:
+        return {"after": self.after, "span": self.span}
+
+
 class CMemoryPolicy:
     """Stateful simulator policy of a C build through the step API (any build; memoryless ones just
     decide): one PolicyMemory per robot of the batch, like training.model.TorchPolicy.
@@ -973,6 +1070,43 @@ class CSampledPolicy(CMemoryPolicy):
     def _step(self, mem: PolicyMemory, obs: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
         st = self.states if idx is None else self.states[idx]  # a copy for a subset: written back
         a = self.policy.step_sample_f32_batch(mem, obs, st, self.shield)
+        if idx is not None:
+            self.states[idx] = st
+        return a
+
+
+class CEscapePolicy(CMemoryPolicy):
+    """CMemoryPolicy through the escape step (policy_step_escape_f32_batch; world/escape.py): argmax, and
+    draws from the softmax in a window after a stall; one policy_escape_state_t per robot slot, set at
+    every reset to escape_states(seed, slots), or to the given rng seeds.
+
+        pol = CEscapePolicy(Policy("build/firmware/int8"), shield=Shield(10, 12, 4), escape=EscapeParams(18, 30))
+        pol.reset(B)
+        a = pol(poses, obs[, idx])
+    """
+
+    def __init__(self, policy: Policy, shield: Shield | None = None, escape: "EscapeParams | None" = None,
+                 seed: int = 0) -> None:
+        policy.check_step_escape()
+        super().__init__(policy, "f32", shield)
+        self.escape = escape if escape is not None else EscapeParams()
+        self.seed = int(seed)
+        self.states = escape_states(self.seed, range(1))
+        self.__name__ += "_escape"
+
+    def reset(self, n: int = 1, robot=None, seeds=None) -> None:
+        """As CMemoryPolicy.reset, and the states: escape_states(seed, slots), or rng = seeds (one per slot)."""
+        super().reset(n, robot)
+        self.states = escape_states(self.seed, range(len(self.mem)))
+        if seeds is not None:
+            seeds = np.array(seeds, dtype=np.uint32).reshape(-1)
+            if len(seeds) != len(self.mem):
+                raise ValueError(f"reset: {len(seeds)} seeds for {len(self.mem)} robots")
+            self.states["rng"] = seeds
+
+    def _step(self, mem: PolicyMemory, obs: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
+        st = self.states if idx is None else self.states[idx]  # a copy for a subset: written back
+        a = self.policy.step_escape_f32_batch(mem, obs, st, self.escape, self.shield)
         if idx is not None:
             self.states[idx] = st
         return a

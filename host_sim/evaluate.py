@@ -6,7 +6,7 @@
     python -m host_sim.evaluate --policies expert,apf,dwa,c-int16 --n 30
     make eval [EVAL_N=300] [MAPS=glob] [POLICIES=expert,torch,c-int8,apf,dwa] [SEED=0]
 
-Policies (`--policies`, comma separated; the grammar is NET[+shield][~sample] for a network NET):
+Policies (`--policies`, comma separated; the grammar is NET[+shield][~sample|~escape] for a network NET):
     torch                the --model checkpoint (build/model/policy.pt, any n_prev) through
                          training.model.TorchPolicy: its memory of executed actions per episode
     c-int8, c-int16, c-float32   the generated C of that model (--firmware build/firmware/<dtype>/) through
@@ -17,6 +17,10 @@ Policies (`--policies`, comma separated; the grammar is NET[+shield][~sample] fo
                          policy_step_sample_f32_batch (CSampledPolicy) with episode i's xorshift32 state
                          host_sim.binding.prng_seed(--sample-seed, i); torch with torch.multinomial, one
                          generator per batch of episodes seeded by prng_seed(--sample-seed, first episode)
+    ~escape              the argmax, except for a window of draws from the softmax after a stall (world/escape.py:
+                         --escape-after decisions in a row without ahead open --escape-span drawn ones): the C
+                         through policy_step_escape_f32_batch (CEscapePolicy), episode i's draws from
+                         prng_seed(--sample-seed, i); C policies only
     expert               the privileged planner (world.expert)
     apf, dwa             the classical baselines (world.baselines)
     NAME=module:factory  factory() -> callable(poses, obs) -> actions, or a BatchPolicy (per-episode state)
@@ -25,8 +29,8 @@ ONNX metadata sensor_layout of --onnx (default --model with .onnx; a model witho
 ONNX, means the paper's 17 x 180 deg), read by model_layout; the torch policies use their
 checkpoint's layout, APF / DWA and the C builds the model's (a C build whose input width does not
 fit it is skipped with the reason). Suite and family maps take the layout's d_max, map files their own.
-Default: the shipped policy as a user runs it (int8 C argmax + shield, bare, sampled + shield) beside the
-expert, APF and DWA. A policy whose artefact is missing is skipped with the reason printed. Every policy
+Default: the shipped policy as a user runs it (int8 C argmax + shield, bare, escape + shield, sampled +
+shield) beside the expert, APF and DWA. A policy whose artefact is missing is skipped with the reason printed. Every policy
 runs every episode (one per map, from the map's start pose); all the episodes of a policy advance
 together, one policy call per decision step on the running robots of every map (MultiSim).
 
@@ -56,10 +60,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-from host_sim.binding import DTYPES, CMemoryPolicy, CSampledPolicy, Policy, Shield, prng_seed, prng_states
+from host_sim.binding import (DTYPES, CEscapePolicy, CMemoryPolicy, CSampledPolicy, EscapeParams, Policy, Shield,
+                              prng_seed, prng_states)
 from world.backend import Backend, ShardStore, add_backend_args, backend_from_args, run_shards
 from world.baselines import APF, DWA, APFConfig, DWAConfig
 from world.config import D_MAX, N_ACTIONS, PAPER_LAYOUT, LayoutError, SensorLayout, layout_from_metadata
+from world.escape import DEFAULT_ESCAPE, Escape
 from world.expert import Expert
 from world.fileio import atomic_write_text, sha256_file
 from world.maps import MapFormatError, find_map_files, load_map, save_map
@@ -74,10 +80,11 @@ from world.suite import make_suite
 from world.world import RobotConfig, World, apply_actions, sample_free_points, wrap_deg
 
 NETWORKS = ("torch",) + tuple(f"c-{d}" for d in DTYPES)
-SHIELD, SAMPLE = "+shield", "~sample"
-DEFAULT_POLICIES = ("expert", "c-int8+shield", "c-int8", "c-int8+shield~sample", "apf", "dwa")
+SHIELD, SAMPLE, ESCAPE = "+shield", "~sample", "~escape"
+DEFAULT_POLICIES = ("expert", "c-int8+shield", "c-int8", "c-int8+shield~escape", "c-int8+shield~sample", "apf", "dwa")
 SUPPORTED = (f"expert, apf, dwa, NAME=module:factory, or a network {'|'.join(NETWORKS)} with the optional suffixes "
-             f"{SHIELD} and then {SAMPLE} (e.g. torch, c-int8+shield, c-int8{SAMPLE}, c-int8{SHIELD}{SAMPLE})")
+             f"{SHIELD} and then {SAMPLE} or {ESCAPE} (C only) (e.g. torch, c-int8+shield, c-int8{SAMPLE}, "
+             f"c-int8{SHIELD}{SAMPLE}, c-int8{SHIELD}{ESCAPE})")
 EVAL_FORMAT, EVAL_VERSION = "navpolicy-eval", 2
 METRICS_FORMAT, METRICS_VERSION = "navpolicy-eval-metrics", 1
 SHARD_MAPS = 20  # default maps per shard (--shard-maps)
@@ -319,6 +326,20 @@ class CSampled(Baseline):
         self.impl.reset(len(worlds), seeds=prng_states(self.seed, episode_ids))
 
 
+class CEscaped(Baseline):
+    """A ~escape C policy (CEscapePolicy): fresh memories per batch, episode i's draws from prng_seed(seed, i)."""
+
+    def __init__(self, name: str, pol: Policy, shield: Shield | None, escape: EscapeParams, seed: int,
+                 info: dict) -> None:
+        pol.check_step_escape()
+        self.seed = int(seed)
+        super().__init__(name, lambda robot: CEscapePolicy(pol, shield, escape, self.seed), info)
+
+    def reset_episodes(self, worlds, robot, episode_ids):
+        self.impl = self.make(robot)
+        self.impl.reset(len(worlds), seeds=prng_states(self.seed, episode_ids))
+
+
 class TorchNet(BatchPolicy):
     """The torch model (any n_prev) through training.model.TorchPolicy, argmax or sampled, with or without the
     shield; only the running slots idx step (TorchPolicy keeps every slot's memory)."""
@@ -355,8 +376,10 @@ class TorchNet(BatchPolicy):
         return self.pol(poses, obs, idx)
 
 
-def _c_policy(name: str, dtype: str, args: "PolicyArgs", shield: dict | None, sample_seed: int | None) -> BatchPolicy:
-    """c-<dtype>[+shield][~sample]: the build in args.firmware/<dtype>/ through the step entries."""
+def _c_policy(name: str, dtype: str, args: "PolicyArgs", shield: dict | None, sample_seed: int | None,
+              escape: dict | None = None) -> BatchPolicy:
+    """c-<dtype>[+shield][~sample|~escape]: the build in args.firmware/<dtype>/ through the step entries
+    (escape: world.escape.Escape parameters of a ~escape policy)."""
     fw = args.firmware / dtype
     if not (fw / "libpolicy.so").is_file():
         raise FileNotFoundError(f"{fw}/libpolicy.so not found (run `make export DTYPE={dtype}`)")
@@ -366,6 +389,8 @@ def _c_policy(name: str, dtype: str, args: "PolicyArgs", shield: dict | None, sa
         raise ValueError(f"{fw}: the C build takes {pol.n_inputs} inputs; the model's sensor layout "
                          f"({args.layout.describe()}) with n_prev {pol.n_prev} means {want}")
     info: dict[str, Any] = {"firmware": str(fw), "n_prev": pol.n_prev, "shield": shield, "sample_seed": sample_seed}
+    if escape is not None:
+        info["escape"] = dict(escape)
     onnx = args.onnx if args.onnx is not None else args.model.with_suffix(".onnx")
     if onnx.is_file():
         try:
@@ -375,8 +400,10 @@ def _c_policy(name: str, dtype: str, args: "PolicyArgs", shield: dict | None, sa
             info["model_check"] = f"MISMATCH with {onnx}: {e}"
             print(f"evaluate: warning: {name}: {e}", file=sys.stderr)
     cshield = Shield(**shield) if shield else None
-    if sample_seed is not None:
-        out: BatchPolicy = CSampled(name, pol, cshield, sample_seed, info)
+    if escape is not None:
+        out: BatchPolicy = CEscaped(name, pol, cshield, EscapeParams(**escape), int(sample_seed or 0), info)
+    elif sample_seed is not None:
+        out = CSampled(name, pol, cshield, sample_seed, info)
     else:
         out = Baseline(name, lambda robot: CMemoryPolicy(pol, "f32", cshield), info)
     out.layout = args.layout
@@ -392,6 +419,7 @@ class PolicyArgs:
     sample_seed: int = 0  # the ~sample policies: episode i starts from binding.prng_seed(sample_seed, i)
     layout: SensorLayout = PAPER_LAYOUT  # the robot's sensors (main: model_layout, the model's)
     goal_input: str = "goal"  # what phi / goal_dist point at: GOAL_INPUTS (run_policy)
+    escape: dict = field(default_factory=DEFAULT_ESCAPE.params)  # world.escape.Escape of the ~escape policies
 
 
 def model_metadata(onnx_path: Path | None) -> dict[str, str]:
@@ -421,11 +449,15 @@ def model_goal_input(onnx_path: Path | None, meta: dict[str, str] | None = None)
     return g
 
 
-def parse_network(spec: str) -> tuple[str, bool, bool] | None:
-    """'c-int8+shield~sample' -> ('c-int8', True, True); None when spec is not a network policy."""
-    base = spec.removesuffix(SAMPLE)
+def parse_network(spec: str) -> tuple[str, bool, str] | None:
+    """'c-int8+shield~sample' -> ('c-int8', True, 'sample'); the mode is 'argmax', 'sample' or 'escape'
+    (C networks only); None when spec is not a network policy."""
+    mode = "sample" if spec.endswith(SAMPLE) else "escape" if spec.endswith(ESCAPE) else "argmax"
+    base = spec.removesuffix(SAMPLE) if mode == "sample" else spec.removesuffix(ESCAPE)
     net = base.removesuffix(SHIELD)
-    return (net, net != base, base != spec) if net in NETWORKS else None
+    if net not in NETWORKS or (mode == "escape" and not net.startswith("c-")):
+        return None
+    return net, net != base, mode
 
 
 def build_policy(spec: str, args: PolicyArgs = PolicyArgs()) -> BatchPolicy:
@@ -466,14 +498,14 @@ def _build_named(spec: str, args: PolicyArgs) -> BatchPolicy:
         hint = (" (the -mem policies are gone: the model is the model, and c-<dtype> / torch evaluate it "
                 "whatever its n_prev)" if "-mem" in spec else "")
         raise ValueError(f"unknown policy {spec!r}{hint}; supported: {SUPPORTED}")
-    net, shielded, sampled = parsed
+    net, shielded, mode = parsed
     shield = dict(args.shield) if shielded else None
-    seed = args.sample_seed if sampled else None
+    seed = args.sample_seed if mode != "argmax" else None
     if net == "torch":
         if not args.model.is_file():
             raise FileNotFoundError(f"{args.model} not found (run `make train`)")
         return TorchNet(spec, args.model, shield, seed)
-    return _c_policy(spec, net[2:], args, shield, seed)
+    return _c_policy(spec, net[2:], args, shield, seed, args.escape if mode == "escape" else None)
 
 
 # ----------------------------------------------------------------------------- running
@@ -927,6 +959,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sample-seed", type=int, default=0,
                     help="the ~sample policies: episode i (its index in the run: suite maps, family maps, then map files) starts "
                          "from the xorshift32 state host_sim.binding.prng_seed(SAMPLE_SEED, i), its own stream")
+    ap.add_argument("--escape-after", type=int, default=DEFAULT_ESCAPE.after,
+                    help="the ~escape policies: executed decisions in a row without ahead that open a window of draws")
+    ap.add_argument("--escape-span", type=int, default=DEFAULT_ESCAPE.span,
+                    help="the ~escape policies: decisions drawn from the softmax per window (0: never, the argmax)")
     ap.add_argument("--goal-input", default=None, choices=GOAL_INPUTS,
                     help="what phi (and goal_dist) point at, for every policy: goal = the map's goal (the paper's task); "
                          "route = the look-ahead point of a global route planned on the known map (a map-based "
@@ -962,6 +998,10 @@ def main(argv: list[str] | None = None) -> int:
         families = parse_families(a.families) if a.families.strip() else []
     except FamilyError as e:
         ap.error(str(e))
+    try:
+        escape = Escape(after=a.escape_after, span=a.escape_span)
+    except ValueError as e:
+        ap.error(str(e).replace("Escape.after=", "--escape-after ").replace("Escape.span=", "--escape-span "))
     if not 0 <= a.shield_margin <= 100:
         ap.error(f"--shield-margin {a.shield_margin}: must be in [0, 100] px")
     if a.max_steps is not None and a.max_steps < 1:
@@ -1003,7 +1043,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"evaluate: sensor layout {layout.describe()} (of {onnx_path if onnx_path.is_file() else 'the paper: no ONNX'})",
           file=sys.stderr)
     pargs = PolicyArgs(a.model, a.firmware, a.onnx, dict(DEFAULT_SHIELD, margin_px=a.shield_margin), a.sample_seed,
-                       layout, a.goal_input)
+                       layout, a.goal_input, escape.params())
     policies, skipped = [], {}
     requested = [s.strip() for s in a.policies.split(",") if s.strip()]
     for spec in requested:
@@ -1034,7 +1074,7 @@ def main(argv: list[str] | None = None) -> int:
     doc = {
         "format": EVAL_FORMAT, "version": EVAL_VERSION, "seed": a.seed, "n_suite": a.n, "map_files": a.maps,
         "families": families, "family_n": a.family_n if families else 0,
-        "sample_seed": a.sample_seed, "model": str(a.model), "firmware": str(a.firmware),
+        "sample_seed": a.sample_seed, "escape": escape.params(), "model": str(a.model), "firmware": str(a.firmware),
         "sensor_layout": layout.to_dict(), "goal_input": a.goal_input,
         "policies_requested": requested, "policies": [p.name for p in policies], "skipped": skipped,
         "policy_info": {p.name: getattr(p, "info", {}) for p in policies},

@@ -11,13 +11,14 @@ One fold per held-out family F (world.families.FAMILIES):
   2. export: `python -m export --dtype int8` with the dataset + the fold model's visited.csv as
      calibration -> OUT/holdout-F/firmware/int8/;
   3. evaluate: `python -m host_sim.evaluate --n 0 --families F --family-n N --seed SEED` with POLICIES
-     (default: the int8 C argmax / sampled, with and without the shield, expert, DWA, APF) ->
+     (default: the int8 C argmax / escape / sampled, each with and without the shield, expert, DWA, APF) ->
      OUT/holdout-F/eval/ (eval.json, paths.png).
 Stages are reused: a fold whose fold.json records the same training recipe (the training arguments
-resolved with the preset: --train-arg=--rounds --train-arg=8 is the default preset's recipe) keeps its model (and
-its firmware, unless that was made before manifests), and an evaluation folder whose fold-eval.json
-records the same maps, seed, policies and goal input keeps its figures; so a killed run continues
-with what it had not finished, and another --n, --policies or --goal-input only re-evaluates.
+resolved with the preset: --train-arg=--rounds --train-arg=8 is the default preset's recipe) keeps its
+model (and its firmware, unless that was made before manifests or from other firmware_c/ sources), and an
+evaluation folder whose fold-eval.json records the same maps, seed, policies and goal input keeps its
+figures; so a killed run continues with what it had not finished, and another --n, --policies or
+--goal-input only re-evaluates.
 --goal-input (host_sim.evaluate) is by default the folds' training goal input (the preset's, or a
 --train-arg=--goal-input); evaluations with goal input route sit in OUT/holdout-F/eval-route/, and a
 goal input other than the training's (the same models, phi pointing elsewhere) writes *-<goal input>
@@ -46,6 +47,8 @@ import numpy as np
 from scipy.stats import binomtest
 
 from export.__main__ import main as export_main
+from export.csources import FIRMWARE_C
+from export.dropin import firmware_files
 from host_sim.evaluate import GOAL_INPUTS, main as evaluate_main
 from training.dagger import parse_map_mix
 from training.train import LOOP_PRESETS, TrainError, build_parser, config_from_args, main as train_main
@@ -54,7 +57,8 @@ from world.fileio import atomic_write_text, sha256_file
 
 GEN_FORMAT = "navpolicy-generalize"
 GEN_VERSION = 1
-DEFAULT_POLICIES = ("c-int8+shield", "c-int8", "c-int8+shield~sample", "c-int8~sample", "expert", "dwa", "apf")
+DEFAULT_POLICIES = ("c-int8+shield", "c-int8", "c-int8+shield~escape", "c-int8~escape", "c-int8+shield~sample",
+                    "c-int8~sample", "expert", "dwa", "apf")
 TABLE_KEYS = ("success", "collision", "timeout", "spinning", "spl")
 
 
@@ -98,6 +102,13 @@ def eval_dir_name(goal_input: str) -> str:
     return "eval" if goal_input == "goal" else f"eval-{goal_input}"
 
 
+def sources_current(fw_set: Path) -> bool:
+    """The firmware sources copied into an export set (its src/) are those of firmware_c/ now: a set exported
+    before a change of the C (a new entry, a kernel) is exported again."""
+    src = Path(fw_set) / "src"
+    return all((src / f).is_file() and (src / f).read_bytes() == (FIRMWARE_C / f).read_bytes() for f in firmware_files())
+
+
 def _same(a: dict[str, Any] | None, b: dict[str, Any], keys: tuple[str, ...]) -> bool:
     # a record written before the goal input existed evaluated with the map's goal
     return a is not None and all(a.get(k, "goal" if k == "goal_input" else None) == b[k] for k in keys)
@@ -117,7 +128,8 @@ def run_fold(family: str, fold: dict[str, Any], out: str) -> dict[str, Any]:
     done = d / "fold.json"
     prev = json.loads(done.read_text()) if done.exists() else None
     trained = _same(prev and prev.get("args"), fold, TRAIN_KEYS) and (model / "policy.onnx").exists()
-    exported = trained and (d / "firmware" / "int8" / "policy_manifest.sha256").exists()
+    exported = trained and (d / "firmware" / "int8" / "policy_manifest.sha256").exists() \
+        and sources_current(d / "firmware" / "int8")
     ev_rec = ev_dir / "fold-eval.json"
     prev_ev = json.loads(ev_rec.read_text()) if ev_rec.exists() else (prev.get("args") if prev and fold["goal_input"] == "goal" else None)
     evaluated = exported and _same(prev_ev, fold, EVAL_KEYS) and (ev_dir / "eval.json").exists()

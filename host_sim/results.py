@@ -27,6 +27,7 @@ import sys
 from pathlib import Path
 from typing import Any, Callable
 
+from world.escape import DEFAULT_ESCAPE
 from world.fileio import atomic_write_text, sha256_file
 
 SIMD_FLAGS = ("avx2", "avx512f", "avx512bw", "avx512vl", "avx512_vnni")
@@ -207,6 +208,9 @@ def eval_command(e: dict) -> str:
     parts.append("--policies " + ",".join(asked))
     if e.get("sample_seed"):
         parts.append(f"--sample-seed {e['sample_seed']}")
+    esc = e.get("escape") or DEFAULT_ESCAPE.params()
+    if any("~escape" in p for p in asked) and esc != DEFAULT_ESCAPE.params():
+        parts.append(f"--escape-after {esc['after']} --escape-span {esc['span']}")
     if e.get("goal_input", "goal") != "goal":
         parts.append(f"--goal-input {e['goal_input']}")
     return " ".join(parts)

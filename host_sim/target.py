@@ -297,7 +297,8 @@ IMAGES = {
     "decide": (("image", "tv_main.c", "tv_main", []), ("footprint", "fp_main.c", "fp_main", []),
                ("footprint_all", "fp_main.c", "fp_main_all", ["-DFP_ALL_RAW"])),
     "step": (("image", "step_main.c", "step_main", []), ("footprint", "fp_main.c", "fp_step", ["-DFP_STEP"]),
-             ("footprint_shielded", "fp_main.c", "fp_step_shielded", ["-DFP_STEP_SHIELDED"])),
+             ("footprint_shielded", "fp_main.c", "fp_step_shielded", ["-DFP_STEP_SHIELDED"]),
+             ("footprint_escape", "fp_main.c", "fp_step_escape", ["-DFP_STEP_ESCAPE"])),
 }
 
 
@@ -780,6 +781,7 @@ def do_variant(v: Variant, inputs: "np.ndarray | Steps", vec_dir: Path, build_ro
             res["footprint"] = policy_footprint(b, consts, "policy_step_raw")
             res["footprint"]["shielded"] = policy_footprint(b, consts, "policy_step_shielded_raw",
                                                             "footprint_shielded")
+            res["footprint"]["escape"] = policy_footprint(b, consts, "policy_step_escape_raw", "footprint_escape")
         else:
             res["footprint"] = policy_footprint(b, consts)
             full = policy_footprint(b, consts, None, "footprint_all")
@@ -798,11 +800,12 @@ FOOTPRINT_NOTE = ("  flash = text + rodata + data of the policy objects + the li
                   "  RAM = data + bss; stack = static worst case (.su + call graph); meas. = painted high-water mark")
 
 
-def footprint_row(name: str, w: int, f: dict, measured: int) -> str:
+def footprint_row(name: str, w: int, f: dict, measured: int | None) -> str:
     p = f["policy"]
     hdr = ", ".join(f"{k.removeprefix('POLICY_')}={v}" for k, v in f["header"].items())
     return (f"  {name:<{w}}{p['text']:>7}{p['rodata']:>8}{p['data']:>6}{p['bss']:>5}"
-            f"{f['libs']['flash']:>8}{f['flash']:>7}{f['ram']:>5}{f['stack']:>7}{measured:>7}  {hdr}")
+            f"{f['libs']['flash']:>8}{f['flash']:>7}{f['ram']:>5}{f['stack']:>7}{'-' if measured is None else measured:>7}"
+            f"  {hdr}")
 
 
 def print_tables(results: list[dict], out_dir: Path) -> None:
@@ -907,13 +910,16 @@ def print_step_tables(results: list[dict], memory: dict, steps: dict, out_dir: P
                   f"target {m['target']} | host {m['host']}; the image's output: "
                   f"{out_dir / r['variant'] / 'qemu_stdout.txt'}")
     print()
-    print("Footprint of the policy (step entries policy_step_raw / policy_step_shielded_raw; bytes)")
+    print("Footprint of the policy (step entries policy_step_raw / policy_step_shielded_raw / policy_step_escape_raw; "
+          "bytes)")
     print(footprint_header("variant, entry", w))
     for r in results:
         if "footprint" in r:
             f = r["footprint"]
             print(footprint_row(f"{r['variant']} step", w, f, r["stack_measured"]["step"]))
             print(footprint_row(f"{r['variant']} shielded", w, f["shielded"], r["stack_measured"]["step_shielded"]))
+            if "escape" in f:  # linked only (no run): the static stack, no measured one
+                print(footprint_row(f"{r['variant']} escape", w, f["escape"], None))
     print(FOOTPRINT_NOTE)
     print()
     print("Instructions per step: guest instructions under emulation (qemu -icount), not cycles")

@@ -13,7 +13,8 @@ import torch
 
 from export.build import export
 from host_sim.binding import Policy
-from host_sim.evaluate import DEFAULT_POLICIES, PolicyArgs, MultiSim, build_policy, main, run_policy, suite_episodes
+from host_sim.evaluate import (DEFAULT_POLICIES, PolicyArgs, MultiSim, build_policy, main, parse_network, run_policy,
+                              suite_episodes)
 from training.model import build_model, memory_features, save_checkpoint, seeded_net
 from training.onnx_export import export_model
 from world.metrics import MetricConfig, path_length, shortest_length, shortest_path, smoothness, spins, spl
@@ -265,6 +266,35 @@ def test_sampled_policies_run_and_reproduce(tmp_path, capsys):
                  "--policies", "expert~sample"]) == 2
     err = capsys.readouterr().err
     assert "unknown policy 'expert~sample'" in err and "~sample" in err.split("supported:")[1]
+
+
+def test_escape_policies_are_the_argmax_until_a_stall_and_reproduce(tmp_path, capsys):
+    """~escape (C only): the same episodes for the same --sample-seed; with windows that never open
+    (span 0) exactly the argmax policy's; an untrained net that stalls leaves the argmax's paths; the
+    parser names the modes; torch~escape is not a policy."""
+    _, base = _model(tmp_path, 1)
+    robot = RobotConfig(max_steps=80)
+    eps = suite_episodes(4, 5, robot)
+    same = lambda a, b: all(np.array_equal(x, y) for x, y in zip(a, b))  # noqa: E731
+    assert parse_network("c-int8+shield~escape") == ("c-int8", True, "escape")
+    assert parse_network("c-int8~sample") == ("c-int8", False, "sample") and parse_network("torch~escape") is None
+
+    def run(spec, seed=0, **esc):
+        a = PolicyArgs(base.model, base.firmware, sample_seed=seed, escape=dict({"after": 18, "span": 30}, **esc))
+        return run_policy(build_policy(spec, a), eps)["paths"]
+
+    argmax = run("c-int8+shield")
+    assert same(run("c-int8+shield~escape", span=0), argmax)
+    runs = [run("c-int8+shield~escape", s, after=2, span=6) for s in (0, 0, 1)]
+    assert same(runs[0], runs[1]) and not same(runs[0], argmax) and not same(runs[0], runs[2])
+    pol = build_policy("c-int8+shield~escape", PolicyArgs(base.model, base.firmware))
+    assert pol.info["escape"] == {"after": 18, "span": 30} and pol.name == "c-int8+shield~escape"
+    assert main(["--n", "2", "--max-steps", "5", "--no-figures", "--out-dir", str(tmp_path / "e"),
+                 "--policies", "torch~escape"]) == 2
+    assert "unknown policy 'torch~escape'" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as ex:
+        main(["--n", "2", "--max-steps", "5", "--no-figures", "--out-dir", str(tmp_path / "e"), "--escape-span", "-3"])
+    assert ex.value.code == 2 and "--escape-span -3" in capsys.readouterr().err
 
 
 def test_default_policies_evaluate_the_shipped_model(tmp_path, capsys):

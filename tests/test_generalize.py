@@ -7,6 +7,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from export.csources import FIRMWARE_C
+from export.dropin import firmware_files
 from host_sim.evaluate import main as evaluate_main
 import host_sim.generalize as gen
 from host_sim.generalize import _fold_args, fold_table, format_table, holdout_mix, main, paired_diff
@@ -186,6 +188,9 @@ def test_fold_stages_are_reused_apart_train_export_evaluate(tmp_path, monkeypatc
         fw.mkdir(parents=True, exist_ok=True)
         (fw / "policy_weights.h").write_text("// h\n")
         (fw / "policy_manifest.sha256").write_text("m\n")
+        (fw / "src").mkdir(exist_ok=True)
+        for f in firmware_files():  # the set's copy of the firmware sources, as export.dropin writes it
+            (fw / "src" / f).write_bytes((FIRMWARE_C / f).read_bytes())
         calls.append("export")
         return 0
 
@@ -244,3 +249,10 @@ def test_fold_stages_are_reused_apart_train_export_evaluate(tmp_path, monkeypatc
     (d / "firmware" / "int8" / "policy_manifest.sha256").unlink()
     c, _ = run(train_arg=["--rounds", "1"])
     assert c == ["export", "eval:goal"]
+    # a set exported from other firmware sources (a C change since: a new entry) is exported again
+    src = d / "firmware" / "int8" / "src" / "policy.c"
+    src.write_bytes(src.read_bytes() + b"/* older */\n")
+    c, _ = run(train_arg=["--rounds", "1"])
+    assert c == ["export", "eval:goal"]
+    c, _ = run(train_arg=["--rounds", "1"])
+    assert c == []

@@ -156,7 +156,7 @@ def test_quick_target_run_is_bit_exact(firmware, tmp_path):
         assert summary["variants"] and fp_libs(out, f"{d}-m0-O2") == {}, fp_libs(out, f"{d}-m0-O2")
     fp = json.loads((out / "footprint.json").read_text())
     for name, f in fp.items():
-        for e in (f, f.get("shielded", f)):
+        for e in (f, f.get("shielded", f), f.get("escape", f)):
             assert e["flash"] > e["header"]["POLICY_WEIGHT_BYTES"] // 2, name
             assert e["ram"] == 0, name  # no global mutable state
             assert e["stack"] >= e["header"]["POLICY_SCRATCH_BYTES"], name
@@ -179,6 +179,10 @@ def test_quick_target_run_is_bit_exact(firmware, tmp_path):
         assert v["instructions"]["step_mean"] > 1000 and v["instructions"]["step_shielded_mean"] > 1000
     assert fp["step-int8-m4f-O2"]["entry"] == "policy_step_raw"
     assert fp["step-int8-m4f-O2"]["shielded"]["entry"] == "policy_step_shielded_raw"
+    # the escape step links the sampling head (its exp tables) on top of the shielded step
+    esc, sh = fp["step-int8-m4f-O2"]["escape"], fp["step-int8-m4f-O2"]["shielded"]
+    assert esc["entry"] == "policy_step_escape_raw" and esc["flash"] > sh["flash"] + 1024, (esc["flash"], sh["flash"])
+    assert any(c["function"] == "policy_sample_head" for c in esc["stack_chain"]) or esc["stack"] >= sh["stack"]
 
 
 @pytest.fixture(scope="module")
@@ -276,3 +280,18 @@ def test_kernel_block_edges_are_bit_exact(tmp_path):
         assert v["compare"]["mismatches"] == 0 and v["compare"]["n"] == 150, v["compare"]
         shapes = [(x["n_in"], x["n_out"]) for x in v["instructions"]["per_layer"]["layers"]]
         assert shapes == [(21, 20), (20, 13), (13, 7), (7, 6), (6, 3)], shapes
+
+
+def test_worst_stack_skips_a_helper_the_image_does_not_link():
+    """gcc's .ci graph can name a libgcc helper that the emitted code never calls (__aeabi_ldivmod beside
+    the __aeabi_uldivmod of one 64-bit division): the image linked without it, so it is no callee; any
+    other function without a frame is still an error."""
+    from host_sim.footprint import FootprintError, Func, worst_stack
+    funcs = {"entry": Func("entry", 16, "static", {"mid", "__aeabi_ldivmod"}),
+             "mid": Func("mid", 40, "static", {"__aeabi_uldivmod"})}
+    dis = {"__aeabi_uldivmod": Func("__aeabi_uldivmod", 24, "disasm", set())}
+    total, chain = worst_stack("entry", funcs, dis)
+    assert total == 16 + 40 + 24 and [c[0] for c in chain] == ["entry", "mid", "__aeabi_uldivmod"]
+    funcs["mid"].callees.add("policy_lost")
+    with pytest.raises(FootprintError, match="policy_lost: no .su frame"):
+        worst_stack("entry", funcs, dis)
