@@ -329,3 +329,20 @@ def write_generic_csv(path, X: np.ndarray, header: bool = True, label: np.ndarra
     with open(path, "w") as f:
         f.write("\n".join(lines) + "\n")
     return str(path)
+
+
+def policy_builder(d, models: dict, calib: str):
+    """build(dtype, k) -> host_sim.binding.Policy of models[k] exported as dtype into d (once per pair)."""
+    from export.build import export
+    from host_sim.binding import Policy
+
+    cache: dict = {}
+
+    def build(dtype: str, k: int):
+        if (dtype, k) not in cache:
+            out = d / f"fw_k{k}_{dtype}"
+            export(models[k], dtype, "double", calib, out, eval_tool=False)
+            cache[dtype, k] = Policy(out)
+        return cache[dtype, k]
+
+    return build

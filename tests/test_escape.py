@@ -13,10 +13,9 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import export_models as em  # noqa: E402
 
-from export.build import export  # noqa: E402
 from world.config import AHEAD  # noqa: E402
 from world.escape import DEFAULT_ESCAPE, Escape  # noqa: E402
-from host_sim.binding import (ESCAPE_STATE, BindingError, CEscapePolicy, EscapeParams, Policy,  # noqa: E402
+from host_sim.binding import (ESCAPE_STATE, BindingError, CEscapePolicy, EscapeParams,  # noqa: E402
                               PolicyMemory, PolicyStatusError, Shield, escape_states, prng_states)
 
 SHIELD = {"step_px": 10, "radius_px": 12, "margin_px": 4}
@@ -29,16 +28,7 @@ def fw(tmp_path_factory):
     calib = em.write_calib_csv(d / "calib.csv", n=600)
     models = {0: em.helper_mlp(d / "k0.onnx", opset=13, sizes=(18, 32, 16, 3)),
               1: em.memory_mlp(d / "k1.onnx", 1, seed=6)[0]}  # seed 6: a net that mostly turns (stalls)
-    cache: dict = {}
-
-    def build(dtype: str, k: int) -> Policy:
-        if (dtype, k) not in cache:
-            out = d / f"fw_k{k}_{dtype}"
-            export(models[k], dtype, "double", calib, out, eval_tool=False)
-            cache[dtype, k] = Policy(out)
-        return cache[dtype, k]
-
-    return build
+    return em.policy_builder(d, models, calib)
 
 
 def test_spec_opens_a_window_after_a_stall_and_counts_it_down():

@@ -16,7 +16,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import export_models as em  # noqa: E402
 
 from export import emulator as emu  # noqa: E402
-from export.build import export  # noqa: E402
 from world.shield import Shield as WorldShield, ranges_px, shield_action  # noqa: E402
 from host_sim.binding import (MEM_NONE, BindingError, CSampledPolicy, Policy, PolicyStatusError,  # noqa: E402
                               PRNGState, Shield, prng_seed, prng_states)
@@ -32,16 +31,7 @@ def fw(tmp_path_factory):
     models = {0: em.helper_mlp(d / "k0.onnx", opset=13, sizes=(18, 32, 16, 3))}
     for k in (1, 2):
         models[k] = em.memory_mlp(d / f"k{k}.onnx", k, seed=k)[0]
-    cache: dict = {}
-
-    def build(dtype: str, k: int) -> Policy:
-        if (dtype, k) not in cache:
-            out = d / f"fw_k{k}_{dtype}"
-            export(models[k], dtype, "double", calib, out, eval_tool=False)
-            cache[dtype, k] = Policy(out)
-        return cache[dtype, k]
-
-    return build
+    return em.policy_builder(d, models, calib)
 
 
 def _sensors(rng: np.random.Generator, n: int, raw: bool) -> np.ndarray:

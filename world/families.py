@@ -496,13 +496,19 @@ def make_training_world(kind: str, rng: np.random.Generator, robot: RobotConfig 
     """One solvable map of a training-only kind (TRAINING_KINDS) -> (world, info: drawn parameters + "kind")."""
     if kind not in TRAINING_KINDS:
         raise FamilyError(f"unknown training kind {kind!r}; supported: {', '.join(TRAINING_KINDS)}")
-    cfg = cfg or DenseConfig()
+    return _draw_solvable(_dense, cfg or DenseConfig(), {"kind": kind}, rng, robot, planner_cfg, max_tries)
+
+
+def _draw_solvable(gen: Callable, cfg: Any, tag: dict[str, str], rng: np.random.Generator, robot: RobotConfig,
+                   planner_cfg: PlannerConfig, max_tries: int) -> tuple[World, dict[str, Any]]:
+    """gen(rng, robot, cfg) until a draw is solvable (start and goal free by radius + 6 px, connected)
+    -> (world, info + tag); WorldGenerationError after max_tries."""
     need = robot.radius + 6.0
     for _ in range(max_tries):
-        w, info = _dense(rng, robot, cfg)
+        w, info = gen(rng, robot, cfg)
         if _solvable(w, robot, planner_cfg, need):
-            return w, dict(info, kind=kind)
-    raise WorldGenerationError(f"no solvable {kind} map in {max_tries} draws with {cfg}")
+            return w, dict(info, **tag)
+    raise WorldGenerationError(f"no solvable {next(iter(tag.values()))} map in {max_tries} draws with {cfg}")
 
 
 # --------------------------------------------------------------------------- registry
@@ -544,13 +550,7 @@ def make_family_world(family: str, rng: np.random.Generator, robot: RobotConfig 
     """One solvable map of `family` -> (world, info: the drawn parameters + "family").
     Unsolvable draws are redrawn; WorldGenerationError after max_tries."""
     gen, default = _GENERATORS[check_family(family)]
-    cfg = cfg or default
-    need = robot.radius + 6.0
-    for _ in range(max_tries):
-        w, info = gen(rng, robot, cfg)
-        if _solvable(w, robot, planner_cfg, need):
-            return w, dict(info, family=family)
-    raise WorldGenerationError(f"no solvable {family} map in {max_tries} draws with {cfg}")
+    return _draw_solvable(gen, cfg or default, {"family": family}, rng, robot, planner_cfg, max_tries)
 
 
 def make_kind_world(kind: str, rng: np.random.Generator, robot: RobotConfig = RobotConfig(),
