@@ -153,7 +153,7 @@ test-parity: setup $(call esc,$(MODEL)) $(foreach d,$(EXPORT_DTYPES),$(call fw_l
 	  --n $(or $(PARITY_N),100000) --episodes $(EPISODES) --success-gate $(or $(SUCCESS_GATE),fail)
 
 # evaluation suite (host_sim/evaluate.py): EVAL_N= maps (open/cluttered/traps), MAPS= glob or folder of map JSON, POLICIES=
-eval: setup $(call esc,$(MODEL)) $(call fw_lib,int8) ## the shipped policy as int8 C (with and without the shield, argmax and sampled), expert, APF, DWA on EVAL_N=300 seeded maps (+MAPS=, FAMILIES=all|maze,... FAMILY_N=100, POLICIES= e.g. torch+shield, GOAL_INPUT=goal|route, default: the model's) -> build/eval/
+eval: setup $(call esc,$(MODEL)) $(call fw_lib,int8) ## the shipped policy as int8 C (with and without the shield; argmax, with the stall escape, sampled), expert, APF, DWA on EVAL_N=300 seeded maps (+MAPS=, FAMILIES=all|maze,... FAMILY_N=100, POLICIES= e.g. torch+shield, GOAL_INPUT=goal|route, default: the model's) -> build/eval/
 	$(PY) -m host_sim.evaluate --n $(EVAL_N) --seed $(SEED) --model '$(MODEL:.onnx=.pt)' --onnx '$(MODEL)' --firmware '$(FW)' \
 	  --out-dir $(BUILD)/eval $(if $(MAPS),--maps '$(MAPS)') $(if $(POLICIES),--policies $(POLICIES)) \
 	  $(if $(FAMILIES),--families $(FAMILIES) --family-n $(or $(FAMILY_N),100)) $(if $(GOAL_INPUT),--goal-input $(GOAL_INPUT))
