@@ -326,18 +326,14 @@ class CSampled(Baseline):
         self.impl.reset(len(worlds), seeds=prng_states(self.seed, episode_ids))
 
 
-class CEscaped(Baseline):
-    """A ~escape C policy (CEscapePolicy): fresh memories per batch, episode i's draws from prng_seed(seed, i)."""
+class CEscaped(CSampled):
+    """A ~escape C policy (CEscapePolicy), seeded as CSampled: episode i's draws from prng_seed(seed, i)."""
 
     def __init__(self, name: str, pol: Policy, shield: Shield | None, escape: EscapeParams, seed: int,
                  info: dict) -> None:
         pol.check_step_escape()
         self.seed = int(seed)
-        super().__init__(name, lambda robot: CEscapePolicy(pol, shield, escape, self.seed), info)
-
-    def reset_episodes(self, worlds, robot, episode_ids):
-        self.impl = self.make(robot)
-        self.impl.reset(len(worlds), seeds=prng_states(self.seed, episode_ids))
+        Baseline.__init__(self, name, lambda robot: CEscapePolicy(pol, shield, escape, self.seed), info)
 
 
 class TorchNet(BatchPolicy):

@@ -274,7 +274,7 @@ def worst_stack(entry: str, funcs: dict[str, Func], fallback: dict[str, Func]) -
         f = funcs.get(name)
         if f is None or f.frame is None:
             f = fallback.get(name)
-            if f is None and name != entry and name.startswith("__") and not (funcs.get(name) and funcs[name].frame):
+            if f is None and name != entry and name.startswith("__"):
                 # a helper the .ci graph names (gcc lists __aeabi_ldivmod beside __aeabi_uldivmod for a
                 # 64-bit division it emits as the unsigned one) that the image does not contain: the image
                 # linked, so no linked code calls it
