@@ -836,13 +836,14 @@ policy_pk_tile_avx512vnni(const policy_pk_net_t *net, const int16_t *q, int32_t 
 #define POLICY_PK_TILE_MIN 8
 
 /* ---- AVX2 tile of 32 rows: blocks of 2 outputs x 4 vectors of 8 rows -------------------------------------
- * Per input pair: 4 loads of x (the 4 row vectors, kept in registers for both outputs), 2 weight broadcasts
- * and 8 vpmaddwd + vpaddd (8 accumulators, 4 x, 1 broadcast, 1 product: 14 ymm, no spills). Left alone, the
- * compilers fold each x load into its vpmaddwd, loading x twice (10 loads per 8 multiplies instead of 6);
- * POLICY_PK256T_KEEP, an empty asm that "changes" the 4 registers, makes them load once. The 2 outputs are
- * one pair of the next layer: requantized (policy_avx2_requant_core: the 16-bit form without its clamp, the 6
- * constants broadcast once for the 4 vectors) and packed with vpackssdw + vpshufb, then clamped to
- * [QMIN, QMAX] as int16 words (saturation to int16 first changes no value that the clamp keeps). */
+ * Per input pair: 2 weight broadcasts and 8 vpmaddwd + vpaddd (8 accumulators), each vpmaddwd reading its x
+ * vector from memory (the compilers fold the load: 10 loads and 18 instructions per 8 multiplies, plus the
+ * loop's 4). Holding the 4 x vectors in registers instead saves 4 loads but adds 4 instructions: on an AMD
+ * Zen 3 host it was as fast when the host was quiet and about 15 % slower when it was loaded (when every
+ * instruction-bound loop ran about 1.7x slower). The 2 outputs are one pair of the next layer: requantized
+ * (policy_avx2_requant_core: the 16-bit form without its clamp, the 6 constants broadcast once for the 4
+ * vectors) and packed with vpackssdw + vpshufb, then clamped to [QMIN, QMAX] as int16 words (saturation to
+ * int16 first changes no value that the clamp keeps). */
 
 /* vpackssdw(y0, y1) gives y0 rows 0..3, y1 rows 0..3 (per 128-bit half, int16 saturated): interleave
  * them into pairs (y0 low word, y1 high word) of the 4 rows of each half. */
@@ -857,11 +858,6 @@ POLICY_AVX2 static inline __m256i policy_pk256t_pack(__m256i y0, __m256i y1)
 
 #define POLICY_PK256T_X(v) __m256i x##v = _mm256_load_si256((const __m256i *)(const void *)(x + 8 * (v)));
 #define POLICY_PK256T_MAC(k, v) a##k##v = _mm256_add_epi32(a##k##v, _mm256_madd_epi16(x##v, w##k))
-#if defined(__GNUC__) || defined(__clang__)
-#define POLICY_PK256T_KEEP(a, b, c, d) __asm__("" : "+x"(a), "+x"(b), "+x"(c), "+x"(d));
-#else
-#define POLICY_PK256T_KEEP(a, b, c, d)
-#endif
 #define POLICY_PK256T_REP4(M, k) M(k, 0) M(k, 1) M(k, 2) M(k, 3)
 #define POLICY_PK256T_DECL(k, v) __m256i a##k##v = b##k;
 #define POLICY_PK256T_SEMI(k, v) POLICY_PK256T_MAC(k, v);
@@ -903,7 +899,6 @@ POLICY_AVX2 static inline __attribute__((always_inline)) void policy_pk256t_stor
         for (int32_t i = 0; i < np; i++) {                                                                        \
             const int32_t *x = cur + i * POLICY_WIDE_ROWS;                                                        \
             POLICY_PK256T_X(0) POLICY_PK256T_X(1) POLICY_PK256T_X(2) POLICY_PK256T_X(3)                           \
-            POLICY_PK256T_KEEP(x0, x1, x2, x3)                                                                    \
             const __m256i w0 = _mm256_set1_epi32(w0p[i]);                                                         \
             POLICY_PK256T_REP4(POLICY_PK256T_SEMI, 0)                                                             \
             if ((K) > 1) {                                                                                        \
