@@ -706,9 +706,9 @@ class Policy:
         return act.astype(np.int64)
 
     def step_escape_raw(self, mem: PolicyMemory, raw_sensors, states: np.ndarray, escape: "EscapeParams",
-                        shield: "Shield | None" = None) -> np.ndarray:
+                        shield: "Shield | None" = None, statuses: bool = False):
         """As step_escape_f32_batch on raw sensors (B, 18) int16: policy_step_escape_raw, one C call per robot
-        (the entry firmware calls)."""
+        (the entry firmware calls). -> actions (B,) int64 [, statuses (B,) int64 if statuses]."""
         r = self._raw_arg_w(raw_sensors, self.n_sensors)
         n = r.shape[0]
         m = self._mem_arg(mem, n)
@@ -717,14 +717,14 @@ class Policy:
         fn, sh, ea = self._step_esc_raw_v, None if shield is None else C.addressof(shield), C.addressof(esc)
         ma, ms, ra, rs, sa, aa = m.prev.ctypes.data, m.prev.strides[0], r.ctypes.data, r.strides[0], st.ctypes.data, \
             act.ctypes.data
-        worst = POLICY_OK
+        sts = np.empty(n, np.int64)
         for i in range(n):
             s = fn(ma + i * ms, sh, ea, sa + ESCAPE_STATE.itemsize * i, ra + i * rs, aa + i)
             if s > POLICY_OK_SANITIZED:
                 raise PolicyStatusError("policy_step_escape_raw", s, self.status_str(s))
-            worst = max(worst, s)
-        self._check("policy_step_escape_raw", worst)
-        return act.astype(np.int64)
+            sts[i] = s
+        self._check("policy_step_escape_raw", int(sts.max()) if n else POLICY_OK)
+        return (act.astype(np.int64), sts) if statuses else act.astype(np.int64)
 
     def memory_inputs(self, mem: PolicyMemory) -> np.ndarray:
         """The one-hot inputs (B, 3 n_prev) float32 the step entries add for mem (export.emulator.memory_onehot)."""

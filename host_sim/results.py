@@ -386,16 +386,18 @@ def section_target(build: Path) -> tuple[list[str], list[str]]:
         sh, esc = p.get("shielded") or {}, p.get("escape") or {}
         rows.append([str(r.get("variant")), str(r.get("kind", "-")), _num(c.get("n")),
                      "FAILED: " + str(r["error"]) if "error" in r else _num(c.get("mismatches")),
-                     _num(per, 0), _num(ins.get("step_shielded_mean"), 0), _num(p.get("flash")), _num(p.get("ram")),
+                     _num(per, 0), _num(ins.get("step_shielded_mean"), 0), _num(ins.get("step_escape_mean"), 0),
+                     _num(p.get("flash")), _num(p.get("ram")),
                      _num(p.get("stack")), _num(sh.get("flash")), _num(sh.get("stack")), _num(esc.get("flash")),
                      _num(esc.get("stack"))])
     return (["## Cortex-M (qemu)", "", f"`{cmd}` (`make target`): {'OK' if t.get('ok') else 'NOT OK'}; "
              "instructions are guest instructions under emulation (qemu -icount), not cycles; flash / RAM / "
              "stack in bytes (host_sim/footprint.py). Step images: flash and stack of the images that link "
              "policy_step_raw (flash, stack), policy_step_shielded_raw (shielded) and policy_step_escape_raw "
-             "(escape: the shielded step + the sampling head; linked, not run).", "",
+             "(escape: the shielded step + the sampling head; run in the step images with short windows, "
+             "after 3 / span 4, so that they draw).", "",
              *table(["variant", "kind", "vectors", "mismatches", "insns / call", "insns / shielded step",
-                     "flash", "RAM", "stack", "shielded flash", "shielded stack", "escape flash", "escape stack"],
+                     "insns / escape step", "flash", "RAM", "stack", "shielded flash", "shielded stack", "escape flash", "escape stack"],
                     rows), ""], [])
 
 

@@ -42,7 +42,7 @@ from export.contract import D_MAX_PX, N_ACTIONS, N_RANGES, N_SENSORS, PHI_RAW_MA
 from export.csources import REPO as ROOT, STD, WARN as CSOURCES_WARN, policy_sources as csources_policy_sources
 from export.onnx_reader import load_model
 from host_sim import footprint as fpr
-from host_sim.binding import Policy, Shield as CShield
+from host_sim.binding import EscapeParams, Policy, Shield as CShield, escape_states, prng_seed
 from host_sim.parity import HOSTILE, add_memory
 from world.shield import DEFAULT_SHIELD, shield_action
 
@@ -169,11 +169,23 @@ OP_NONE, OP_RESET, OP_BAD_MEM = 0, 1, 2
 BAD_MEM = 0x7F   # written into prev[0] by OP_BAD_MEM: neither an action nor POLICY_MEM_NONE
 
 
+# the escape stream's policy_escape_t: windows far shorter than the deployed 18 / 30 (world.escape.DEFAULT_ESCAPE),
+# so that they open, draw and close within the 2..24-step episodes
+STEP_ESCAPE = {"after": 3, "span": 4}
+
+
+def step_escape(seed: int) -> dict:
+    """The step image's escape parameters and its seed rule: the episode that starts at step i starts
+    from the xorshift32 state seed_base + i (odd and below 2**31, so nonzero for any i < 2**31)."""
+    return {**STEP_ESCAPE, "seed_base": (prng_seed(seed, 0) % (1 << 31)) | 1}
+
+
 @dataclass(frozen=True)
 class Steps:
     sensors: np.ndarray   # (n, 18) int16, policy.h units
     ops: np.ndarray       # (n,) OP_*
     shield: dict          # policy_shield_t fields in px (world.shield.DEFAULT_SHIELD)
+    escape: dict          # step_escape(seed): policy_escape_t fields and the episodes' rng seed_base
 
 
 def make_steps(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -231,6 +243,9 @@ def write_steps(st: Steps, out_dir: Path, seed: int) -> str:
         f"#define ST_SHIELD_STEP {sh['step_px']}",
         f"#define ST_SHIELD_RADIUS {sh['radius_px']}",
         f"#define ST_SHIELD_MARGIN {sh['margin_px']}",
+        f"#define ST_ESCAPE_AFTER {st.escape['after']}u",
+        f"#define ST_ESCAPE_SPAN {st.escape['span']}u",
+        f"#define ST_ESCAPE_SEED {st.escape['seed_base']}u",
         "static const uint8_t st_op[ST_N] = {",
     ]
     lines += ["    " + ", ".join(str(int(o)) for o in st.ops[i:i + 32]) + "," for i in range(0, len(st.ops), 32)]
@@ -445,40 +460,54 @@ def parse_output(text: str, n: int, n_out: int, is_float: bool) -> TargetRun:
                      lay_arr[:, 0], lay_arr[:, 1:])
 
 
+STEP_STREAMS = ("plain", "shielded", "escape")   # policy_step_raw, policy_step_shielded_raw, policy_step_escape_raw
+
+
 @dataclass
 class StepStream:
-    """One memory's results over the steps (the plain or the shielded step)."""
+    """One memory's results over the steps (the plain, shielded or escape step)."""
     status: np.ndarray
     action: np.ndarray
     mem: np.ndarray          # (n, k): the memory after each step
     final_mem: np.ndarray    # (k,)
+    ticks: np.ndarray
+    state: np.ndarray | None = None   # escape: (n, 3) rng, stall, left after each step
 
 
 @dataclass
 class StepRun:
     plain: StepStream
     shielded: StepStream
-    ticks: np.ndarray
-    ticks_shielded: np.ndarray
+    escape: StepStream
     calib: int
     stack: int
     stack_shielded: int
+    stack_escape: int
     checksum: str
     n_done: int
 
 
 def parse_step_output(text: str, n: int, k: int) -> StepRun:
-    a, other = _parse_lines(text, "s", 2 + 2 * (k + 3), n)
+    """The step image's lines: per step the three streams' fields (step_main.c), the final memories,
+    the escape step's stack and the trailer."""
+    a, other = _parse_lines(text, "s", 2 + 3 * (k + 3) + 3, n)
     final = other.get("mem", [])
-    if len(final) != 2 * k:
-        raise TargetError(f"target output has no final 'mem' line of {2 * k} entries")
+    if len(final) != 3 * k:
+        raise TargetError(f"target output has no final 'mem' line of {3 * k} entries")
     fin = np.array([int(x) for x in final], dtype=np.int64)
-    j = 2 + k + 3  # first field of the shielded step
-    cols = lambda lo: np.array([[int(x) for x in r[lo:lo + k]] for r in a], dtype=np.int64).reshape(n, k)  # noqa: E731
+    stack_es = other.get("stack_escape", [])
+    if len(stack_es) != 1:
+        raise TargetError("target output has no 'stack_escape' line of 1 entry")
+    cols = lambda lo, w: np.array([[int(x) for x in r[lo:lo + w]] for r in a], dtype=np.int64).reshape(n, w)  # noqa: E731
     calib, stack, stack_sh, n_done, checksum = _trailer(other)
-    return StepRun(StepStream(_column(a, 2), _column(a, 3), cols(4), fin[:k]),
-                   StepStream(_column(a, j), _column(a, j + 1), cols(j + 2), fin[k:]),
-                   _column(a, 4 + k), _column(a, j + 2 + k), calib, stack, stack_sh, checksum, n_done)
+    streams = []
+    for s in range(3):
+        j = 2 + s * (k + 3)  # first field of stream s
+        state = cols(j + 2 + k, 3) if s == 2 else None
+        ticks = _column(a, j + 2 + k + (3 if s == 2 else 0))
+        streams.append(StepStream(_column(a, j), _column(a, j + 1), cols(j + 2, k), fin[s * k:(s + 1) * k], ticks,
+                                  state))
+    return StepRun(*streams, calib, stack, stack_sh, int(stack_es[0]), checksum, n_done)
 
 
 def fnv1a_words(words) -> str:
@@ -500,10 +529,13 @@ def checksum_of(r: TargetRun) -> str:
 
 def step_checksum_of(r: StepRun) -> str:
     words = []
+    streams = [getattr(r, name) for name in STEP_STREAMS]
     for i in range(len(r.plain.status)):
-        for s in (r.plain, r.shielded):
+        for s in streams:
             words += [s.status[i], s.action[i]] + [int(x) for x in s.mem[i]]
-    return fnv1a_words(words + [int(x) for x in r.plain.final_mem] + [int(x) for x in r.shielded.final_mem])
+            if s.state is not None:
+                words += [int(x) for x in s.state[i]]
+    return fnv1a_words(words + [int(x) for s in streams for x in s.final_mem])
 
 
 # ---------------------------------------------------------------- host reference
@@ -532,12 +564,13 @@ def host_reference(dtype: str, obs: np.ndarray, n_out: int) -> dict[str, np.ndar
 
 
 def host_step_reference(dtype: str, st: Steps, k: int) -> dict:
-    """The same step sequences through the host build of the memory model (policy_step_raw and
-    policy_step_shielded_raw of its libpolicy.so through host_sim.binding, the operations applied as
-    the image does), and what the sequences exercise: steps whose action the memory changed (vs the
-    same sensors with no previous action, policy_forward_raw), and the network's "ahead"s that the
-    shield turned, checked against world/shield.py (the shield's Python specification) on the
-    network's outputs."""
+    """The same step sequences through the host build of the memory model (policy_step_raw,
+    policy_step_shielded_raw and policy_step_escape_raw of its libpolicy.so through host_sim.binding,
+    the operations and the escape seeds applied as the image does), and what the sequences exercise:
+    steps whose action the memory changed (vs the same sensors with no previous action,
+    policy_forward_raw), the network's "ahead"s that the shield turned, checked against world/shield.py
+    (the shield's Python specification) on the network's outputs, and the escape's windows and drawn
+    decisions."""
     so = firmware_dir(dtype, "step") / "libpolicy.so"
     if not so.is_file():
         raise TargetError(f"{so} missing: run `make export` first")
@@ -545,9 +578,12 @@ def host_step_reference(dtype: str, st: Steps, k: int) -> dict:
     shield = CShield(**st.shield)
     n = len(st.ops)
     res = {name: {"status": np.zeros(n, np.int64), "action": np.zeros(n, np.int64), "mem": np.zeros((n, k), np.int64)}
-           for name in ("plain", "shielded")}
-    mems = {"plain": pol.memory(1), "shielded": pol.memory(1)}
-    memory_changed = vetoes = spec_mismatches = 0
+           for name in STEP_STREAMS}
+    res["escape"]["state"] = np.zeros((n, 3), np.int64)
+    mems = {name: pol.memory(1) for name in STEP_STREAMS}
+    escape = EscapeParams(st.escape["after"], st.escape["span"])
+    es = escape_states(0, [0])
+    memory_changed = vetoes = spec_mismatches = windows = drawn = 0
     for i in range(n):
         sensors = st.sensors[i:i + 1].astype(np.int16)
         for name, m in mems.items():
@@ -556,7 +592,15 @@ def host_step_reference(dtype: str, st: Steps, k: int) -> dict:
             elif st.ops[i] == OP_BAD_MEM:
                 m.prev[0, 0] = BAD_MEM
             before = m.prev.copy()
-            if name == "plain":
+            if name == "escape":
+                if st.ops[i] == OP_RESET:
+                    es[0] = (st.escape["seed_base"] + i, 0, 0)
+                left = int(es["left"][0])
+                a, s = pol.step_escape_raw(m, sensors, es, escape, shield, statuses=True)
+                drawn += int(left > 0)
+                windows += int(left == 0 and es["left"][0] > 0)
+                res[name]["state"][i] = (es["rng"][0], es["stall"][0], es["left"][0])
+            elif name == "plain":
                 a, s = pol.step_raw(m, sensors, None, statuses=True)
                 a_net, _ = pol.forward_raw(np.c_[sensors.astype(np.int64), np.zeros((1, N_ACTIONS * k), np.int64)])
                 memory_changed += int(a_net[0] != a[0])
@@ -574,25 +618,28 @@ def host_step_reference(dtype: str, st: Steps, k: int) -> dict:
     res["exercised"] = {"steps": n, "episodes": int((st.ops == OP_RESET).sum()),
                         "bad_memory_entries": int((st.ops == OP_BAD_MEM).sum()),
                         "memory_changed_action": memory_changed, "shield_vetoes": vetoes,
-                        "host_shielded_vs_shield_spec_mismatches": spec_mismatches}
+                        "host_shielded_vs_shield_spec_mismatches": spec_mismatches,
+                        "escape_windows": windows, "escape_drawn": drawn}
     return res
 
 
 def compare_steps(t: StepRun, h: dict) -> dict:
     """Exact: every step's status, action and memory after the step, and the final memories, per stream."""
     res = {"n": int(len(t.plain.status)), "tolerance": "exact", "first_mismatches": []}
-    for name in ("plain", "shielded"):
+    for name in STEP_STREAMS:
         ts, hs = getattr(t, name), h[name]
         bad = (ts.status != hs["status"]) | (ts.action != hs["action"]) | (ts.mem != hs["mem"]).any(axis=1)
+        if ts.state is not None:  # the escape state after the step too
+            bad |= (ts.state != hs["state"]).any(axis=1)
         res[f"{name}_mismatches"] = int(bad.sum())
         res[f"{name}_final_memory_ok"] = bool(np.array_equal(ts.final_mem, hs["final_mem"]))
         for i in np.flatnonzero(bad)[:3]:
-            res["first_mismatches"].append({
-                "stream": name, "step": int(i),
-                "target": {"status": int(ts.status[i]), "action": int(ts.action[i]), "mem": ts.mem[i].tolist()},
-                "host": {"status": int(hs["status"][i]), "action": int(hs["action"][i]), "mem": hs["mem"][i].tolist()}})
-    res["mismatches"] = (res["plain_mismatches"] + res["shielded_mismatches"]
-                         + (not res["plain_final_memory_ok"]) + (not res["shielded_final_memory_ok"])
+            tgt = {"status": int(ts.status[i]), "action": int(ts.action[i]), "mem": ts.mem[i].tolist()}
+            hst = {"status": int(hs["status"][i]), "action": int(hs["action"][i]), "mem": hs["mem"][i].tolist()}
+            if ts.state is not None:
+                tgt["state"], hst["state"] = ts.state[i].tolist(), hs["state"][i].tolist()
+            res["first_mismatches"].append({"stream": name, "step": int(i), "target": tgt, "host": hst})
+    res["mismatches"] = (sum(res[f"{name}_mismatches"] + (not res[f"{name}_final_memory_ok"]) for name in STEP_STREAMS)
                          + h["exercised"]["host_shielded_vs_shield_spec_mismatches"])
     return res
 
@@ -763,10 +810,11 @@ def do_variant(v: Variant, inputs: "np.ndarray | Steps", vec_dir: Path, build_ro
         res["n_prev"] = k
         res["compare"] = compare_steps(t, h)
         res["exercised"] = h["exercised"]
-        res["instructions"].update(**_insn_stats("step", insns(t.ticks, t.calib, core)),
-                                   **_insn_stats("step_shielded", insns(t.ticks_shielded, t.calib, core)),
+        res["instructions"].update(**_insn_stats("step", insns(t.plain.ticks, t.calib, core)),
+                                   **_insn_stats("step_shielded", insns(t.shielded.ticks, t.calib, core)),
+                                   **_insn_stats("step_escape", insns(t.escape.ticks, t.calib, core)),
                                    n_steps=n)
-        res["stack_measured"] = {"step": t.stack, "step_shielded": t.stack_shielded}
+        res["stack_measured"] = {"step": t.stack, "step_shielded": t.stack_shielded, "step_escape": t.stack_escape}
     else:
         res["compare"] = compare(v.dtype, t, host_reference(v.dtype, inputs, n_out))
         res["instructions"].update(**_insn_stats("decide", insns(t.ticks_dec, t.calib, core)),
@@ -889,22 +937,25 @@ def print_step_tables(results: list[dict], memory: dict, steps: dict, out_dir: P
           f"firmware {_rel(memory['firmware'])}/<dtype>/")
     print(f"  {steps['n']} steps in {steps['episodes']} episodes (reset at each start), {steps['bad_memory_entries']} "
           f"steps after an invalid memory entry; shield step {sh['step_px']}, radius {sh['radius_px']}, "
-          f"margin {sh['margin_px']} px")
+          f"margin {sh['margin_px']} px; escape (with the shield) after {steps['escape']['after']}, span "
+          f"{steps['escape']['span']}, episode rng seed_base + its first step")
     w = 28
     print()
-    print("Parity with the host C (the memory model's libpolicy.so: policy_step_raw, policy_step_shielded_raw)")
-    print(f"  {'variant':<{w}}{'steps':>6}{'mismatch':>9}{'shielded':>9}{'final mem':>10}{'exit':>6}{'checksum':>10}"
-          f"  exercised")
+    print("Parity with the host C (the memory model's libpolicy.so: policy_step_raw, policy_step_shielded_raw, "
+          "policy_step_escape_raw)")
+    print(f"  {'variant':<{w}}{'steps':>6}{'mismatch':>9}{'shielded':>9}{'escape':>7}{'final mem':>10}{'exit':>6}"
+          f"{'checksum':>10}  exercised")
     for r in results:
         if "compare" not in r:
             print(f"  {r['variant']:<{w}}  FAILED: {r.get('error', '?')}")
             continue
         c, e = r["compare"], r["exercised"]
-        fin = "ok" if c["plain_final_memory_ok"] and c["shielded_final_memory_ok"] else "BAD"
-        print(f"  {r['variant']:<{w}}{c['n']:>6}{c['plain_mismatches']:>9}{c['shielded_mismatches']:>9}{fin:>10}"
-              f"{r['exit_status']:>6}{'ok' if r['checksum_ok'] else 'BAD':>10}  memory changed {e['memory_changed_action']}"
-              f" actions, shield turned {e['shield_vetoes']} aheads (host vs world/shield.py: "
-              f"{e['host_shielded_vs_shield_spec_mismatches']} mismatches)")
+        fin = "ok" if all(c[f"{name}_final_memory_ok"] for name in STEP_STREAMS) else "BAD"
+        print(f"  {r['variant']:<{w}}{c['n']:>6}{c['plain_mismatches']:>9}{c['shielded_mismatches']:>9}"
+              f"{c['escape_mismatches']:>7}{fin:>10}{r['exit_status']:>6}{'ok' if r['checksum_ok'] else 'BAD':>10}"
+              f"  memory changed {e['memory_changed_action']} actions, shield turned {e['shield_vetoes']} aheads "
+              f"(host vs world/shield.py: {e['host_shielded_vs_shield_spec_mismatches']} mismatches), "
+              f"{e['escape_windows']} escape windows, {e['escape_drawn']} drawn decisions")
         for m in c["first_mismatches"]:
             print(f"      NOT OK {m['stream']} step {m['step']} (row {m['step'] + 2} of {out_dir / 'steps.csv'}): "
                   f"target {m['target']} | host {m['host']}; the image's output: "
@@ -918,17 +969,18 @@ def print_step_tables(results: list[dict], memory: dict, steps: dict, out_dir: P
             f = r["footprint"]
             print(footprint_row(f"{r['variant']} step", w, f, r["stack_measured"]["step"]))
             print(footprint_row(f"{r['variant']} shielded", w, f["shielded"], r["stack_measured"]["step_shielded"]))
-            if "escape" in f:  # linked only (no run): the static stack, no measured one
-                print(footprint_row(f"{r['variant']} escape", w, f["escape"], None))
+            print(footprint_row(f"{r['variant']} escape", w, f["escape"], r["stack_measured"]["step_escape"]))
     print(FOOTPRINT_NOTE)
     print()
     print("Instructions per step: guest instructions under emulation (qemu -icount), not cycles")
-    print(f"  {'variant':<{w}}{'step mean':>12}{'min':>8}{'max':>8}{'shielded mean':>15}{'min':>8}{'max':>8}")
+    print(f"  {'variant':<{w}}{'step mean':>12}{'min':>8}{'max':>8}{'shielded mean':>15}{'min':>8}{'max':>8}"
+          f"{'escape mean':>13}{'min':>8}{'max':>8}")
     for r in results:
         if "instructions" in r:
             i = r["instructions"]
-            print(f"  {r['variant']:<{w}}{i['step_mean']:>12.1f}{i['step_min']:>8}{i['step_max']:>8}"
-                  f"{i['step_shielded_mean']:>15.1f}{i['step_shielded_min']:>8}{i['step_shielded_max']:>8}")
+            print(f"  {r['variant']:<{w}}" + "".join(
+                f"{i[f'{e}_mean']:>{m}.1f}{i[f'{e}_min']:>8}{i[f'{e}_max']:>8}"
+                for e, m in (("step", 12), ("step_shielded", 15), ("step_escape", 13))))
 
 
 SHIPPED_MODEL = ROOT / "build" / "model" / "policy.onnx"   # make train: the shipped model
@@ -1104,7 +1156,7 @@ def main(argv: list[str] | None = None) -> int:
         if mem_dtypes and mem_cores:
             memory = prepare_memory(args.memory_model, args.memory_calib, args.memory_firmware, mem_dtypes,
                                     args.out, args.jobs)
-            steps = Steps(*make_steps(args.steps, args.seed), dict(DEFAULT_SHIELD))
+            steps = Steps(*make_steps(args.steps, args.seed), dict(DEFAULT_SHIELD), step_escape(args.seed))
             step_digest = write_steps(steps, args.out, args.seed)
             step_variants = [Variant(d, c, o, "step") for d in mem_dtypes for c in mem_cores for o in opts]
         t0 = time.monotonic()
@@ -1124,6 +1176,7 @@ def main(argv: list[str] | None = None) -> int:
     print_tables(results, args.out)
     if step_results:
         step_info = {"n": int(len(steps.ops)), "seed": args.seed, "sha256": step_digest, "shield": steps.shield,
+                     "escape": steps.escape,
                      "episodes": int((steps.ops == OP_RESET).sum()),
                      "bad_memory_entries": int((steps.ops == OP_BAD_MEM).sum())}
         print_step_tables(step_results, memory, step_info, args.out)
@@ -1151,7 +1204,7 @@ def main(argv: list[str] | None = None) -> int:
         line.update(step_variants=len(step_results), memory_model=memory["model"] or memory["firmware"],
                     step_mismatches=sum(r.get("compare", {}).get("mismatches", 1) for r in step_results),
                     insns_per_step={r["variant"]: [round(r["instructions"][f"{e}_mean"], 1)
-                                                   for e in ("step", "step_shielded")]
+                                                   for e in ("step", "step_shielded", "step_escape")]
                                     for r in step_results if "instructions" in r})
     print()
     print("target " + json.dumps(line, sort_keys=True))

@@ -116,13 +116,14 @@ def test_default_output_target_section_and_no_git(tmp_path):
         {"variant": "m4f-int8-O2", "kind": "decide", "compare": {"n": 100, "mismatches": 2},
          "instructions": {"decide_mean": 1234.4}}],
         "step_variants": [{"variant": "m4f-int8-O2-step", "kind": "step", "compare": {"n": 50, "mismatches": 0},
-                           "instructions": {"step_mean": 1500.0, "step_shielded_mean": 1600.0}}]})
+                           "instructions": {"step_mean": 1500.0, "step_shielded_mean": 1600.0,
+                                            "step_escape_mean": 1700.0}}]})
     _write(b / "target" / "footprint.json", {"m4f-int8-O2": {"flash": 9000, "ram": 12, "stack": 200}})
     assert main(["--build", str(b), "--repo", str(tmp_path), "--cpuinfo", str(tmp_path / "none")]) == 0
     text = (b / "RESULTS.md").read_text()
     assert "`python -m host_sim.target --seed 4` (`make target`): NOT OK" in text
-    assert "| m4f-int8-O2 | decide | 100 | 2 | 1234 | - | 9000 | 12 | 200 |" in text
-    assert "| m4f-int8-O2-step | step | 50 | 0 | 1500 | 1600 | - | - | - |" in text
+    assert "| m4f-int8-O2 | decide | 100 | 2 | 1234 | - | - | 9000 | 12 | 200 |" in text
+    assert "| m4f-int8-O2-step | step | 50 | 0 | 1500 | 1600 | 1700 | - | - | - |" in text
     assert "- commit: unknown (not a git checkout)" in text
     assert f"- machine: unknown ({tmp_path / 'none'} unreadable)" in text
     assert "- model files: none found" in text

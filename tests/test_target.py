@@ -122,9 +122,10 @@ def test_quick_target_run_is_bit_exact(firmware, tmp_path):
     """host_sim.target --quick: every dtype on the M4F and the M3, int8/int16 on the M0, -O2: zero mismatches,
     exit 0; and the step images of the seeded short-memory stand-in (what make target takes without make
     memory), checked in the same run (one heavy test, so that pytest-xdist does not build the firmware
-    twice): policy_step_raw and policy_step_shielded_raw, int8/int16 on the M4F and the M0, every step's
-    status, action and memory and the final memories equal to the host C over episodes with resets and
-    invalid memory entries, and the sequences exercise the memory and the shield."""
+    twice): policy_step_raw, policy_step_shielded_raw and policy_step_escape_raw, int8/int16 on the M4F and
+    the M0, every step's status, action and memory (and the escape state) and the final memories equal to
+    the host C over episodes with resets and invalid memory entries, and the sequences exercise the memory,
+    the shield and the escape's drawn decisions (the sampling head)."""
     out = tmp_path / "target"
     r = subprocess.run([*RUN, "--quick", "--n", "200", "--n-soft-float", "40", "--steps", "240",
                         "--firmware", str(firmware), "--out", str(out), "--memory-model", "seeded",
@@ -166,17 +167,24 @@ def test_quick_target_run_is_bit_exact(firmware, tmp_path):
     assert "Short-memory step images: seeded UNTRAINED stand-in" in r.stdout and "Instructions per step" in r.stdout
     assert summary["steps"]["n"] == 240
     assert summary["steps"]["shield"] == {"step_px": 10, "radius_px": 12, "margin_px": 4}
+    assert summary["steps"]["escape"]["after"] == 3 and summary["steps"]["escape"]["span"] == 4
     steps = summary["step_variants"]
     assert {v["variant"] for v in steps} == {f"step-{d}-{c}-O2" for d in ("int8", "int16") for c in ("m4f", "m0")}
     for v in steps:
         c, e = v["compare"], v["exercised"]
         assert v["exit_status"] == 0 and v["checksum_ok"], v
         assert c["mismatches"] == 0 and c["n"] == 240, c
-        assert c["plain_final_memory_ok"] and c["shielded_final_memory_ok"], c
+        assert c["plain_final_memory_ok"] and c["shielded_final_memory_ok"] and c["escape_final_memory_ok"], c
+        assert c["plain_mismatches"] == c["shielded_mismatches"] == c["escape_mismatches"] == 0, c
         assert e["episodes"] > 5 and e["bad_memory_entries"] > 0, e
         assert e["memory_changed_action"] > 0 and e["shield_vetoes"] > 0, e
         assert e["host_shielded_vs_shield_spec_mismatches"] == 0, e
-        assert v["instructions"]["step_mean"] > 1000 and v["instructions"]["step_shielded_mean"] > 1000
+        assert e["escape_windows"] > 5 and e["escape_drawn"] > 20, e
+        i = v["instructions"]
+        assert i["step_mean"] > 1000 and i["step_shielded_mean"] > 1000 and i["step_escape_mean"] > 1000, i
+        # a drawn decision adds the sampling head (exp, sums, the draw) to the shielded step
+        assert i["step_escape_max"] > i["step_shielded_max"], i
+        assert 0 < v["stack_measured"]["step_escape"] <= fp[v["variant"]]["escape"]["stack"], v["stack_measured"]
     assert fp["step-int8-m4f-O2"]["entry"] == "policy_step_raw"
     assert fp["step-int8-m4f-O2"]["shielded"]["entry"] == "policy_step_shielded_raw"
     # the escape step links the sampling head (its exp tables) on top of the shielded step

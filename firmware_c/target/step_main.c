@@ -5,13 +5,19 @@
  *         POLICY_N_SENSORS raw int16 sensors (policy.h units) and an operation per step
  *         (ST_OP_RESET: episode start, policy_memory_reset first; ST_OP_BAD_MEM: prev[0] is
  *         overwritten with ST_BAD_MEM first, which the step answers POLICY_OK_SANITIZED), and
- *         the shield ST_SHIELD_STEP/RADIUS/MARGIN (px).
- *         Two memories run side by side on the same steps: one through policy_step_raw, one
- *         through policy_step_shielded_raw; each records its own executed actions.
+ *         the shield ST_SHIELD_STEP/RADIUS/MARGIN (px), and the stall escape ST_ESCAPE_AFTER/SPAN
+ *         with ST_ESCAPE_SEED (the escape state of the episode that starts at step i is
+ *         policy_escape_reset(ST_ESCAPE_SEED + i)).
+ *         Three memories run side by side on the same steps: through policy_step_raw, through
+ *         policy_step_shielded_raw, and through policy_step_escape_raw with the shield (its windows
+ *         draw from the softmax: the sampling head); each records its own executed actions.
  * Leaves: on the host's stdout, one line per step
  *           s <i> <status> <action> <prev_0..prev_{K-1}> <ticks> <sh_status> <sh_action> <sh_prev_0..> <sh_ticks>
- *         (prev: the memory after the step, K = POLICY_N_PREV), then
- *           mem <prev_0..prev_{K-1}> <sh_prev_0..>       (the final memories)
+ *             <es_status> <es_action> <es_prev_0..> <es_rng> <es_stall> <es_left> <es_ticks>
+ *         (prev: the memory after the step, K = POLICY_N_PREV; rng, stall, left: the escape state
+ *         after it), then
+ *           mem <prev_0..prev_{K-1}> <sh_prev_0..> <es_prev_0..>      (the final memories)
+ *           stack_escape <policy_step_escape_raw>
  *           calib / stack <policy_step_raw> <policy_step_shielded_raw> <window> / done <ST_N> <fnv1a32>
  *         and the exit status: 0 when every step returned POLICY_OK or POLICY_OK_SANITIZED,
  *         1 otherwise, 2 when the stack window overflowed.
@@ -46,33 +52,54 @@ static void apply_op(uint8_t op, policy_memory_t *mem)
     }
 }
 
+static uint32_t put_escape(uint32_t h, const policy_escape_state_t *e)
+{
+    const uint32_t v[3] = {e->rng, e->stall, e->left};
+    for (uint32_t j = 0; j < 3u; j++) {
+        h = fnv1a_word(h, v[j]);
+        put_field(v[j]);
+    }
+    return h;
+}
+
 int main(void)
 {
     const tv_window_t w = tv_window();
     const policy_shield_t shield = {ST_SHIELD_STEP, ST_SHIELD_RADIUS, ST_SHIELD_MARGIN};
-    policy_memory_t mem, mem_sh;
-    uint32_t stack_step = 0u, stack_sh = 0u, h = 2166136261u;
+    const policy_escape_t escape = {ST_ESCAPE_AFTER, ST_ESCAPE_SPAN};
+    policy_memory_t mem, mem_sh, mem_es;
+    policy_escape_state_t es;
+    uint32_t stack_step = 0u, stack_sh = 0u, stack_es = 0u, h = 2166136261u;
     int status = 0;
 
     policy_memory_reset(&mem);
     policy_memory_reset(&mem_sh);
+    policy_memory_reset(&mem_es);
+    policy_escape_reset(&es, ST_ESCAPE_SEED);
     ticks_start();
 
     uint32_t c0 = ticks_now();
     uint32_t c1 = ticks_now();
 
     for (uint32_t i = 0; i < ST_N; i++) {
-        uint8_t action = 0xFFu, action_sh = 0xFFu;
-        policy_status_t st = POLICY_ERR_NULL, st_sh = POLICY_ERR_NULL;
-        uint32_t ticks = 0u, ticks_sh = 0u;
+        uint8_t action = 0xFFu, action_sh = 0xFFu, action_es = 0xFFu;
+        policy_status_t st = POLICY_ERR_NULL, st_sh = POLICY_ERR_NULL, st_es = POLICY_ERR_NULL;
+        uint32_t ticks = 0u, ticks_sh = 0u, ticks_es = 0u;
 
         apply_op(st_op[i], &mem);
         apply_op(st_op[i], &mem_sh);
+        apply_op(st_op[i], &mem_es);
+        if (st_op[i] == ST_OP_RESET) {
+            policy_escape_reset(&es, ST_ESCAPE_SEED + i);
+        }
         TV_MEASURE(w, st = policy_step_raw(&mem, st_sensors[i], &action), ticks, stack_step);
         TV_MEASURE(w, st_sh = policy_step_shielded_raw(&mem_sh, &shield, st_sensors[i], &action_sh), ticks_sh,
                    stack_sh);
+        TV_MEASURE(w, st_es = policy_step_escape_raw(&mem_es, &shield, &escape, &es, st_sensors[i], &action_es),
+                   ticks_es, stack_es);
 
-        if ((st != POLICY_OK && st != POLICY_OK_SANITIZED) || (st_sh != POLICY_OK && st_sh != POLICY_OK_SANITIZED)) {
+        if ((st != POLICY_OK && st != POLICY_OK_SANITIZED) || (st_sh != POLICY_OK && st_sh != POLICY_OK_SANITIZED) ||
+            (st_es != POLICY_OK && st_es != POLICY_OK_SANITIZED)) {
             status = 1;
         }
         h = fnv1a_word(h, (uint32_t)st);
@@ -89,11 +116,24 @@ int main(void)
         put_field(action_sh);
         h = put_memory(h, &mem_sh);
         put_field(ticks_sh);
+        h = fnv1a_word(h, (uint32_t)st_es);
+        h = fnv1a_word(h, action_es);
+        put_field((uint32_t)st_es);
+        put_field(action_es);
+        h = put_memory(h, &mem_es);
+        h = put_escape(h, &es);
+        put_field(ticks_es);
         sh_putc('\n');
     }
     sh_puts("mem");
     h = put_memory(h, &mem);
     h = put_memory(h, &mem_sh);
+    h = put_memory(h, &mem_es);
+    sh_puts("\nstack_escape ");
+    sh_put_u32(stack_es);
     sh_putc('\n');
+    if (tv_window_overflowed(stack_es)) {
+        status = 2;
+    }
     return tv_finish(status, ticks_elapsed(c0, c1), stack_step, stack_sh, ST_N, h);
 }
