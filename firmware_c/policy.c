@@ -187,17 +187,18 @@ static int policy_forward_rows_f32(const int16_t *obs, int32_t nr, policy_out_t 
 }
 #endif
 
-/* float softmax + one xorshift32 draw: t = u * sum with u = (draw >> 8) / 2^24. */
-static uint8_t policy_sample_out(const policy_out_t out[POLICY_N_OUTPUTS], uint32_t draw,
-                                 uint32_t probs_q16[POLICY_N_OUTPUTS])
+/* float softmax + one xorshift32 draw: t = u * sum with u = (draw >> 8) / 2^24; e and sum for the
+ * probabilities of policy_sample_out. */
+static uint8_t policy_sample_pick(const policy_out_t out[POLICY_N_OUTPUTS], uint32_t draw, float e[POLICY_N_OUTPUTS],
+                                  float *sum_out)
 {
-    float e[POLICY_N_OUTPUTS];
     float sum = 0.0f;
     const policy_out_t mx = out[policy_argmax(out)];
     for (int o = 0; o < POLICY_N_OUTPUTS; o++) {
         e[o] = expf(out[o] - mx);
         sum += e[o];
     }
+    *sum_out = sum;
     const float t = (float)(draw >> 8) * (1.0f / 16777216.0f) * sum;
     uint8_t action = POLICY_N_OUTPUTS - 1;
     float cum = 0.0f;
@@ -208,6 +209,21 @@ static uint8_t policy_sample_out(const policy_out_t out[POLICY_N_OUTPUTS], uint3
             break;
         }
     }
+    return action;
+}
+
+/* The draw alone (policy_sample_draw: no probabilities, no division). */
+static uint8_t policy_sample_only(const policy_out_t out[POLICY_N_OUTPUTS], uint32_t draw)
+{
+    float e[POLICY_N_OUTPUTS], sum;
+    return policy_sample_pick(out, draw, e, &sum);
+}
+
+static uint8_t policy_sample_out(const policy_out_t out[POLICY_N_OUTPUTS], uint32_t draw,
+                                 uint32_t probs_q16[POLICY_N_OUTPUTS])
+{
+    float e[POLICY_N_OUTPUTS], sum;
+    const uint8_t action = policy_sample_pick(out, draw, e, &sum);
     if (probs_q16) {
         for (int o = 0; o < POLICY_N_OUTPUTS; o++) {
             probs_q16[o] = (uint32_t)(e[o] / sum * 65536.0f + 0.5f);
@@ -395,16 +411,17 @@ static void policy_softmax_q16(const int32_t acc[POLICY_N_OUTPUTS], uint32_t w[P
     }
 }
 
-/* t = (draw * sum) >> 32 in [0, sum); action = first o with t < cumsum(w)[o]. */
-static uint8_t policy_sample_out(const policy_out_t out[POLICY_N_OUTPUTS], uint32_t draw,
-                                 uint32_t probs_q16[POLICY_N_OUTPUTS])
+/* t = (draw * sum) >> 32 in [0, sum); action = first o with t < cumsum(w)[o]; w and sum for the
+ * probabilities of policy_sample_out. */
+static uint8_t policy_sample_pick(const policy_out_t out[POLICY_N_OUTPUTS], uint32_t draw,
+                                  uint32_t w[POLICY_N_OUTPUTS], uint64_t *sum_out)
 {
-    uint32_t w[POLICY_N_OUTPUTS];
     uint64_t sum = 0;
     policy_softmax_q16(out, w);
     for (int o = 0; o < POLICY_N_OUTPUTS; o++) {
         sum += w[o];
     }
+    *sum_out = sum;
     const uint64_t t = ((uint64_t)draw * sum) >> 32;
     uint8_t action = POLICY_N_OUTPUTS - 1;
     uint64_t cum = 0;
@@ -415,6 +432,24 @@ static uint8_t policy_sample_out(const policy_out_t out[POLICY_N_OUTPUTS], uint3
             break;
         }
     }
+    return action;
+}
+
+/* The draw alone (policy_sample_draw: no probabilities, so no 64-bit division, which is a libgcc
+ * call on Cortex-M). */
+static uint8_t policy_sample_only(const policy_out_t out[POLICY_N_OUTPUTS], uint32_t draw)
+{
+    uint32_t w[POLICY_N_OUTPUTS];
+    uint64_t sum;
+    return policy_sample_pick(out, draw, w, &sum);
+}
+
+static uint8_t policy_sample_out(const policy_out_t out[POLICY_N_OUTPUTS], uint32_t draw,
+                                 uint32_t probs_q16[POLICY_N_OUTPUTS])
+{
+    uint32_t w[POLICY_N_OUTPUTS];
+    uint64_t sum;
+    const uint8_t action = policy_sample_pick(out, draw, w, &sum);
     if (probs_q16) {
         for (int o = 0; o < POLICY_N_OUTPUTS; o++) {
             probs_q16[o] = (uint32_t)(((uint64_t)w[o] * 65536u + sum / 2u) / sum);
@@ -525,6 +560,11 @@ uint8_t policy_sample_head(const policy_out_t out[POLICY_N_OUTPUTS], uint32_t *r
                            uint32_t probs_q16[POLICY_N_OUTPUTS])
 {
     return policy_sample_out(out, policy_xorshift32(rng_state), probs_q16);
+}
+
+uint8_t policy_sample_draw(const policy_out_t out[POLICY_N_OUTPUTS], uint32_t *rng_state)
+{
+    return policy_sample_only(out, policy_xorshift32(rng_state));
 }
 
 policy_status_t policy_sample_raw(const int16_t obs[POLICY_N_INPUTS], uint32_t *rng_state,
@@ -719,7 +759,7 @@ policy_status_t policy_step_escape_raw(policy_memory_t *mem, const policy_shield
     const policy_status_t st = policy_step_raw_forward(mem, sensors, &a, out);
     const int drew = state->left != 0;
     if (drew) {
-        a = policy_sample_head(out, &state->rng, 0);
+        a = policy_sample_draw(out, &state->rng);
     }
     *action = policy_step_commit(mem, shield, sensors, a, out);
     policy_escape_next(escape, state, drew, *action);

@@ -490,7 +490,7 @@ policy_status_t policy_step_escape_f32_batch(policy_memory_t *mem, const policy_
         const policy_status_t s = policy_step_f32_forward(mem + r, x, &a, out);
         const int drew = states[r].left != 0;
         if (drew) {
-            a = policy_sample_head(out, &states[r].rng, 0);
+            a = policy_sample_draw(out, &states[r].rng);
         }
         actions[r] = policy_step_f32_commit(mem + r, shield, x, a, out);
         policy_escape_next(escape, states + r, drew, actions[r]);

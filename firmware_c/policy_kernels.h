@@ -199,6 +199,8 @@ uint8_t policy_argmax(const policy_out_t out[POLICY_N_OUTPUTS]);
  * be NULL. Shared by policy_sample_* and policy_step_sample_*. */
 uint8_t policy_sample_head(const policy_out_t out[POLICY_N_OUTPUTS], uint32_t *rng_state,
                            uint32_t probs_q16[POLICY_N_OUTPUTS]);
+/* The same draw without the probabilities (the escape step's): it links no division. */
+uint8_t policy_sample_draw(const policy_out_t out[POLICY_N_OUTPUTS], uint32_t *rng_state);
 #if !POLICY_KIND_GENERIC
 /* The second half of every step entry (policy.c): with a shield (3-output models) the ahead shield
  * on action a given ranges (POLICY_N_BEAMS px values) and the preference out[1] >= out[2], then the memory push;

@@ -190,7 +190,11 @@ def test_quick_target_run_is_bit_exact(firmware, tmp_path):
     # the escape step links the sampling head (its exp tables) on top of the shielded step
     esc, sh = fp["step-int8-m4f-O2"]["escape"], fp["step-int8-m4f-O2"]["shielded"]
     assert esc["entry"] == "policy_step_escape_raw" and esc["flash"] > sh["flash"] + 1024, (esc["flash"], sh["flash"])
-    assert any(c["function"] == "policy_sample_head" for c in esc["stack_chain"]) or esc["stack"] >= sh["stack"]
+    assert any(c["function"] == "policy_sample_draw" for c in esc["stack_chain"]) or esc["stack"] >= sh["stack"]
+    # its draw computes no probabilities: no 64-bit division helper (the sampled step, with probs_q16, has one)
+    for name in ("step-int8-m4f-O2", "step-int8-m0-O2"):
+        libs = fp[name]["escape"]["per_object"]
+        assert not [k for k in libs if "divmod" in k or "divdi" in k], (name, [k for k in libs if ".a(" in k])
 
 
 @pytest.fixture(scope="module")
