@@ -969,7 +969,8 @@ def print_step_tables(results: list[dict], memory: dict, steps: dict, out_dir: P
             f = r["footprint"]
             print(footprint_row(f"{r['variant']} step", w, f, r["stack_measured"]["step"]))
             print(footprint_row(f"{r['variant']} shielded", w, f["shielded"], r["stack_measured"]["step_shielded"]))
-            print(footprint_row(f"{r['variant']} escape", w, f["escape"], r["stack_measured"]["step_escape"]))
+            if "escape" in f:
+                print(footprint_row(f"{r['variant']} escape", w, f["escape"], r["stack_measured"]["step_escape"]))
     print(FOOTPRINT_NOTE)
     print()
     print("Instructions per step: guest instructions under emulation (qemu -icount), not cycles")
