@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from world.expert import Expert
-from world.families import (FAMILIES, KINDS, TRAINING_KINDS, DenseConfig, FamilyError, family_config,
+from world.families import (FAMILIES, KINDS, TRAINING_KINDS, DenseConfig, FamilyError, FenceConfig, family_config,
                             make_family_suite, make_family_world, make_kind_world, make_training_world, parse_families)
 from world.maps import load_map, save_map
 from world.sim import rollout
@@ -92,6 +92,25 @@ def test_dense_kind_packs_narrow_gaps_and_the_expert_solves_it():
     # a training kind: in the mixes, never an evaluation family
     assert set(TRAINING_KINDS) <= set(MAP_KINDS) and not set(TRAINING_KINDS) & set(FAMILIES)
     assert [k for k, _ in mixed_worlds(3, 0, parse_map_mix("dense:1,maze:2"), ROBOT)] == ["dense", "maze", "maze"]
+
+
+def test_fence_kind_has_see_through_slits_the_robot_cannot_pass_and_the_expert_solves_it():
+    cfg = FenceConfig()
+    for i in range(3):
+        w, info = make_kind_world("fence", np.random.default_rng([9, i]))
+        assert info["kind"] == "fence" and cfg.fences[0] <= info["fences"] == len(info["slit_px"]) <= cfg.fences[1]
+        assert all(cfg.slit_diameters[0] * 24 <= x <= cfg.slit_diameters[1] * 24 for x in info["slit_px"]), info
+        c = w.circles
+        assert len(c) == info["n_posts"] > 30 and not w.polygons
+        assert np.all((c[:, 2] >= cfg.post_radius[0]) & (c[:, 2] <= cfg.post_radius[1]))
+        # most posts have a neighbour closer than the robot's diameter: slits the beams see through, closed
+        d = np.hypot(*(c[:, None, :2] - c[None, :, :2]).transpose(2, 0, 1)) - c[:, None, 2] - c[None, :, 2]
+        np.fill_diagonal(d, np.inf)
+        assert (d.min(axis=1) < 2 * ROBOT.radius).mean() > 0.75, (i, info)
+        assert rollout(w, Expert(w, ROBOT, safety=3.0), ROBOT)["status"] == "success", info
+    a, b = (make_training_world("fence", np.random.default_rng(4))[0] for _ in range(2))
+    assert _same(a, b) and not _same(a, make_training_world("fence", np.random.default_rng(5))[0])
+    assert [k for k, _ in mixed_worlds(3, 0, parse_map_mix("fence:2,dense:1"), ROBOT)] == ["fence", "fence", "dense"]
 
 
 def test_family_maps_round_trip_through_map_files(tmp_path):

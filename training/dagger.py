@@ -17,8 +17,8 @@ soon as |e| <= stop_band. A memoryless net (n_prev = 0) is taught the stateless 
 
 Training maps (mixed_worlds, parse_map_mix): n maps split over kinds by weight, kinds
 random (world.generate.generate_world), a suite tier (open, cluttered, traps), a trap kind (U, L,
-passage), a map family (world.families: pillars, maze, office, zigzag, warehouse) or the training-only
-kind dense (world.families.TRAINING_KINDS); never the
+passage), a map family (world.families: pillars, maze, office, zigzag, warehouse) or a training-only
+kind (world.families.TRAINING_KINDS: dense, fence); never the
 evaluation seeds. Episodes per map: its start, near_per_map poses around it
 (+-40 px, +-45 deg: a trap map's start faces its trap), starts_per_map - 1 random free poses.
 

@@ -27,12 +27,18 @@ uniform in (-180, 180]. Sizes in px (1 px = 1 cm); the robot radius is 12 px (di
                1..2 cross aisles per row, pallets (20..40 px) in the aisles with probability 0..0.3 per
                aisle; horizontal or vertical rows; start and goal in different aisles
 
-Training-only kind (in training map mixes, not a family: no suite, no leave-one-out fold):
+Training-only kinds (in training map mixes, not families: no suite, no leave-one-out fold):
 
     dense      the whole map packed with small obstacles (60 % circles, 20 % rectangles, 20 % convex
                polygons, 14..40 px) by dart throwing until saturated, every gap between bounding
                circles >= one drawn width of 1.45..2.1 robot diameters, so that the open gaps are mostly that
                narrow; start and goal anywhere (>= 500 px apart), cleared of obstacles around them
+    fence      2..4 fences of round posts (radius 4..12 px) across the start -> goal axis, each tilted by
+               -20..20 deg, its posts every (2 r + slit) / cos(tilt) across the map with a slit of 0.3..0.9
+               robot diameters (so 0.3..1.15 along the most tilted fences: mostly closed gaps that the beams
+               see through), and 1..2 openings of 1.6..3 diameters; posts that would fall into the free
+               bands (120 px) at the two ends are left out, which opens some tilted fences at an end;
+               start and goal in those bands
 
 Suites: make_family_suite draws family f's maps from SeedSequence([FAMILY_SUITE_TAG, seed,
 FAMILIES.index(f)]).spawn(n); training maps (training.dagger.mixed_worlds) come from other
@@ -51,7 +57,7 @@ from world.suite import TIERS, TRAP_KINDS, make_tier_world
 from world.world import RobotConfig, World, WorldGenerationError, _random_obstacle, clearance, wrap_deg
 
 FAMILIES: tuple[str, ...] = ("pillars", "maze", "office", "zigzag", "warehouse")
-TRAINING_KINDS: tuple[str, ...] = ("dense",)  # map kinds for training mixes only (no evaluation suite)
+TRAINING_KINDS: tuple[str, ...] = ("dense", "fence")  # map kinds for training mixes only (no evaluation suite)
 KINDS: tuple[str, ...] = ("random",) + TIERS + TRAP_KINDS + FAMILIES + TRAINING_KINDS
 FAMILY_SUITE_TAG = 0xFA317
 
@@ -490,13 +496,69 @@ def _dense(rng: np.random.Generator, robot: RobotConfig, cfg: DenseConfig) -> tu
     return w, {"gap_px": round(gap, 1), "n_obstacles": int(len(placed))}
 
 
+# --------------------------------------------------------------------------- fence (training only)
+
+@dataclass(frozen=True)
+class FenceConfig:
+    """Fences of posts whose slits the beams see through but the robot cannot pass, with a few openings."""
+    width: float = 1000.0
+    height: float = 800.0
+    fences: tuple[int, int] = (2, 4)  # fences across the start -> goal axis
+    post_radius: tuple[float, float] = (4.0, 12.0)
+    slit_diameters: tuple[float, float] = (0.3, 0.9)  # post spacing - 2 r across the map, robot diameters
+    openings: tuple[int, int] = (1, 2)  # passable openings per fence
+    opening_diameters: tuple[float, float] = (1.6, 3.0)
+    tilt_deg: float = 20.0
+    margin: float = 120.0  # free band at the start and goal sides (px)
+
+
+def _fence(rng: np.random.Generator, robot: RobotConfig, cfg: FenceConfig) -> tuple[World, dict[str, Any]]:
+    W, H = cfg.width, cfg.height
+    vertical = bool(rng.uniform() < 0.3)
+    L, S = (H, W) if vertical else (W, H)
+    n = int(rng.integers(cfg.fences[0], cfg.fences[1] + 1))
+    xs = np.sort(rng.uniform(cfg.margin + 40.0, L - cfg.margin - 40.0, n))
+    pts: list[tuple[float, float, float]] = []
+    slits = []
+    for a0 in xs:
+        pr = _u(rng, cfg.post_radius)
+        slit = _u(rng, cfg.slit_diameters) * 2 * robot.radius
+        slits.append(slit)
+        tilt = np.deg2rad(_u(rng, (-cfg.tilt_deg, cfg.tilt_deg)))
+        k = int(rng.integers(cfg.openings[0], cfg.openings[1] + 1))
+        opens = [(c, _u(rng, cfg.opening_diameters) * 2 * robot.radius)
+                 for c in rng.uniform(0.1 * S, 0.9 * S, k)]
+        b = -S * 0.2  # posts along the tilted line across the whole map (those outside it dropped)
+        while b < 1.2 * S:
+            if all(abs(b - c) > 0.5 * wdt + pr for c, wdt in opens):
+                a = a0 + (b - S / 2) * np.tan(tilt)
+                if 0.0 <= b <= S and cfg.margin <= a <= L - cfg.margin:
+                    pts.append((a, b, pr))
+            b += (2 * pr + slit) / np.cos(tilt)
+    s_ab = np.array([_u(rng, (40.0, cfg.margin - 30.0)), _u(rng, (60.0, S - 60.0))])
+    g_ab = np.array([_u(rng, (L - cfg.margin + 30.0, L - 40.0)), _u(rng, (60.0, S - 60.0))])
+    if rng.uniform() < 0.5:
+        s_ab, g_ab = g_ab, s_ab
+    sw = (lambda v: v[::-1]) if vertical else (lambda v: v)
+    C = np.array([[*sw(np.array(p[:2])), p[2]] for p in pts], dtype=np.float64).reshape(-1, 3)
+    s, g = sw(s_ab), sw(g_ab)
+    w = World(W, H, C, [], ["circle"] * len(C), np.array([s[0], s[1], _heading(rng)]), g)
+    return w, {"fences": n, "slit_px": [round(float(x), 1) for x in slits], "n_posts": int(len(C)),
+               "vertical": vertical}
+
+
+_TRAINING_GENERATORS: dict[str, tuple[Callable, Any]] = {"dense": (_dense, DenseConfig()),
+                                                         "fence": (_fence, FenceConfig())}
+
+
 def make_training_world(kind: str, rng: np.random.Generator, robot: RobotConfig = RobotConfig(),
                         planner_cfg: PlannerConfig = PlannerConfig(), cfg: Any = None,
                         max_tries: int = 100) -> tuple[World, dict[str, Any]]:
     """One solvable map of a training-only kind (TRAINING_KINDS) -> (world, info: drawn parameters + "kind")."""
     if kind not in TRAINING_KINDS:
         raise FamilyError(f"unknown training kind {kind!r}; supported: {', '.join(TRAINING_KINDS)}")
-    return _draw_solvable(_dense, cfg or DenseConfig(), {"kind": kind}, rng, robot, planner_cfg, max_tries)
+    gen, default = _TRAINING_GENERATORS[kind]
+    return _draw_solvable(gen, cfg or default, {"kind": kind}, rng, robot, planner_cfg, max_tries)
 
 
 def _draw_solvable(gen: Callable, cfg: Any, tag: dict[str, str], rng: np.random.Generator, robot: RobotConfig,
