@@ -377,6 +377,7 @@ def section_target(build: Path) -> tuple[list[str], list[str]]:
     fp_file = f.with_name("footprint.json")
     fp = read_json(fp_file) if fp_file.is_file() else {}
     cmd = f"python -m host_sim.target --seed {(t.get('vectors') or {}).get('seed', '?')}"
+    esc_p = (t.get("steps") or {}).get("escape") or {}
     rows = []
     for r in (t.get("variants") or []) + (t.get("step_variants") or []):
         ins = r.get("instructions") or {}
@@ -395,10 +396,10 @@ def section_target(build: Path) -> tuple[list[str], list[str]]:
              "stack in bytes (host_sim/footprint.py). Step images: flash and stack of the images that link "
              "policy_step_raw (flash, stack), policy_step_shielded_raw (shielded) and policy_step_escape_raw "
              "(escape: the shielded step + the sampling head; run in the step images with short windows, "
-             "after 3 / span 4, so that they draw).", "",
+             f"after {esc_p.get('after', '?')} / span {esc_p.get('span', '?')}, so that they draw).", "",
              *table(["variant", "kind", "vectors", "mismatches", "insns / call", "insns / shielded step",
-                     "insns / escape step", "flash", "RAM", "stack", "shielded flash", "shielded stack", "escape flash", "escape stack"],
-                    rows), ""], [])
+                     "insns / escape step", "flash", "RAM", "stack", "shielded flash", "shielded stack",
+                     "escape flash", "escape stack"], rows), ""], [])
 
 
 SECTIONS: tuple[Callable[[Path], tuple[list[str], list[str]]], ...] = (

@@ -52,6 +52,18 @@ static void apply_op(uint8_t op, policy_memory_t *mem)
     }
 }
 
+/* " <status> <action> <prev_0..>" of one stream's step, each field also into the checksum h. */
+static uint32_t put_step(uint32_t h, policy_status_t st, uint8_t action, const policy_memory_t *mem)
+{
+    h = fnv1a_word(h, (uint32_t)st);
+    h = fnv1a_word(h, action);
+    put_field((uint32_t)st);
+    put_field(action);
+    return put_memory(h, mem);
+}
+
+static int step_failed(policy_status_t st) { return st != POLICY_OK && st != POLICY_OK_SANITIZED; }
+
 static uint32_t put_escape(uint32_t h, const policy_escape_state_t *e)
 {
     const uint32_t v[3] = {e->rng, e->stall, e->left};
@@ -98,29 +110,16 @@ int main(void)
         TV_MEASURE(w, st_es = policy_step_escape_raw(&mem_es, &shield, &escape, &es, st_sensors[i], &action_es),
                    ticks_es, stack_es);
 
-        if ((st != POLICY_OK && st != POLICY_OK_SANITIZED) || (st_sh != POLICY_OK && st_sh != POLICY_OK_SANITIZED) ||
-            (st_es != POLICY_OK && st_es != POLICY_OK_SANITIZED)) {
+        if (step_failed(st) || step_failed(st_sh) || step_failed(st_es)) {
             status = 1;
         }
-        h = fnv1a_word(h, (uint32_t)st);
-        h = fnv1a_word(h, action);
         sh_puts("s ");
         sh_put_u32(i);
-        put_field((uint32_t)st);
-        put_field(action);
-        h = put_memory(h, &mem);
+        h = put_step(h, st, action, &mem);
         put_field(ticks);
-        h = fnv1a_word(h, (uint32_t)st_sh);
-        h = fnv1a_word(h, action_sh);
-        put_field((uint32_t)st_sh);
-        put_field(action_sh);
-        h = put_memory(h, &mem_sh);
+        h = put_step(h, st_sh, action_sh, &mem_sh);
         put_field(ticks_sh);
-        h = fnv1a_word(h, (uint32_t)st_es);
-        h = fnv1a_word(h, action_es);
-        put_field((uint32_t)st_es);
-        put_field(action_es);
-        h = put_memory(h, &mem_es);
+        h = put_step(h, st_es, action_es, &mem_es);
         h = put_escape(h, &es);
         put_field(ticks_es);
         sh_putc('\n');
